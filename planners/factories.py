@@ -1,0 +1,63 @@
+"""Where the learned models come from.
+
+The SPOT config's default suggesters are the learned ones. Another module registers a loader per kind
+(``register_learned_loader("placement", fn)`` with ``fn(env_id, checkpoint_path) -> suggester``); until a
+checkpoint exists these factories raise `MissingCheckpointError` naming the command that trains it.
+Checkpoints are looked up as ``<checkpoint_dir>/<env_id>/<kind>.pt``; ``checkpoint_dir`` defaults to
+``$SPOT_CHECKPOINT_DIR`` or ``assets/checkpoints`` in the repository.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+KINDS = {"placement": "placement", "object": "object", "deviation": "mde"}
+"""Model kind -> sub-command of ``python -m spot_maniskill.train``."""
+
+_LOADERS: dict[str, Callable[[str, Path], Any]] = {}
+
+
+class MissingCheckpointError(FileNotFoundError):
+    """No trained model is available for a learned suggester."""
+
+
+def register_learned_loader(kind: str, loader: Callable[[str, Path], Any]) -> None:
+    """Register ``loader(env_id, checkpoint_path) -> suggester`` for ``kind`` in `KINDS`."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; expected one of {sorted(KINDS)}")
+    _LOADERS[kind] = loader
+
+
+def default_checkpoint_dir() -> Path:
+    env = os.environ.get("SPOT_CHECKPOINT_DIR")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
+
+
+def checkpoint_path(kind: str, env_id: str, checkpoint_dir: str | Path | None = None) -> Path:
+    root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+    return root / env_id / f"{kind}.pt"
+
+
+def load_learned(
+    kind: str, env_id: str, checkpoint: str | Path | None = None, checkpoint_dir: str | Path | None = None
+) -> Any:
+    """The learned model of ``kind`` for ``env_id``; raises `MissingCheckpointError` if none exists."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; expected one of {sorted(KINDS)}")
+    path = Path(checkpoint) if checkpoint is not None else checkpoint_path(kind, env_id, checkpoint_dir)
+    hint = (
+        f"train one with `python -m spot_maniskill.train {KINDS[kind]} --env {env_id}`, or pass a "
+        f"{kind} suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the geometric "
+        "upper-bound baseline, for placement)"
+    )
+    if not path.exists():
+        raise MissingCheckpointError(f"no {kind} checkpoint for {env_id} at {path}: {hint}")
+    if kind not in _LOADERS:
+        raise MissingCheckpointError(
+            f"found {path} but no loader is registered for {kind!r} models "
+            "(planners.factories.register_learned_loader); " + hint
+        )
+    return _LOADERS[kind](env_id, path)

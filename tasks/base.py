@@ -1,0 +1,227 @@
+"""Shared machinery of the SPOT rearrangement tasks: Panda on ManiSkill's table, two static cameras on the
++x side, movable objects with stable ids, and episodes described by `Scene` files.
+
+Every episode is a `Scene`: either passed in with ``env.reset(options={"scene": scene_or_path})`` or drawn
+by the task's sampler from the episode RNG. Objects are numbered 0..M-1 in build order; that id is what the
+segmented point cloud (`spot_maniskill.observation`) and the planner call the object. Geometry (classes and
+sizes) is fixed when the scene is built; a scene file with other geometry triggers a reconfigure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.robots import Panda
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs.actor import Actor
+from mani_skill.utils.structs.pose import Pose
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import TABLE_ID
+from spot_maniskill.scene import Scene, SceneError, SceneObject, as_scene
+
+PANDA_BASE = (-0.615, 0.0, 0.0)
+"""Standard Panda base position for `TableSceneBuilder`; the table top is the plane z = 0."""
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A static look-at camera; the default pair mirrors the original SPOT setup (both on +x, robot on -x):
+    0.8 m from the target at 40 deg pitch, yaw +-45 deg, 60 deg vertical field of view."""
+
+    uid: str
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fov: float = np.deg2rad(60.0)
+
+
+DEFAULT_CAMERAS = (
+    CameraSpec("cam_left", (0.433, 0.433, 0.564), (0.0, 0.0, 0.05)),
+    CameraSpec("cam_right", (0.433, -0.433, 0.564), (0.0, 0.0, 0.05)),
+)
+
+
+class SpotRearrangementEnv(BaseEnv):
+    """Base class; subclasses implement `_build_objects`, `sample_scene`, `validate_scene` and `evaluate`."""
+
+    SUPPORTED_ROBOTS = ["panda"]
+    SUPPORTED_REWARD_MODES = ("sparse", "none")
+    agent: Panda
+    cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS
+    camera_resolution: int = 256
+    """Per-camera width and height of the sensor images (pixels)."""
+
+    def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, **kwargs):
+        self.robot_init_qpos_noise = robot_init_qpos_noise
+        self.objects: list[Actor] = []
+        self._geometry: tuple[SceneObject, ...] = ()
+        self._scenes: list[Scene] = []
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # --- ManiSkill hooks -------------------------------------------------------------------------
+    @property
+    def _default_sensor_configs(self):
+        r = self.camera_resolution
+        return [
+            CameraConfig(c.uid, sapien_utils.look_at(c.eye, c.target), r, r, c.fov, 0.01, 10) for c in self.cameras
+        ]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at([0.7, 0.55, 0.6], [0.0, 0.0, 0.1])
+        return CameraConfig("render_camera", pose, 384, 384, 1.0, 0.01, 100)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=list(PANDA_BASE)))
+
+    def _load_scene(self, options: dict):
+        self.table_scene = TableSceneBuilder(env=self, robot_init_qpos_noise=self.robot_init_qpos_noise)
+        self.table_scene.build()
+        self._build_fixtures()
+        scene = options.get("scene")
+        if scene is None:
+            scene = self.sample_scene(self._scene_rng(0))
+        self._geometry = tuple(SceneObject(o.id, o.cls, o.size, (0, 0, 0, 1, 0, 0, 0)) for o in scene.objects)
+        self.objects = self._build_objects(self._geometry)
+        if len(self.objects) != len(self._geometry):
+            raise RuntimeError("_build_objects must return one actor per scene object")
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            self.table_scene.initialize(env_idx)
+            given = options.get("scene")
+            scenes = []
+            for i in env_idx.tolist():
+                scene = given if given is not None else self.sample_scene(self._scene_rng(i))
+                if given is None and scene.geometry_key() != self.geometry_key():
+                    # The sampler drew new geometry for a non-reconfiguring reset: keep the built objects.
+                    scene = self.sample_scene(self._scene_rng(i), geometry=self._geometry)
+                scenes.append(scene)
+            poses = torch.tensor(
+                np.array([[o.pose for o in s.objects] for s in scenes]), dtype=torch.float32
+            )  # (b, M, 7)
+            for j, actor in enumerate(self.objects):
+                actor.set_pose(Pose.create_from_pq(p=poses[:, j, :3], q=poses[:, j, 3:]))
+                actor.set_linear_velocity(torch.zeros((len(env_idx), 3)))
+                actor.set_angular_velocity(torch.zeros((len(env_idx), 3)))
+            if len(self._scenes) != self.num_envs:
+                self._scenes = [scenes[0]] * self.num_envs
+            for i, s in zip(env_idx.tolist(), scenes):
+                self._scenes[i] = s
+            self._on_episode_scenes(env_idx, scenes)
+
+    def reset(self, seed=None, options=None):
+        options = dict(options or {})
+        if options.get("scene") is not None:
+            scene = as_scene(options["scene"])
+            self.validate_scene(scene)
+            options["scene"] = scene
+            if scene.geometry_key() != self.geometry_key():
+                options["reconfigure"] = True
+        return super().reset(seed=seed, options=options)
+
+    # --- task interface --------------------------------------------------------------------------
+    object_classes: tuple[str, ...] = ()
+    """Class names this task can build."""
+
+    def _build_fixtures(self) -> None:
+        """Static scene parts besides the table (e.g. a shelf)."""
+
+    def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
+        raise NotImplementedError
+
+    def sample_scene(self, rng: np.random.Generator, geometry: tuple[SceneObject, ...] | None = None) -> Scene:
+        """Draw an initial scene; with ``geometry`` given, keep those classes and sizes."""
+        raise NotImplementedError
+
+    def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
+        """Store per-episode goal data (batched tensors) from the scenes."""
+
+    def validate_scene(self, scene: Scene) -> None:
+        """Raise `SceneError` if the scene does not belong to this task or is physically impossible."""
+        env_id = self.spec.id if self.spec is not None else None
+        if env_id is not None and scene.env_id != env_id:
+            raise SceneError(f"scene is for {scene.env_id!r}, not {env_id!r}")
+        for o in scene.objects:
+            if o.cls not in self.object_classes:
+                raise SceneError(f"object {o.id}: unknown class {o.cls!r} (known: {', '.join(self.object_classes)})")
+        ids = [o.id for o in scene.objects]
+        if ids != list(range(len(ids))):
+            raise SceneError(f"object ids must be 0..{len(ids) - 1} in order, got {ids}")
+        for a in scene.objects:
+            if not (-0.74 < a.pose[0] < 0.47 and -1.2 < a.pose[1] < 1.2 and -0.01 < a.pose[2] < 1.0):
+                raise SceneError(f"object {a.id} ({a.cls}) is off the table at {list(a.pose[:3])}")
+        for i, a in enumerate(scene.objects):
+            for b in scene.objects[i + 1 :]:
+                if self._overlap(a, b):
+                    raise SceneError(f"objects {a.id} ({a.cls}) and {b.id} ({b.cls}) overlap")
+
+    def _overlap(self, a: SceneObject, b: SceneObject) -> bool:
+        """Oriented-box intersection (separating axes), with 2 mm slack for resting contact."""
+        return boxes_overlap(a, b, slack=0.002)
+
+    # --- helpers ---------------------------------------------------------------------------------
+    def geometry_key(self) -> tuple:
+        return tuple((o.id, o.cls, tuple(round(s, 5) for s in o.size)) for o in self._geometry)
+
+    def _scene_rng(self, env_index: int) -> np.random.Generator:
+        """A numpy Generator drawn from ManiSkill's seeded episode RNG of one sub-scene."""
+        return np.random.default_rng(int(self._batched_episode_rng[env_index].randint(2**31)))
+
+    def segmentation_map(self) -> dict[int, int]:
+        """Simulator segmentation id -> object id (movable >= 0, supports negative); others are dropped."""
+        seg = {int(a.per_scene_id[0]): i for i, a in enumerate(self.objects)}
+        seg[int(self.table_scene.table.per_scene_id[0])] = TABLE_ID
+        seg.update(self._support_segmentation())
+        return seg
+
+    def _support_segmentation(self) -> dict[int, int]:
+        return {}
+
+    @property
+    def object_class_names(self) -> dict[int, str]:
+        return {o.id: o.cls for o in self._geometry}
+
+    def current_scene(self, env_index: int = 0) -> Scene:
+        """The episode's scene with the objects' current simulated poses (e.g. after settling)."""
+        base = self._scenes[env_index]
+        objects = []
+        for o, actor in zip(base.objects, self.objects):
+            raw = actor.pose.raw_pose[env_index].cpu().numpy().astype(float)
+            objects.append(SceneObject(o.id, o.cls, o.size, tuple(raw.tolist())))
+        return Scene(base.env_id, tuple(objects), dict(base.goal), dict(base.meta))
+
+    def episode_scene(self, env_index: int = 0) -> Scene:
+        """The scene this episode was reset to (sampled or given)."""
+        return self._scenes[env_index]
+
+    def object_poses(self) -> torch.Tensor:
+        """(num_envs, M, 7) simulator poses: for evaluation and labelling only, never for planning."""
+        return torch.stack([a.pose.raw_pose for a in self.objects], dim=1)
+
+
+def boxes_overlap(a: SceneObject, b: SceneObject, slack: float = 0.0) -> bool:
+    """Separating-axis test for two oriented boxes given as scene objects (size = full extents)."""
+    Ta, Tb = se3.pose_to_matrix(np.array(a.pose)), se3.pose_to_matrix(np.array(b.pose))
+    ha = np.maximum(np.array(a.size) / 2 - slack, 1e-6)
+    hb = np.maximum(np.array(b.size) / 2 - slack, 1e-6)
+    Ra, Rb = Ta[:3, :3], Tb[:3, :3]
+    d = Tb[:3, 3] - Ta[:3, 3]
+    axes = [Ra[:, i] for i in range(3)] + [Rb[:, i] for i in range(3)]
+    axes += [np.cross(Ra[:, i], Rb[:, j]) for i in range(3) for j in range(3)]
+    for axis in axes:
+        n = np.linalg.norm(axis)
+        if n < 1e-9:
+            continue
+        axis = axis / n
+        ra = np.sum(ha * np.abs(Ra.T @ axis))
+        rb = np.sum(hb * np.abs(Rb.T @ axis))
+        if abs(d @ axis) > ra + rb:
+            return False
+    return True

@@ -1,0 +1,159 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.actor import Actor
+
+from spot_maniskill import se3
+from spot_maniskill.scene import Scene, SceneError, SceneObject
+from spot_maniskill.tasks import block_samplers
+from spot_maniskill.tasks.base import SpotRearrangementEnv
+
+BLOCK_COLORS = {
+    "red_block": (255 / 255, 87 / 255, 89 / 255, 1.0),
+    "green_block": (89 / 255, 161 / 255, 79 / 255, 1.0),
+    "blue_block": (78 / 255, 121 / 255, 167 / 255, 1.0),
+}
+
+
+@dataclass(frozen=True)
+class BlockStackingConfig:
+    block_size: float = 0.05
+    stack_order: tuple[str, ...] = ("red_block", "green_block", "blue_block")
+    """Goal stack, top -> bottom."""
+    pile_centre: tuple[float, float] = (-0.05, 0.0)
+    pile_half_range: float = 0.15
+    pile_clearance: float = 0.1
+    p_new_pile: float = 0.2
+    z_tolerance: float = 0.01
+    xy_tolerance: float = 0.015
+
+
+SAMPLERS = ("piles", "piles_shuffled", "plan_length")
+
+
+@register_env("SpotBlockStacking-v1", max_episode_steps=2000)
+class SpotBlockStackingEnv(SpotRearrangementEnv):
+    """
+    **Task Description:**
+    Three 5 cm cubes (red, green, blue) must end as a single stack in a given order
+    (default: red on top, green in the middle, blue at the bottom).
+
+    **Randomizations:**
+    - `sampler="piles"` (default, the SPOT paper's): blocks in fixed order; each block after the first starts a
+      new pile with probability 0.2, else goes on the last pile; pile centres uniform in +-0.15 m with 0.1 m
+      clearance in x or y; every block gets a random yaw.
+    - `sampler="piles_shuffled"`: the same with the block order shuffled.
+    - `sampler="plan_length"` with `plan_length=1..4`: a symbolic state of that optimal plan length (exact BFS),
+      laid out with the pile rule.
+
+    **Success Conditions:**
+    - the bottom block rests on the table (centre within 1 cm of half the block size);
+    - each block above sits one block height higher (within 1 cm) and within 1.5 cm in xy of the one below;
+    - all blocks are static and the robot holds none of them.
+    """
+
+    object_classes = tuple(BLOCK_COLORS)
+
+    def __init__(self, *args, sampler="piles", plan_length=None, stack_order=None, **kwargs):
+        if sampler not in SAMPLERS:
+            raise ValueError(f"unknown sampler {sampler!r} (choose from {', '.join(SAMPLERS)})")
+        if sampler == "plan_length" and plan_length not in (1, 2, 3, 4):
+            raise ValueError("sampler='plan_length' needs plan_length in 1..4")
+        self.sampler = sampler
+        self.plan_length = plan_length
+        order = tuple(stack_order) if stack_order is not None else BlockStackingConfig.stack_order
+        if sorted(order) != sorted(BLOCK_COLORS):
+            raise ValueError(f"stack_order must be a permutation of {list(BLOCK_COLORS)}, got {list(order)}")
+        self.cfg = BlockStackingConfig(stack_order=order)
+        super().__init__(*args, **kwargs)
+
+    def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
+        blocks = []
+        for o in geometry:
+            blocks.append(
+                actors.build_box(
+                    self.scene,
+                    half_sizes=[s / 2 for s in o.size],
+                    color=BLOCK_COLORS[o.cls],
+                    name=o.cls,
+                    initial_pose=sapien.Pose(p=[0.3 * o.id, 1.0, o.size[2] / 2]),
+                )
+            )
+        return blocks
+
+    def sample_scene(self, rng: np.random.Generator, geometry=None) -> Scene:
+        cfg = self.cfg
+        classes = tuple(BLOCK_COLORS)
+        if self.sampler == "plan_length":
+            piles = block_samplers.sample_piles_with_length(cfg.stack_order, self.plan_length, rng)
+            piles = sorted(piles, key=lambda p: rng.random())
+        else:
+            order = tuple(rng.permutation(classes)) if self.sampler == "piles_shuffled" else classes
+            piles = sorted(block_samplers.sample_piles_paper(order, rng, cfg.p_new_pile), key=lambda p: p[0] != order[0])
+        centres = block_samplers.pile_centres(
+            len(piles), rng, cfg.pile_centre, cfg.pile_half_range, cfg.pile_clearance
+        )
+        pose_of = {}
+        s = cfg.block_size
+        for pile, (x, y) in zip(piles, centres):
+            for level, cls in enumerate(pile):
+                q = se3.yaw_quat(rng.uniform(0, 2 * np.pi))
+                pose_of[cls] = (float(x), float(y), s / 2 + s * level, *map(float, q))
+        objects = tuple(SceneObject(i, c, (s, s, s), pose_of[c]) for i, c in enumerate(classes))
+        length = block_samplers.plan_lengths(cfg.stack_order)[frozenset(piles)]
+        meta = {"sampler": self.sampler, "piles": [list(p) for p in piles], "plan_length": length}
+        return Scene(self._env_id(), objects, {"type": "stack", "order": list(cfg.stack_order)}, meta)
+
+    def validate_scene(self, scene: Scene) -> None:
+        super().validate_scene(scene)
+        classes = sorted(o.cls for o in scene.objects)
+        if classes != sorted(BLOCK_COLORS):
+            raise SceneError(f"block stacking needs exactly one each of {list(BLOCK_COLORS)}, got {classes}")
+        for o in scene.objects:
+            if not np.allclose(o.size, self.cfg.block_size, atol=1e-4):
+                raise SceneError(f"object {o.id} ({o.cls}): blocks are {self.cfg.block_size} m cubes, got {o.size}")
+        order = scene.goal.get("order", list(self.cfg.stack_order))
+        if sorted(order) != sorted(BLOCK_COLORS):
+            raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
+
+    def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
+        if not hasattr(self, "_order_idx") or len(self._order_idx) != self.num_envs:
+            self._order_idx = torch.zeros((self.num_envs, 3), dtype=torch.long, device=self.device)
+        for i, s in zip(env_idx.tolist(), scenes):
+            ids = {o.cls: o.id for o in s.objects}
+            order = s.goal.get("order", list(self.cfg.stack_order))
+            self._order_idx[i] = torch.tensor([ids[c] for c in order], device=self.device)
+
+    def evaluate(self):
+        cfg = self.cfg
+        pos = self.object_poses()[..., :3]  # (b, 3, 3)
+        stack = torch.gather(pos, 1, self._order_idx[:, :, None].expand(-1, -1, 3))  # top, mid, bottom
+        top, mid, bottom = stack[:, 0], stack[:, 1], stack[:, 2]
+        s = cfg.block_size
+        bottom_on_table = torch.abs(bottom[:, 2] - s / 2) < cfg.z_tolerance
+
+        def on(upper, lower):
+            dz = torch.abs(upper[:, 2] - lower[:, 2] - s) < cfg.z_tolerance
+            dxy = torch.linalg.norm(upper[:, :2] - lower[:, :2], axis=1) < cfg.xy_tolerance
+            return dz & dxy
+
+        mid_on_bottom = on(mid, bottom)
+        top_on_mid = on(top, mid)
+        static = torch.stack([a.is_static(lin_thresh=1e-2, ang_thresh=0.5) for a in self.objects], 1).all(1)
+        grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
+        n_placed = bottom_on_table.int() + (bottom_on_table & mid_on_bottom).int()
+        n_placed = n_placed + (bottom_on_table & mid_on_bottom & top_on_mid).int()
+        success = (n_placed == 3) & static & ~grasped
+        return {"success": success, "blocks_placed": n_placed, "is_static": static, "is_grasped": grasped}
+
+    def _get_obs_extra(self, info: dict):
+        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+
+    def _env_id(self) -> str:
+        return self.spec.id if self.spec is not None else "SpotBlockStacking-v1"
