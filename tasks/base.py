@@ -29,6 +29,10 @@ from spot_maniskill.scene import Scene, SceneError, SceneObject, as_scene
 PANDA_BASE = (-0.615, 0.0, 0.0)
 """Standard Panda base position for `TableSceneBuilder`; the table top is the plane z = 0."""
 
+OBSERVE_QPOS = (0.0, -0.6, 0.0, -2.8, 0.0, 2.2, np.pi / 4, 0.04, 0.04)
+"""Raised, pulled-back arm pose (TCP near (-0.28, 0, 0.27)) that keeps the hand out of the cameras' view of
+the workspace; ManiSkill's rest pose hovers the hand over the objects at z = 0.15 and hides stack tops."""
+
 
 @dataclass(frozen=True)
 class CameraSpec:
@@ -95,6 +99,10 @@ class SpotRearrangementEnv(BaseEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             self.table_scene.initialize(env_idx)
+            b = len(env_idx)
+            qpos = torch.tensor(OBSERVE_QPOS, dtype=torch.float32).repeat(b, 1)
+            qpos[:, :7] += torch.randn((b, 7)) * self.robot_init_qpos_noise
+            self.agent.reset(qpos)
             given = options.get("scene")
             scenes = []
             for i in env_idx.tolist():
@@ -108,8 +116,8 @@ class SpotRearrangementEnv(BaseEnv):
             )  # (b, M, 7)
             for j, actor in enumerate(self.objects):
                 actor.set_pose(Pose.create_from_pq(p=poses[:, j, :3], q=poses[:, j, 3:]))
-                actor.set_linear_velocity(torch.zeros((len(env_idx), 3)))
-                actor.set_angular_velocity(torch.zeros((len(env_idx), 3)))
+                actor.set_linear_velocity(torch.zeros((b, 3)))
+                actor.set_angular_velocity(torch.zeros((b, 3)))
             if len(self._scenes) != self.num_envs:
                 self._scenes = [scenes[0]] * self.num_envs
             for i, s in zip(env_idx.tolist(), scenes):
@@ -125,6 +133,13 @@ class SpotRearrangementEnv(BaseEnv):
             if scene.geometry_key() != self.geometry_key():
                 options["reconfigure"] = True
         return super().reset(seed=seed, options=options)
+
+    def compute_sparse_reward(self, obs, action, info: dict) -> torch.Tensor:
+        """+1 on success, -1 on failure, else 0, as float (ManiSkill's default returns the bool flag)."""
+        reward = info["success"].float()
+        if "fail" in info:
+            reward = reward - info["fail"].float()
+        return reward
 
     # --- task interface --------------------------------------------------------------------------
     object_classes: tuple[str, ...] = ()
@@ -154,6 +169,7 @@ class SpotRearrangementEnv(BaseEnv):
         ids = [o.id for o in scene.objects]
         if ids != list(range(len(ids))):
             raise SceneError(f"object ids must be 0..{len(ids) - 1} in order, got {ids}")
+        self._validate_task(scene)
         for a in scene.objects:
             if not (-0.74 < a.pose[0] < 0.47 and -1.2 < a.pose[1] < 1.2 and -0.01 < a.pose[2] < 1.0):
                 raise SceneError(f"object {a.id} ({a.cls}) is off the table at {list(a.pose[:3])}")
@@ -161,6 +177,9 @@ class SpotRearrangementEnv(BaseEnv):
             for b in scene.objects[i + 1 :]:
                 if self._overlap(a, b):
                     raise SceneError(f"objects {a.id} ({a.cls}) and {b.id} ({b.cls}) overlap")
+
+    def _validate_task(self, scene: Scene) -> None:
+        """Task-specific checks (composition, sizes, goal), run before the geometric ones."""
 
     def _overlap(self, a: SceneObject, b: SceneObject) -> bool:
         """Oriented-box intersection (separating axes), with 2 mm slack for resting contact."""

@@ -110,8 +110,7 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         meta = {"sampler": self.sampler, "piles": [list(p) for p in piles], "plan_length": length}
         return Scene(self._env_id(), objects, {"type": "stack", "order": list(cfg.stack_order)}, meta)
 
-    def validate_scene(self, scene: Scene) -> None:
-        super().validate_scene(scene)
+    def _validate_task(self, scene: Scene) -> None:
         classes = sorted(o.cls for o in scene.objects)
         if classes != sorted(BLOCK_COLORS):
             raise SceneError(f"block stacking needs exactly one each of {list(BLOCK_COLORS)}, got {classes}")

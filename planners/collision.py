@@ -1,0 +1,110 @@
+"""Voxel-overlap collision cost (reference §3), vectorised.
+
+Semantics (same as the reference ``spot/collision.py``):
+
+- A ``resolution``³ grid (default 32³) over a ``size`` cube (default 0.4 m, voxel edge 0.0125 m).
+  The default box spans x, y ∈ centre ± 0.2 m and z ∈ [table_z − 0.125, table_z + 0.275]: the
+  reference grid (z ∈ [0.5, 0.9] with its table top at 0.625) shifted to our table height, so that
+  sweep lengths and hence ratio magnitudes (which the ×10 weight was tuned for) match the reference.
+- Only movable objects count; the table and shelf are never obstacles. Action = the moved object's
+  points, anchor = the points of all *other* movable objects.
+- Upward sweep: the action points are replicated at z offsets 0, v, 2v, ... (v = voxel edge),
+  n = ceil((z_upper − max z of the action) / v) + 1 copies (z_upper = grid top), approximating the
+  vertical corridor the object travels through when lifted or lowered.
+- Ratio = (number of swept copies that fall into a voxel occupied by the anchor) / (total number of
+  swept copies, including those outside the grid): a point fraction, not a voxel fraction.
+- Pick = ratio at the object's current pose, drop = ratio at its new pose; edge cost = pick + drop.
+
+Implementation: a copy j of a point lands in voxel row ``iz0 + j`` of the point's column, so the hit
+count of a point is a range sum over that column of the anchor's occupancy, read from a cumulative
+sum along z. This replaces the reference's replicated clouds and ``np.add.at`` by O(points) lookups
+(identical up to floating-point rounding at voxel boundaries).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    resolution: int = 32
+    size: float = 0.4
+    centre_xy: tuple[float, float] = (0.0, 0.0)
+    table_z: float = 0.0
+    below_table: float = 0.125
+    """How far the grid reaches below the table top (reference: 0.625 − 0.5)."""
+    lift: float = 0.0
+    """Raise the action points by this much before sweeping. 0 = reference. Objects resting on each other
+    share a voxel layer, so a block merely sitting on another costs ~0.02 pick/drop; ``lift = voxel``
+    removes that contact artefact while keeping real overlaps (deeper than one voxel) expensive."""
+
+    @property
+    def voxel(self) -> float:
+        return self.size / self.resolution
+
+    @property
+    def lower(self) -> np.ndarray:
+        cx, cy = self.centre_xy
+        return np.array([cx - self.size / 2, cy - self.size / 2, self.table_z - self.below_table])
+
+    @property
+    def z_upper(self) -> float:
+        return float(self.lower[2] + self.size)
+
+
+class VoxelCollision:
+    """Pick/drop collision ratios on a fixed grid; `anchor_grid` is built once per (node, object)."""
+
+    def __init__(self, config: CollisionConfig | None = None) -> None:
+        self.config = config or CollisionConfig()
+        self._lower = self.config.lower
+        self._voxel = self.config.voxel
+        self._G = self.config.resolution
+
+    def voxel_index(self, points: np.ndarray) -> np.ndarray:
+        """Integer voxel coordinates (..., 3) of points (..., 3) (may be outside [0, G))."""
+        return np.floor((np.asarray(points, dtype=np.float64) - self._lower) / self._voxel).astype(np.int64)
+
+    def occupancy(self, points: np.ndarray) -> np.ndarray:
+        """Boolean occupancy (G, G, G) of points (N, 3); points outside the grid are dropped."""
+        G = self._G
+        occ = np.zeros((G, G, G), dtype=bool)
+        if len(points):
+            idx = self.voxel_index(points)
+            ok = np.all((idx >= 0) & (idx < G), axis=1)
+            idx = idx[ok]
+            occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        return occ
+
+    def anchor_grid(self, anchor_points: np.ndarray) -> np.ndarray:
+        """Cumulative anchor occupancy along z, (G, G, G + 1) int32, for `ratio`."""
+        occ = self.occupancy(anchor_points)
+        cum = np.zeros((self._G, self._G, self._G + 1), dtype=np.int32)
+        np.cumsum(occ, axis=2, out=cum[:, :, 1:])
+        return cum
+
+    def ratio(self, action_points: np.ndarray, anchor_cum: np.ndarray) -> np.ndarray:
+        """Swept-point collision ratio of action clouds (..., P, 3) against one anchor: shape (...)."""
+        pts = np.asarray(action_points)
+        batch = pts.shape[:-2]
+        pts = pts.reshape(-1, pts.shape[-2], 3)
+        P = pts.shape[1]
+        if self.config.lift:
+            pts = pts + np.array([0.0, 0.0, self.config.lift], dtype=pts.dtype)
+        if P == 0:
+            return np.zeros(batch)
+        G = self._G
+        n = np.ceil((self.config.z_upper - pts[..., 2].max(axis=1)) / self._voxel).astype(np.int64) + 1
+        n = np.maximum(n, 1)  # (B,)
+        idx = self.voxel_index(pts)  # (B, P, 3)
+        ix, iy, iz = idx[..., 0], idx[..., 1], idx[..., 2]
+        inside = (ix >= 0) & (ix < G) & (iy >= 0) & (iy < G)
+        ixc, iyc = np.clip(ix, 0, G - 1), np.clip(iy, 0, G - 1)
+        lo = np.clip(iz, 0, G)
+        hi = np.clip(iz + n[:, None], 0, G)
+        hits = anchor_cum[ixc, iyc, hi] - anchor_cum[ixc, iyc, lo]
+        hits = np.where(inside & (hi > lo), hits, 0).sum(axis=1)
+        return (hits / (P * n)).reshape(batch)

@@ -1,0 +1,110 @@
+"""Named planner configurations: SPOT and its baselines/ablations, and the `make_planner` factory.
+
+``CONFIGS[name]`` is a `PlannerConfig`; each ablation differs from ``spot`` in exactly one switch:
+
+| name | what changes |
+|---|---|
+| spot | A*, f = g + h, all four cost terms, duplicate detection |
+| beam | beam width 1: follow the child with the best heuristic (paper's "Beam Search") |
+| greedy | beam width 1 ranked by f = g + h (the reference code's GreedyRollout) |
+| random_rollouts | child uniform among all candidates, roll out to the depth limit, repeat until the budget |
+| no_object_suggester | uniform p(x \\| o) = 1/M instead of the object suggester |
+| no_collision | collision term off (w_c = 0) |
+| no_deviation | deviation term off (no MDE) |
+| no_probability | probability term off (w_p = 0) |
+| no_duplicate_detection | revisited arrangements are not pruned |
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from spot_maniskill.planners.collision import CollisionConfig
+from spot_maniskill.planners.heuristics import TaskSpec
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    strategy: str = "astar"
+    """"astar", "beam" (width 1) or "random_rollouts"."""
+    beam_key: str = "h"
+    """Beam ranking: "h" (paper) or "f" (reference GreedyRollout)."""
+    k: int | None = None
+    """Suggestions per object; None = the task's default (10 stacking, 5 packing, 3 bussing)."""
+    max_expansions: int = 200
+    max_depth: int = 6
+    max_goals: int = 1
+    """Goals to collect before stopping (paper: m = 1 in simulation); the best by the task score wins."""
+    action_cost: float = 0.01
+    w_collision: float = 10.0
+    w_deviation: float = 1.0
+    w_probability: float = 1.0
+    use_collision: bool = True
+    use_deviation: bool = True
+    use_object_suggester: bool = True
+    duplicate_detection: bool = True
+    dup_xy: float = 0.01
+    """Position quantum (m) of an object's reference point for duplicate detection."""
+    dup_angle: float = math.radians(10.0)
+    """Yaw/tilt quantum (rad) for duplicate detection."""
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    seed: int = 0
+
+    def with_(self, **changes: Any) -> PlannerConfig:
+        return replace(self, **changes)
+
+
+SPOT = PlannerConfig()
+CONFIGS: dict[str, PlannerConfig] = {
+    "spot": SPOT,
+    "beam": SPOT.with_(strategy="beam", beam_key="h"),
+    "greedy": SPOT.with_(strategy="beam", beam_key="f"),
+    "random_rollouts": SPOT.with_(strategy="random_rollouts"),
+    "no_object_suggester": SPOT.with_(use_object_suggester=False),
+    "no_collision": SPOT.with_(use_collision=False),
+    "no_deviation": SPOT.with_(use_deviation=False),
+    "no_probability": SPOT.with_(w_probability=0.0),
+    "no_duplicate_detection": SPOT.with_(duplicate_detection=False),
+}
+
+
+def make_planner(
+    name: str,
+    task: TaskSpec | str,
+    placement: Any = None,
+    object_suggester: Any = None,
+    deviation: Any = None,
+    checkpoint_dir: str | None = None,
+    **overrides: Any,
+):
+    """A `Planner` for config ``name`` on ``task`` (a `TaskSpec` or an env id).
+
+    Suggesters left as None are the learned models for the task's env (`factories.load_learned`),
+    which raise `MissingCheckpointError` naming the training command when no checkpoint exists. A
+    config that does not use a model (``no_deviation``, ``no_object_suggester``) does not load it.
+    ``overrides`` replace config fields (e.g. ``max_goals=3``).
+    """
+    from spot_maniskill.planners.factories import load_learned
+    from spot_maniskill.planners.heuristics import make_task
+    from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+    from spot_maniskill.planners.search import Planner
+
+    if name not in CONFIGS:
+        raise KeyError(f"unknown planner config {name!r}; known: {sorted(CONFIGS)}")
+    config = CONFIGS[name].with_(**overrides) if overrides else CONFIGS[name]
+    spec = make_task(task) if isinstance(task, str) else task
+    env = spec.env_id
+    if placement is None:
+        placement = load_learned("placement", env, checkpoint_dir=checkpoint_dir)
+    if object_suggester is None:
+        object_suggester = (
+            load_learned("object", env, checkpoint_dir=checkpoint_dir)
+            if config.use_object_suggester
+            else UniformObjectSuggester()
+        )
+    if deviation is None:
+        use = config.use_deviation
+        deviation = load_learned("deviation", env, checkpoint_dir=checkpoint_dir) if use else ZeroDeviation()
+    return Planner(spec, config, placement, object_suggester, deviation, name=name)

@@ -1,0 +1,137 @@
+"""A geometric, point-cloud-only **upper-bound baseline** placement suggester.
+
+`GeometricPlacementOracle` proposes, for each object, placements built from the bounding boxes of the
+visible points: its bbox bottom onto the top of another object's bbox (centred on that bbox), onto
+free spots of the shelf surface (estimated from SHELF_ID points) and onto free table spots. It looks at
+the cloud only — never at simulator state — but it encodes the task structure by hand, so it stands in
+for a perfect learned suggester: use it to test and benchmark the planner before the learned TAXPose-D
+model exists. It is never the default of any planner config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
+from spot_maniskill.planners.heuristics import SupportSurface, estimate_support_surface
+from spot_maniskill.planners.interfaces import Suggestions, normalise_probabilities
+
+
+def estimate_yaw90(points: np.ndarray) -> float:
+    """Yaw (mod 90°, in [-45°, 45°)) of a roughly square footprint from its xy points' 4-fold moment."""
+    xy = points[:, :2] - 0.5 * (points[:, :2].min(axis=0) + points[:, :2].max(axis=0))
+    z = xy[:, 0] + 1j * xy[:, 1]
+    m = np.sum(z**4)
+    if abs(m) < 1e-12:
+        return 0.0
+    return float(se3.wrap_angle(np.angle(m) - np.pi) / 4.0)
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    targets: tuple[str, ...] = ("stack", "shelf", "table")
+    """Which kinds of placement to propose, in priority order when more than k exist."""
+    yaw: str = "keep"
+    """"keep" the object's yaw, or "align" it (mod 90°) with the target object / the world axes."""
+    table_z: float | None = None
+    """Table top height; None = median z of the table points (0.0 if there are none)."""
+    workspace_min: tuple[float, float] = (-0.2, -0.2)
+    workspace_max: tuple[float, float] = (0.2, 0.2)
+    """xy region for table spots (intersected with the table points' extent when there are any)."""
+    spot_spacing: float = 0.07
+    gap: float = 0.01
+    """Minimum xy clearance between a placed footprint and other objects' footprints."""
+    min_move: float = 0.03
+    """Table/shelf spots closer than this (xy) to where the object already is are skipped."""
+    weights: tuple[float, float, float] = (2.0, 1.0, 1.0)
+    """Unnormalised probability of a stack, shelf and table proposal."""
+
+
+class GeometricPlacementOracle:
+    """Geometric upper-bound placement suggester (see module docstring). Batched over objects."""
+
+    def __init__(self, config: OracleConfig | None = None) -> None:
+        self.config = config or OracleConfig()
+        self._shelf_cache: dict[int, SupportSurface | None] = {}
+
+    def _surfaces(self, cloud: SegmentedCloud) -> list[tuple[str, SupportSurface]]:
+        cfg = self.config
+        out = []
+        shelf = cloud.object_points(SHELF_ID)
+        if "shelf" in cfg.targets and len(shelf):
+            key = hash((len(shelf), shelf[0].tobytes(), shelf[-1].tobytes()))  # the shelf never moves
+            if key not in self._shelf_cache:
+                self._shelf_cache[key] = estimate_support_surface(shelf)
+            out.append(("shelf", self._shelf_cache[key]))
+        if "table" in cfg.targets:
+            table = cloud.object_points(TABLE_ID)
+            lo, hi = np.array(cfg.workspace_min), np.array(cfg.workspace_max)
+            if cfg.table_z is not None:
+                z = cfg.table_z
+            elif len(table):
+                z = float(np.median(table[:, 2]))
+            else:
+                z = 0.0
+            if len(table):
+                lo = np.maximum(lo, table[:, :2].min(axis=0))
+                hi = np.minimum(hi, table[:, :2].max(axis=0))
+            out.append(("table", SupportSurface(z, tuple(lo), tuple(hi))))
+        return out
+
+    def suggest(
+        self, cloud: SegmentedCloud, object_ids: list[int], k: int, rng: np.random.Generator
+    ) -> list[Suggestions]:
+        cfg = self.config
+        ids = cloud.movable_ids
+        boxes = cloud.object_bounds(ids)
+        centres = 0.5 * (boxes[:, 0] + boxes[:, 1])
+        yaws = {}
+        if cfg.yaw == "align":
+            yaws = {i: estimate_yaw90(cloud.object_points(i)) for i in ids}
+        surfaces = self._surfaces(cloud)
+        weight = dict(zip(("stack", "shelf", "table"), cfg.weights, strict=True))
+        results: list[Suggestions] = []
+        for oid in object_ids:
+            j = ids.index(oid)
+            half = 0.5 * (boxes[j, 1] - boxes[j, 0])
+            height = boxes[j, 1, 2] - boxes[j, 0, 2]
+            others = [q for q in range(len(ids)) if q != j]
+            cands: list[tuple[str, np.ndarray, float, float]] = []  # kind, target xy, bottom z, yaw
+            if "stack" in cfg.targets:
+                for q in others:
+                    cands.append(("stack", centres[q, :2], boxes[q, 1, 2], yaws.get(ids[q], 0.0)))
+            spots: list[tuple[str, np.ndarray, float, float]] = []
+            for kind, surf in surfaces:
+                lo = np.asarray(surf.xy_min) + half[:2]
+                hi = np.asarray(surf.xy_max) - half[:2]
+                if np.any(hi < lo):
+                    continue
+                xs = np.arange(lo[0], hi[0] + 1e-9, cfg.spot_spacing)
+                ys = np.arange(lo[1], hi[1] + 1e-9, cfg.spot_spacing)
+                grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+                free = np.linalg.norm(grid - centres[j, :2], axis=1) >= cfg.min_move
+                for q in others:  # footprint overlap with objects in the layer we would occupy
+                    if boxes[q, 1, 2] <= surf.z + 1e-3 or boxes[q, 0, 2] >= surf.z + height:
+                        continue
+                    qhalf = 0.5 * (boxes[q, 1, :2] - boxes[q, 0, :2])
+                    sep = np.abs(grid - centres[q, :2]) >= half[:2] + qhalf + cfg.gap
+                    free &= np.any(sep, axis=1)
+                grid = grid[free]
+                order = rng.permutation(len(grid))
+                spots += [(kind, grid[i], surf.z, 0.0) for i in order]
+            cands += sorted(spots, key=lambda c: cfg.targets.index(c[0]))  # stable: shelf before table
+            cands = cands[:k]
+            if not cands:
+                results.append((np.zeros((0, 4, 4)), np.zeros(0)))
+                continue
+            Ts, ps = [], []
+            for kind, xy, bottom, target_yaw in cands:
+                dyaw = float(se3.wrap_angle(4 * (target_yaw - yaws[oid])) / 4) if cfg.yaw == "align" else 0.0
+                t = np.array([xy[0] - centres[j, 0], xy[1] - centres[j, 1], bottom - boxes[j, 0, 2]])
+                Ts.append(se3.yaw_about(centres[j], dyaw, t))
+                ps.append(weight[kind])
+            results.append((np.stack(Ts), normalise_probabilities(np.array(ps))))
+        return results

@@ -1,0 +1,415 @@
+"""SPOT search over per-object point-cloud transformations (A*, beam width 1, random rollouts).
+
+A state is the initial segmented cloud plus one cumulative world-frame 4x4 per visible movable object
+(M x 4 x 4); a child applies one action's T to one object (new cumulative = T @ old). The search never
+re-observes: every node's cloud is the initial cloud with its objects moved.
+
+Per expansion: one object-suggester call (all objects), one batched placement call for every object
+except the last-moved one, one anchor grid and pick ratio per object, batched drop ratios per object,
+one batched deviation call for all children, and one batched heuristic/goal evaluation over the
+children's bounding boxes. Edge cost (reference §1.2):
+
+    g_step = action_cost + w_c (pick + drop) + w_d deviation + w_p (1 - p_obj p_T)
+
+Duplicate detection (on by default, not in the reference): each object's pose is summarised by its
+initial bbox centre moved by the cumulative transform (quantised to ``dup_xy``) plus yaw and tilt
+(quantised to ``dup_angle``); a child whose arrangement was already reached at equal or lower g is
+dropped, and a popped node superseded by a cheaper copy is skipped. Poses straddling a quantisation
+boundary are not recognised as duplicates.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.planners.collision import VoxelCollision
+from spot_maniskill.planners.configs import PlannerConfig
+from spot_maniskill.planners.heuristics import TaskSpec
+from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
+from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
+
+TIMERS = ("suggester", "object_suggester", "deviation", "collision", "heuristic")
+
+
+@dataclass(eq=False)
+class Node:
+    id: int
+    parent: int | None
+    depth: int
+    moved: int | None
+    """Object id moved by the action that produced this node (None at the root)."""
+    T: np.ndarray
+    cum: np.ndarray
+    boxes: np.ndarray
+    g: float
+    h: float
+    goal: bool
+    score: float
+    costs: dict[str, float] = field(default_factory=dict)
+    key: tuple | None = None
+    expanded: bool = False
+    in_plan: bool = False
+    children: list[int] = field(default_factory=list)
+
+    @property
+    def f(self) -> float:
+        return self.g + self.h
+
+
+@dataclass
+class _Children:
+    """A batch of candidate children of one node (B of them)."""
+
+    cols: np.ndarray
+    T: np.ndarray
+    cum_moved: np.ndarray
+    boxes: np.ndarray
+    pick: np.ndarray
+    drop: np.ndarray
+    deviation: np.ndarray
+    p_obj: np.ndarray
+    p_T: np.ndarray
+    h: np.ndarray = None
+    goal: np.ndarray = None
+    score: np.ndarray = None
+    g_step: np.ndarray = None
+
+
+class Planner:
+    """Plans with one `PlannerConfig`, task and set of suggesters; `plan(cloud)` returns a `Plan`."""
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        config: PlannerConfig,
+        placement: PlacementSuggester,
+        object_suggester: ObjectSuggester,
+        deviation: DeviationEstimator,
+        name: str = "custom",
+    ) -> None:
+        if config.strategy not in ("astar", "beam", "random_rollouts"):
+            raise ValueError(f"unknown strategy {config.strategy!r}")
+        self.task, self.config, self.name = task, config, name
+        self.placement, self.object_suggester, self.deviation = placement, object_suggester, deviation
+        self.collision = VoxelCollision(config.collision)
+        self.k = config.k if config.k is not None else task.default_k
+
+    # --- setup ---------------------------------------------------------------------------------------
+    def _setup(self, cloud: SegmentedCloud) -> None:
+        cloud.require_nonempty()
+        self.cloud = cloud
+        self.ids = cloud.movable_ids
+        self.M = len(self.ids)
+        self.context = self.task.prepare(cloud, self.ids)
+        self.index = [np.flatnonzero(cloud.object_ids == i) for i in self.ids]
+        self.movable = np.flatnonzero(cloud.object_ids >= 0)
+        self.boxes0 = cloud.object_bounds(self.ids)
+        self.centre0 = 0.5 * (self.boxes0[:, 0] + self.boxes0[:, 1])
+        self.timing = dict.fromkeys(TIMERS, 0.0)
+        self.stats = SearchStats()
+        self.nodes: list[Node] = []
+        self.best_g: dict[tuple, float] = {}
+
+    def _keys(self, cols: np.ndarray, cum: np.ndarray) -> np.ndarray:
+        """Quantised pose (B, 5) of objects ``cols`` (B,) under cumulative transforms (B, 4, 4)."""
+        c = self.centre0[cols]
+        pos = np.einsum("bij,bj->bi", cum[:, :3, :3], c) + cum[:, :3, 3]
+        q = np.round(pos / self.config.dup_xy)
+        n_yaw = max(int(round(2 * np.pi / self.config.dup_angle)), 1)
+        yaw = np.round(se3.wrap_angle(se3.yaw_of(cum)) / self.config.dup_angle) % n_yaw
+        tilt = np.round(np.arccos(np.clip(cum[:, 2, 2], -1, 1)) / self.config.dup_angle)
+        return np.concatenate([q, yaw[:, None], tilt[:, None]], axis=1).astype(np.int64)
+
+    def _root(self) -> Node:
+        cum = se3.identity((self.M,))
+        t = time.perf_counter()
+        v = self.task.evaluate(self.boxes0[None], self.context)
+        self.timing["heuristic"] += time.perf_counter() - t
+        key = tuple(map(tuple, self._keys(np.arange(self.M), cum)))
+        root = Node(
+            0,
+            None,
+            0,
+            None,
+            np.eye(4),
+            cum,
+            self.boxes0,
+            0.0,
+            float(v.heuristic[0]),
+            bool(v.goal[0]),
+            float(v.score[0]),
+            key=key,
+        )
+        self.nodes.append(root)
+        self.best_g[key] = 0.0
+        self.stats.generated = 1
+        return root
+
+    def node_points(self, node: Node) -> np.ndarray:
+        pts = self.cloud.points.copy()
+        for j in range(self.M):
+            if not np.array_equal(node.cum[j], np.eye(4)):
+                pts[self.index[j]] = se3.apply(node.cum[j], self.cloud.points[self.index[j]])
+        return pts
+
+    def node_cloud(self, node: Node) -> SegmentedCloud:
+        return SegmentedCloud(self.node_points(node), self.cloud.object_ids, self.cloud.classes)
+
+    # --- expansion -----------------------------------------------------------------------------------
+    def _candidates(self, node: Node, rng: np.random.Generator, choose_one: bool) -> _Children | None:
+        cfg, tm = self.config, self.timing
+        cols = [j for j in range(self.M) if self.ids[j] != node.moved]
+        if node.depth >= cfg.max_depth or not cols:
+            return None
+        pts = self.node_points(node)
+        cloud = SegmentedCloud(pts, self.cloud.object_ids, self.cloud.classes)
+        t = time.perf_counter()
+        if cfg.use_object_suggester:
+            probs = self.object_suggester.object_probabilities(cloud)
+        else:
+            probs = {i: 1.0 / self.M for i in self.ids}
+        tm["object_suggester"] += time.perf_counter() - t
+        t = time.perf_counter()
+        sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], self.k, rng)
+        tm["suggester"] += time.perf_counter() - t
+        self.stats.suggester_calls += 1
+        if len(sugg) != len(cols):
+            raise ValueError(f"placement suggester returned {len(sugg)} results for {len(cols)} objects")
+        sugg = [(np.asarray(T, dtype=float).reshape(-1, 4, 4), np.asarray(p, dtype=float)) for T, p in sugg]
+        if choose_one:  # random rollouts: one child uniform among all candidates
+            sizes = np.array([len(T) for T, _ in sugg])
+            if sizes.sum() == 0:
+                return None
+            flat = int(rng.integers(sizes.sum()))
+            o = int(np.searchsorted(np.cumsum(sizes), flat, side="right"))
+            i = flat - int(np.cumsum(sizes)[o - 1] if o else 0)
+            cols, sugg = [cols[o]], [(sugg[o][0][i : i + 1], sugg[o][1][i : i + 1])]
+        names = ("cols", "T", "cum", "boxes", "pick", "drop", "pobj", "pT")
+        out: dict[str, list[np.ndarray]] = {k: [] for k in names}
+        for j, (Ts, ps) in zip(cols, sugg, strict=True):
+            if len(Ts) == 0:
+                continue
+            obj = pts[self.index[j]]
+            new = np.einsum("kij,nj->kni", Ts[:, :3, :3], obj) + Ts[:, None, :3, 3]
+            t = time.perf_counter()
+            if cfg.use_collision:
+                others = self.movable[self.cloud.object_ids[self.movable] != self.ids[j]]
+                grid = self.collision.anchor_grid(pts[others])
+                pick = float(self.collision.ratio(obj, grid))
+                drop = self.collision.ratio(new, grid)
+            else:
+                pick, drop = 0.0, np.zeros(len(Ts))
+            tm["collision"] += time.perf_counter() - t
+            boxes = np.repeat(node.boxes[None], len(Ts), axis=0)
+            boxes[:, j, 0], boxes[:, j, 1] = new.min(axis=1), new.max(axis=1)
+            out["cols"].append(np.full(len(Ts), j))
+            out["T"].append(Ts)
+            out["cum"].append(Ts @ node.cum[j])
+            out["boxes"].append(boxes)
+            out["pick"].append(np.full(len(Ts), pick))
+            out["drop"].append(drop)
+            out["pobj"].append(np.full(len(Ts), float(probs.get(self.ids[j], 0.0))))
+            out["pT"].append(ps)
+        if not out["cols"]:
+            return None
+        cat = {k: np.concatenate(v) for k, v in out.items()}
+        B = len(cat["cols"])
+        t = time.perf_counter()
+        if cfg.use_deviation:
+            actions = [(self.ids[j], T) for j, T in zip(cat["cols"], cat["T"], strict=True)]
+            dev = np.asarray(self.deviation.deviations(cloud, actions), dtype=np.float64).reshape(B)
+            self.stats.deviation_calls += 1
+        else:
+            dev = np.zeros(B)
+        tm["deviation"] += time.perf_counter() - t
+        ch = _Children(
+            cat["cols"],
+            cat["T"],
+            cat["cum"],
+            cat["boxes"],
+            cat["pick"],
+            cat["drop"],
+            dev,
+            cat["pobj"],
+            cat["pT"],
+        )
+        t = time.perf_counter()
+        v = self.task.evaluate(ch.boxes, self.context)
+        tm["heuristic"] += time.perf_counter() - t
+        ch.h, ch.goal, ch.score = v.heuristic, v.goal, v.score
+        w_c = cfg.w_collision if cfg.use_collision else 0.0
+        w_d = cfg.w_deviation if cfg.use_deviation else 0.0
+        ch.g_step = (
+            cfg.action_cost
+            + w_c * (ch.pick + ch.drop)
+            + w_d * dev
+            + cfg.w_probability * (1 - ch.p_obj * ch.p_T)
+        )
+        return ch
+
+    def expand(self, node: Node, rng: np.random.Generator, choose_one: bool = False) -> list[Node]:
+        """Create (and register) the children of ``node``; duplicates are dropped when enabled."""
+        cfg = self.config
+        node.expanded = True
+        ch = self._candidates(node, rng, choose_one)
+        if ch is None:
+            return []
+        dedup = cfg.duplicate_detection and cfg.strategy != "random_rollouts"
+        keys = self._keys(ch.cols, ch.cum_moved) if dedup else None
+        w_c = cfg.w_collision if cfg.use_collision else 0.0
+        w_d = cfg.w_deviation if cfg.use_deviation else 0.0
+        kids = []
+        for b in range(len(ch.cols)):
+            j = int(ch.cols[b])
+            g = node.g + float(ch.g_step[b])
+            key = None
+            if dedup:
+                key = list(node.key)
+                key[j] = tuple(keys[b])
+                key = tuple(key)
+                if key in self.best_g and self.best_g[key] <= g + 1e-12:
+                    self.stats.duplicates_pruned += 1
+                    continue
+                self.best_g[key] = g
+            cum = node.cum.copy()
+            cum[j] = ch.cum_moved[b]
+            costs = {
+                "action": cfg.action_cost,
+                "collision_pick": float(ch.pick[b]),
+                "collision_drop": float(ch.drop[b]),
+                "deviation": float(ch.deviation[b]),
+                "p_object": float(ch.p_obj[b]),
+                "p_placement": float(ch.p_T[b]),
+                "collision_cost": w_c * float(ch.pick[b] + ch.drop[b]),
+                "deviation_cost": w_d * float(ch.deviation[b]),
+                "probability_cost": cfg.w_probability * float(1 - ch.p_obj[b] * ch.p_T[b]),
+                "g_step": float(ch.g_step[b]),
+            }
+            kid = Node(
+                len(self.nodes),
+                node.id,
+                node.depth + 1,
+                self.ids[j],
+                ch.T[b],
+                cum,
+                ch.boxes[b],
+                g,
+                float(ch.h[b]),
+                bool(ch.goal[b]),
+                float(ch.score[b]),
+                costs,
+                key,
+            )
+            self.nodes.append(kid)
+            node.children.append(kid.id)
+            kids.append(kid)
+        self.stats.generated += len(kids)
+        return kids
+
+    # --- strategies ----------------------------------------------------------------------------------
+    def _astar(self, root: Node, rng: np.random.Generator) -> list[Node]:
+        cfg, st = self.config, self.stats
+        open_list = [(root.f, root.h, root.id)]
+        goals: list[Node] = []
+        while True:
+            if not open_list:
+                st.reason = "open_list_empty"
+                break
+            if st.expanded >= cfg.max_expansions:
+                st.reason = "budget"
+                break
+            _, _, nid = heapq.heappop(open_list)
+            node = self.nodes[nid]
+            if node.key is not None and cfg.duplicate_detection and node.g > self.best_g[node.key] + 1e-12:
+                st.stale_skipped += 1
+                continue
+            st.expanded += 1
+            if node.goal:  # goal test at pop; a popped goal counts as an expansion (reference)
+                node.expanded = True
+                goals.append(node)
+                if len(goals) >= cfg.max_goals:
+                    st.reason = "max_goals"
+                    break
+                continue
+            for kid in self.expand(node, rng):
+                heapq.heappush(open_list, (kid.f, kid.h, kid.id))
+        return goals
+
+    def _beam(self, root: Node, rng: np.random.Generator) -> list[Node]:
+        cfg, st = self.config, self.stats
+        node = root
+        while True:
+            if st.expanded >= cfg.max_expansions:
+                st.reason = "budget"
+                return []
+            st.expanded += 1
+            if node.goal:
+                node.expanded = True
+                st.reason = "max_goals"
+                return [node]
+            kids = self.expand(node, rng)
+            if not kids:
+                st.reason = "dead_end"
+                return []
+            rank = (lambda n: (n.h, n.f, n.id)) if cfg.beam_key == "h" else (lambda n: (n.f, n.h, n.id))
+            node = min(kids, key=rank)
+
+    def _rollouts(self, root: Node, rng: np.random.Generator) -> list[Node]:
+        cfg, st = self.config, self.stats
+        goals: list[Node] = []
+        while st.expanded < cfg.max_expansions and len(goals) < cfg.max_goals:
+            st.rollouts += 1
+            node = root
+            while st.expanded < cfg.max_expansions:
+                st.expanded += 1
+                if node.goal:
+                    node.expanded = True
+                    goals.append(node)
+                    break
+                kids = self.expand(node, rng, choose_one=True)
+                if not kids:
+                    break
+                node = kids[0]
+        st.reason = "max_goals" if len(goals) >= cfg.max_goals else "budget"
+        return goals
+
+    # --- entry point ---------------------------------------------------------------------------------
+    def plan(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> Plan:
+        """Search from ``cloud``; returns a `Plan` (``found`` False with statistics if no goal)."""
+        t_start = time.perf_counter()
+        rng = rng if rng is not None else np.random.default_rng(self.config.seed)
+        self._setup(cloud)
+        root = self._root()
+        strategy = {"astar": self._astar, "beam": self._beam, "random_rollouts": self._rollouts}
+        goals = strategy[self.config.strategy](root, rng)
+        st = self.stats
+        st.goals_found = len(goals)
+        steps, predicted, cost, score = [], [], float("nan"), float("nan")
+        if goals:
+            best = max(goals, key=lambda n: (n.score, -n.g, -n.id))
+            path = []
+            n = best
+            while n.parent is not None:
+                path.append(n)
+                n = self.nodes[n.parent]
+            path.reverse()
+            root.in_plan = True
+            for n in path:
+                n.in_plan = True
+                costs = dict(n.costs, g=n.g, h=n.h)
+                steps.append(PlanStep(int(n.moved), self.cloud.classes[int(n.moved)], n.T.copy(), costs))
+                predicted.append(self.node_points(n))
+            st.found, st.path_length = True, len(path)
+            if not path:
+                st.reason = "root_is_goal"
+            cost, score = best.g, best.score
+        st.planning_time = time.perf_counter() - t_start
+        st.timing = dict(self.timing)
+        st.timing["overhead"] = max(st.planning_time - sum(self.timing.values()), 0.0)
+        return Plan(self.task.env_id, self.name, steps, st, cloud, predicted, cost, score, list(self.nodes))

@@ -1,0 +1,127 @@
+"""Dense categorical placement head (taxposed.md §5.1): the cheap, fast suggester.
+
+One DGCNN over the whole scene (anchor + action points, with an is-action channel) in the canonical
+frame of `placement.py`, plus a global action-shape feature (tiny PointNet on the action centred on
+its centroid). Per *anchor* point it predicts
+  - a logit: "the object's goal centroid is near here" (target: softmax(-d^2 / sigma^2) over anchor
+    points, d = distance to the demo's goal centroid; cross-entropy, a proper scoring rule, so scenes
+    whose demos go to different places teach a mixture),
+  - a 3-d offset from the point to the goal centroid,
+  - yaw-bin logits of the rotation to apply, over the class's symmetry period (cubes: 90 deg; order 0
+    classes (plates, bowls) get no yaw loss and keep their yaw).
+Inference: one forward pass; k picks by radius NMS on the softmax; each sample's probability is the
+softmax mass inside the radius (its mode mass, renormalised over the k); pose = point + offset with
+the arg-max yaw bin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+from spot_maniskill.learning.dgcnn import DGCNN, DGCNNConfig
+from spot_maniskill.learning.ops import to_transform, wrap_angle, yaw_matrix
+from spot_maniskill.learning.placement import PlacementBatch
+from spot_maniskill.learning.symmetry import yaw_period
+
+
+@dataclass
+class DenseHeadConfig:
+    n_action: int = 128
+    n_anchor: int = 384
+    encoder: DGCNNConfig = field(default_factory=lambda: DGCNNConfig(in_dim=4, widths=(32, 32, 64, 128), emb_dims=128))
+    action_dims: int = 128
+    yaw_bins: int = 18
+    sigma: float = 0.02
+    w_offset: float = 100.0  # offsets in metres: 1 cm error -> 0.01 loss
+    w_yaw: float = 0.2
+    nms_radius: float = 0.03
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DenseHeadConfig:
+        d = dict(d)
+        d["encoder"] = DGCNNConfig(**{a: tuple(v) if isinstance(v, list) else v for a, v in d["encoder"].items()})
+        return cls(**d)
+
+
+class DenseHead(nn.Module):
+    def __init__(self, cfg: DenseHeadConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or DenseHeadConfig()
+        self.encoder = DGCNN(cfg.encoder)
+        self.action_net = nn.Sequential(nn.Linear(3, 64), nn.LeakyReLU(0.2), nn.Linear(64, cfg.action_dims))
+        d = cfg.encoder.emb_dims + cfg.action_dims
+        self.head = nn.Sequential(
+            nn.Linear(d, 128), nn.LeakyReLU(0.2), nn.Linear(128, 64), nn.LeakyReLU(0.2), nn.Linear(64, 4 + cfg.yaw_bins)
+        )
+
+    def forward(self, batch: PlacementBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> logits (B, Nb), offsets (B, Nb, 3), yaw logits (B, Nb, bins) for the anchor points."""
+        a, b = batch.action, batch.anchor
+        Na = a.shape[1]
+        scene = torch.cat([a, b], 1)
+        flag = torch.cat([torch.ones_like(a[..., :1]), torch.zeros_like(b[..., :1])], 1)
+        f = self.encoder(torch.cat([scene, flag], -1))[:, Na:]
+        g = self.action_net(a - a.mean(1, keepdim=True)).max(1).values
+        out = self.head(torch.cat([f, g.unsqueeze(1).expand(-1, f.shape[1], -1)], -1))
+        return out[..., 0], out[..., 1:4], out[..., 4:]
+
+    def _periods(self, order: torch.Tensor) -> torch.Tensor:
+        return torch.tensor([yaw_period(int(o)) for o in order], dtype=torch.float32)
+
+    def loss(self, batch: PlacementBatch, gen: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+        c = self.cfg
+        logits, off, yl = self(batch)
+        goal_c = batch.goal.mean(1)  # (B, 3)
+        d2 = ((batch.anchor - goal_c.unsqueeze(1)) ** 2).sum(-1)
+        target = torch.softmax(-d2 / c.sigma**2, -1)
+        l_cls = -(target * torch.log_softmax(logits, -1)).sum(-1).mean()
+        l_off = (target * ((off - (goal_c.unsqueeze(1) - batch.anchor)) ** 2).sum(-1)).sum(-1).mean()
+        yaw = torch.atan2(batch.T_gt[:, 1, 0], batch.T_gt[:, 0, 0])
+        period = self._periods(batch.order)
+        frac = torch.remainder(yaw, period) / period
+        bins = (frac * c.yaw_bins + 0.5).long() % c.yaw_bins  # bin centres at multiples of period/bins
+        yce = -torch.log_softmax(yl, -1).gather(-1, bins[:, None, None].expand(-1, yl.shape[1], 1)).squeeze(-1)
+        has_yaw = (batch.order != 0).float()
+        l_yaw = ((target * yce).sum(-1) * has_yaw).sum() / has_yaw.sum().clamp_min(1)
+        total = l_cls + c.w_offset * l_off + c.w_yaw * l_yaw
+        return total, {"loss": float(total), "cls": float(l_cls), "offset": float(l_off), "yaw_ce": float(l_yaw)}
+
+    @torch.no_grad()
+    def sample(self, batch: PlacementBatch, k: int) -> dict[str, torch.Tensor]:
+        """k placements per element: T (B, k, 4, 4) canonical frame and mode probabilities (B, k)."""
+        c = self.cfg
+        logits, off, yl = self(batch)
+        prob = torch.softmax(logits, -1)
+        B, N = prob.shape
+        cur = prob.clone()
+        picks, masses = [], []
+        for _ in range(k):
+            j = cur.argmax(-1)
+            p = batch.anchor[torch.arange(B), j]
+            near = (batch.anchor - p.unsqueeze(1)).norm(dim=-1) < c.nms_radius
+            masses.append((prob * near).sum(-1))
+            picks.append(j)
+            nxt = cur.masked_fill(near, -1.0)
+            exhausted = (nxt < 0).all(-1, keepdim=True)  # fewer than k modes: reuse with decaying score
+            cur = torch.where(exhausted, prob * 0.5 ** len(picks), nxt)
+        idx = torch.stack(picks, 1)
+        mass = torch.stack(masses, 1)
+        ar = torch.arange(B)[:, None]
+        centre = batch.anchor[ar, idx] + off[ar, idx]  # (B, k, 3)
+        period = self._periods(batch.order)[:, None]
+        yaw = yl[ar, idx].argmax(-1).float() / c.yaw_bins * period
+        yaw = torch.where((batch.order == 0)[:, None], torch.zeros_like(yaw), wrap_angle(yaw, 2 * math.pi))
+        R = yaw_matrix(yaw)
+        a_c = batch.action.mean(1)[:, None].expand(-1, k, -1)
+        t = centre - torch.einsum("bkij,bkj->bki", R, a_c)
+        p = mass / mass.sum(-1, keepdim=True).clamp_min(1e-12)
+        return {"T": to_transform(R, t), "prob": p, "anchor_index": idx}
+
+

@@ -1,0 +1,136 @@
+"""Model deviation estimator (MDE): PointNet++ regressor (cloud, action) -> deviation, and its labels.
+
+Input encoding (SPOT `spot/mde.py`): the movable-object points of the parent cloud (fixed count,
+mean-centred on their centroid); per-point feature = displacement (child - parent), non-zero only on
+the moved object. Many actions on one cloud are one batch: B copies of the cloud, B feature maps.
+
+Label (SPOT `MDEChamferDistanceDataset`): for every movable object i,
+    (CD(pred_next_i, actual_next_i) + eps) / (CD(pred_next_i, start_i) + eps),
+summed over objects, with CD the symmetric mean squared nearest-neighbour distance; then clipped to
+[clip_min, clip_max] and min-max scaled to [0, 1] (`LabelScaler`). eps / clip per task: `MDE_LABELS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.learning.data import fixed_size_indices
+from spot_maniskill.learning.pointnet2 import PointNet2, PointNet2Config
+
+# eps / clipping of the raw label per env (paper: blocks eps 1, clip_max 3.2; bussing eps 0.01, clip 5000)
+MDE_LABELS: dict[str, dict] = {
+    "SpotBlockStacking-v1": {"eps": 1.0, "clip_min": None, "clip_max": 3.2},
+    "SpotConstrainedPacking-v1": {"eps": 1.0, "clip_min": None, "clip_max": 3.2},
+    "SpotTableBussing-v1": {"eps": 0.01, "clip_min": None, "clip_max": 5000.0},
+    # synthetic toy: CDs are squared metres, so eps 1 would hide everything; use a small eps
+    "SynthStacking": {"eps": 1e-4, "clip_min": None, "clip_max": 50.0},
+    "default": {"eps": 1e-4, "clip_min": None, "clip_max": 50.0},
+}
+
+
+def chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric Chamfer distance: mean squared NN distance a->b plus b->a (pytorch3d convention)."""
+    if len(a) == 0 or len(b) == 0:
+        return 0.0
+    ta, tb = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
+    d = torch.cdist(ta, tb).pow(2)
+    return float(d.min(1).values.mean() + d.min(0).values.mean())
+
+
+def deviation_label(
+    predicted: SegmentedCloud, actual: SegmentedCloud, start: SegmentedCloud, eps: float
+) -> float:
+    """Raw (unscaled) deviation: sum over movable objects of (CD(pred, actual) + eps) / (CD(pred, start) + eps)."""
+    total = 0.0
+    for oid in sorted(set(predicted.movable_ids) | set(actual.movable_ids)):
+        p, a, s = predicted.object_points(oid), actual.object_points(oid), start.object_points(oid)
+        total += (chamfer(p, a) + eps) / (chamfer(p, s) + eps)
+    return total
+
+
+@dataclass
+class LabelScaler:
+    """Clip to [clip_min, clip_max] then min-max scale to [0, 1]; fitted on training labels."""
+
+    clip_min: float | None = None
+    clip_max: float | None = None
+    lo: float = 0.0
+    hi: float = 1.0
+
+    def clip(self, y: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(y, dtype=np.float64), self.clip_min, self.clip_max)
+
+    def fit(self, y) -> LabelScaler:
+        c = self.clip(y)
+        self.lo, self.hi = float(c.min()), float(max(c.max(), c.min() + 1e-12))
+        return self
+
+    def transform(self, y) -> np.ndarray:
+        return (self.clip(y) - self.lo) / (self.hi - self.lo)
+
+    def inverse(self, s) -> np.ndarray:
+        return np.asarray(s) * (self.hi - self.lo) + self.lo
+
+
+@dataclass
+class MDEConfig:
+    n_points: int = 1024
+    encoder: PointNet2Config = field(default_factory=lambda: PointNet2Config(in_dim=3))
+    hidden: tuple[int, ...] = (256, 128)
+    displacement_scale: float = 10.0  # metres -> decimetres so features are O(1)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MDEConfig:
+        d = dict(d)
+        d["encoder"] = PointNet2Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["encoder"].items()})
+        d["hidden"] = tuple(d["hidden"])
+        return cls(**d)
+
+
+class MDE(nn.Module):
+    def __init__(self, cfg: MDEConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or MDEConfig()
+        self.encoder = PointNet2(cfg.encoder)
+        dims = [cfg.encoder.out_dim, *cfg.hidden]
+        layers = []
+        for a, b in zip(dims[:-1], dims[1:]):
+            layers += [nn.Linear(a, b), nn.ReLU()]
+        self.head = nn.Sequential(*layers, nn.Linear(dims[-1], 1))
+
+    def forward(self, xyz: torch.Tensor, disp: torch.Tensor) -> torch.Tensor:
+        """xyz (B, N, 3) centred object points, disp (B, N, 3) displacements -> (B,) deviation."""
+        return self.head(self.encoder(xyz, disp * self.cfg.displacement_scale)).squeeze(-1)
+
+    def encode_inputs(
+        self, cloud: SegmentedCloud, actions: list[tuple[int, np.ndarray]], rng: np.random.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One cloud, B actions (object_id, 4x4) -> (xyz (B, N, 3), disp (B, N, 3)); one subsample shared."""
+        objects = cloud.without_supports()
+        idx = fixed_size_indices(len(objects), self.cfg.n_points, rng)
+        pts = objects.points[idx].astype(np.float64)
+        ids = objects.object_ids[idx]
+        centred = (pts - pts.mean(0)).astype(np.float32)
+        disp = np.zeros((len(actions), len(pts), 3), dtype=np.float32)
+        for b, (oid, T) in enumerate(actions):
+            m = ids == oid
+            disp[b, m] = pts[m] @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3] - pts[m]
+        xyz = torch.from_numpy(centred).unsqueeze(0).expand(len(actions), -1, -1)
+        return xyz, torch.from_numpy(disp)
+
+    @torch.no_grad()
+    def predict(self, cloud: SegmentedCloud, actions: list[tuple[int, np.ndarray]], seed: int = 0) -> np.ndarray:
+        """(B,) predicted (scaled) deviations, all actions in one forward pass."""
+        self.eval()
+        if not actions:
+            return np.zeros(0)
+        xyz, disp = self.encode_inputs(cloud, actions, np.random.default_rng(seed))
+        return self(xyz, disp).numpy().astype(np.float64)

@@ -1,0 +1,140 @@
+"""SpotBlockStacking-v1: creation, seeding, segmented clouds, scene files, success, samplers."""
+
+import numpy as np
+import pytest
+
+from spot_maniskill.envs import make_env
+from spot_maniskill.observation import observe
+from spot_maniskill.scene import Scene, SceneError
+from spot_maniskill.tasks import block_samplers
+
+ORDER = ("red_block", "green_block", "blue_block")
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = make_env("SpotBlockStacking")
+    yield e
+    e.close()
+
+
+def _positions(env):
+    return env.unwrapped.object_poses()[0, :, :3].numpy()
+
+
+def test_reset_is_deterministic_by_seed(env):
+    env.reset(seed=11)
+    a = env.unwrapped.episode_scene()
+    pa = _positions(env)
+    env.reset(seed=11)
+    assert env.unwrapped.episode_scene() == a
+    np.testing.assert_allclose(_positions(env), pa, atol=1e-6)
+    env.reset(seed=12)
+    assert env.unwrapped.episode_scene() != a
+
+
+def test_every_block_has_points_and_segmentation_is_right(env):
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        cloud = observe(env, obs)
+        assert cloud.missing_objects() == {}
+        assert cloud.classes[0] == "red_block" and cloud.classes[2] == "blue_block"
+        assert np.sum(cloud.object_ids == -1) > 100  # cropped, subsampled table
+        pos = _positions(env)
+        for oid in cloud.movable_ids:
+            pts = cloud.object_points(oid)
+            assert len(pts) > 50
+            centre = (pts.min(0) + pts.max(0)) / 2
+            assert np.linalg.norm(centre[:2] - pos[oid, :2]) < 0.03, (seed, oid)
+            assert np.all(np.abs(pts[:, 2] - pos[oid, 2]) < 0.04)
+        assert not np.any(cloud.points[:, 2] < -0.03)  # no ground points
+
+
+def test_scene_file_round_trip_through_reset(env, tmp_path):
+    env.reset(seed=5)
+    path = env.unwrapped.current_scene().save(tmp_path / "scene.json")
+    before = _positions(env)
+    env.reset(seed=99)
+    env.reset(options={"scene": str(path)})
+    np.testing.assert_allclose(_positions(env), before, atol=1e-5)
+    assert Scene.load(path) == env.unwrapped.current_scene().__class__.load(path)
+
+
+def _stack_scene(env, dx=0.0):
+    objects = []
+    heights = {"blue_block": 0.025, "green_block": 0.075, "red_block": 0.125}
+    for i, cls in enumerate(ORDER):
+        x = dx if cls == "red_block" else 0.0
+        objects.append({"id": i, "class": cls, "size": [0.05] * 3, "pose": [x, 0.05, heights[cls], 1, 0, 0, 0]})
+    return {"env_id": "SpotBlockStacking-v1", "objects": objects, "goal": {"order": list(ORDER)}}
+
+
+def test_goal_scene_succeeds_and_non_goal_does_not(env):
+    env.reset(options={"scene": _stack_scene(env)})
+    for _ in range(5):
+        _, _, _, _, info = env.step(None)
+    assert bool(info["success"][0])
+    assert int(info["blocks_placed"][0]) == 3
+    env.reset(options={"scene": _stack_scene(env, dx=0.03)})  # top block 3 cm off in xy: resting but not aligned
+    info = env.unwrapped.evaluate()
+    assert not bool(info["success"][0])
+    assert int(info["blocks_placed"][0]) == 2
+    swapped = _stack_scene(env)
+    swapped["goal"]["order"] = ["green_block", "red_block", "blue_block"]
+    env.reset(options={"scene": swapped})
+    assert not bool(env.unwrapped.evaluate()["success"][0])
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda d: d["objects"][0].update({"class": "purple_block"}), "unknown class 'purple_block'"),
+        (lambda d: d["objects"][1]["pose"].__setitem__(2, 0.11), "objects 0 .* and 1 .* overlap"),
+        (lambda d: d.update(env_id="SpotTableBussing-v1"), "scene is for 'SpotTableBussing-v1'"),
+        (lambda d: d["objects"][2].update(size=[0.06, 0.06, 0.06]), "blocks are 0.05 m cubes"),
+        (lambda d: d["goal"].update(order=["red_block"]), "goal.order must be a permutation"),
+    ],
+)
+def test_bad_scenes_are_rejected(env, edit, message):
+    data = _stack_scene(env)
+    edit(data)
+    with pytest.raises(SceneError, match=message):
+        env.reset(options={"scene": data})
+
+
+def test_plan_length_sampler_matches_bfs():
+    dist = block_samplers.plan_lengths(ORDER)
+    assert len(block_samplers.all_states(ORDER)) == len(dist) == 13
+    assert max(dist.values()) == 4
+    rng = np.random.default_rng(0)
+    for length in (1, 2, 3, 4):
+        s = block_samplers.sample_piles_with_length(ORDER, length, rng)
+        assert dist[s] == length
+    # one move from the goal: the red block off the stack
+    assert dist[frozenset([("blue_block", "green_block"), ("red_block",)])] == 1
+    with pytest.raises(ValueError, match="no state with optimal plan length 7"):
+        block_samplers.sample_piles_with_length(ORDER, 7, rng)
+
+
+def test_plan_length_env_sampler():
+    e = make_env("SpotBlockStacking", sampler="plan_length", plan_length=4, render_backend="none", obs_mode="state")
+    try:
+        for seed in range(3):
+            e.reset(seed=seed)
+            scene = e.unwrapped.episode_scene()
+            assert scene.meta["plan_length"] == 4
+            assert not bool(e.unwrapped.evaluate()["success"][0])
+    finally:
+        e.close()
+
+
+def test_paper_pile_sampler_statistics():
+    rng = np.random.default_rng(0)
+    counts = [len(block_samplers.sample_piles_paper(ORDER, rng)) for _ in range(2000)]
+    # P(one stack) = 0.8^2 = 0.64 for three blocks
+    assert abs(np.mean(np.array(counts) == 1) - 0.64) < 0.04
+    centres = block_samplers.pile_centres(3, rng, (0.0, 0.0))
+    for i in range(3):
+        for j in range(i):
+            d = np.abs(centres[i] - centres[j])
+            assert d[0] > 0.1 or d[1] > 0.1

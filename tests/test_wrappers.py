@@ -1,0 +1,33 @@
+"""Each environment runs unchanged under ManiSkill's RecordEpisode (headless mp4) and CPUGymWrapper."""
+
+import numpy as np
+import pytest
+from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+from mani_skill.utils.wrappers.record import RecordEpisode
+
+from spot_maniskill.envs import ENV_IDS, make_env
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_record_episode_writes_mp4_and_trajectory(env_id, tmp_path):
+    env = make_env(env_id, obs_mode="state", render_mode="rgb_array", human_render_camera_configs=dict(width=128, height=128))
+    env = RecordEpisode(env, output_dir=str(tmp_path), save_trajectory=True, save_video=True, video_fps=10)
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    for _ in range(4):
+        env.step(zero)
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+    assert list(tmp_path.glob("*.h5")) and list(tmp_path.glob("*.json"))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_cpu_gym_wrapper_unbatches(env_id):
+    env = CPUGymWrapper(make_env(env_id, obs_mode="state", render_backend="none"), record_metrics=True)
+    obs, info = env.reset(seed=1)
+    assert isinstance(obs, np.ndarray) and obs.ndim == 1
+    obs, reward, terminated, truncated, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    assert isinstance(reward, float) and isinstance(terminated, bool)
+    assert "success" in info and isinstance(info["success"], bool)
+    env.close()
