@@ -380,6 +380,12 @@ class Planner:
         return goals
 
     # --- entry point ---------------------------------------------------------------------------------
+    def expand_root(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> list[Node]:
+        """The root's children with their cost terms (one expansion, no search): for inspection/tests."""
+        rng = rng if rng is not None else np.random.default_rng(self.config.seed)
+        self._setup(cloud)
+        return self.expand(self._root(), rng)
+
     def plan(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> Plan:
         """Search from ``cloud``; returns a `Plan` (``found`` False with statistics if no goal)."""
         t_start = time.perf_counter()

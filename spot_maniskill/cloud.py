@@ -132,7 +132,9 @@ class SegmentedCloud:
     def to_npz(self, path: str | Path) -> None:
         ids = np.array(sorted(self.classes), dtype=np.int32)
         names = np.array([self.classes[int(i)] for i in ids])
-        np.savez_compressed(path, points=self.points, object_ids=self.object_ids, class_ids=ids, class_names=names)
+        np.savez_compressed(
+            path, points=self.points, object_ids=self.object_ids, class_ids=ids, class_names=names
+        )
 
     @classmethod
     def from_npz(cls, path: str | Path) -> SegmentedCloud:

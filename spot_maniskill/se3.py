@@ -51,7 +51,9 @@ def rot_z(yaw: np.ndarray | float) -> np.ndarray:
     return R
 
 
-def yaw_about(center: np.ndarray, yaw: np.ndarray | float, translation: np.ndarray | None = None) -> np.ndarray:
+def yaw_about(
+    center: np.ndarray, yaw: np.ndarray | float, translation: np.ndarray | None = None
+) -> np.ndarray:
     """World-frame transform that rotates by ``yaw`` about the vertical axis through ``center``,
     then translates by ``translation``: p -> R (p - c) + c + t."""
     center = np.asarray(center, dtype=np.float64)

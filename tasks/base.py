@@ -73,7 +73,8 @@ class SpotRearrangementEnv(BaseEnv):
     def _default_sensor_configs(self):
         r = self.camera_resolution
         return [
-            CameraConfig(c.uid, sapien_utils.look_at(c.eye, c.target), r, r, c.fov, 0.01, 10) for c in self.cameras
+            CameraConfig(c.uid, sapien_utils.look_at(c.eye, c.target), r, r, c.fov, 0.01, 10)
+            for c in self.cameras
         ]
 
     @property
@@ -151,7 +152,9 @@ class SpotRearrangementEnv(BaseEnv):
     def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
         raise NotImplementedError
 
-    def sample_scene(self, rng: np.random.Generator, geometry: tuple[SceneObject, ...] | None = None) -> Scene:
+    def sample_scene(
+        self, rng: np.random.Generator, geometry: tuple[SceneObject, ...] | None = None
+    ) -> Scene:
         """Draw an initial scene; with ``geometry`` given, keep those classes and sizes."""
         raise NotImplementedError
 
@@ -165,7 +168,9 @@ class SpotRearrangementEnv(BaseEnv):
             raise SceneError(f"scene is for {scene.env_id!r}, not {env_id!r}")
         for o in scene.objects:
             if o.cls not in self.object_classes:
-                raise SceneError(f"object {o.id}: unknown class {o.cls!r} (known: {', '.join(self.object_classes)})")
+                raise SceneError(
+                    f"object {o.id}: unknown class {o.cls!r} (known: {', '.join(self.object_classes)})"
+                )
         ids = [o.id for o in scene.objects]
         if ids != list(range(len(ids))):
             raise SceneError(f"object ids must be 0..{len(ids) - 1} in order, got {ids}")

@@ -95,7 +95,9 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
             piles = sorted(piles, key=lambda p: rng.random())
         else:
             order = tuple(rng.permutation(classes)) if self.sampler == "piles_shuffled" else classes
-            piles = sorted(block_samplers.sample_piles_paper(order, rng, cfg.p_new_pile), key=lambda p: p[0] != order[0])
+            piles = sorted(
+                block_samplers.sample_piles_paper(order, rng, cfg.p_new_pile), key=lambda p: p[0] != order[0]
+            )
         centres = block_samplers.pile_centres(
             len(piles), rng, cfg.pile_centre, cfg.pile_half_range, cfg.pile_clearance
         )
@@ -116,7 +118,9 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
             raise SceneError(f"block stacking needs exactly one each of {list(BLOCK_COLORS)}, got {classes}")
         for o in scene.objects:
             if not np.allclose(o.size, self.cfg.block_size, atol=1e-4):
-                raise SceneError(f"object {o.id} ({o.cls}): blocks are {self.cfg.block_size} m cubes, got {o.size}")
+                raise SceneError(
+                    f"object {o.id} ({o.cls}): blocks are {self.cfg.block_size} m cubes, got {o.size}"
+                )
         order = scene.goal.get("order", list(self.cfg.stack_order))
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")

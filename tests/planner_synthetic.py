@@ -58,7 +58,9 @@ def make_cloud(objects: list[tuple[str, np.ndarray]], table: bool = True, extra=
     return SegmentedCloud(np.concatenate(pts), np.concatenate(ids), classes)
 
 
-def block_scene(layout: dict[str, tuple[float, float, int]], yaw: dict[str, float] | None = None) -> SegmentedCloud:
+def block_scene(
+    layout: dict[str, tuple[float, float, int]], yaw: dict[str, float] | None = None
+) -> SegmentedCloud:
     """layout: colour -> (x, y, level); level 0 rests on the table, level 1 on a block, ...
     Ids: red 0, green 1, blue 2."""
     yaw = yaw or {}
@@ -90,9 +92,14 @@ def scene_of_length(length: int, rng: np.random.Generator | None = None) -> Segm
         4: {"blue_block": (*s[0], 0), "red_block": (*s[0], 1), "green_block": (*s[0], 2)},
     }
     if length in (0, 1):  # a stacked bottom block keeps its yaw; stacked ones share it
-        yaws = {n: yaws.get("blue_block", 0.0) if n != "red_block" or length == 0 else v for n, v in yaws.items()}
+        yaws = {
+            n: yaws.get("blue_block", 0.0) if n != "red_block" or length == 0 else v for n, v in yaws.items()
+        }
     if length in (3, 4):
-        yaws = {n: (yaws.get("blue_block", 0.0) if n != "green_block" or length == 4 else v) for n, v in yaws.items()}
+        yaws = {
+            n: (yaws.get("blue_block", 0.0) if n != "green_block" or length == 4 else v)
+            for n, v in yaws.items()
+        }
     return block_scene(layouts[length], yaws)
 
 
@@ -108,3 +115,68 @@ def shelf_points(z: float = 0.15, x=(0.05, 0.25), y=(-0.15, 0.15), spacing: floa
             h = np.arange(0.0, z, 0.02)
             legs.append(np.stack([np.full(h.size, lx), np.full(h.size, ly), h], 1))
     return np.concatenate([board, *legs]).astype(np.float32)
+
+
+class FixedSpotsSuggester:
+    """Deterministic fixture: for each object, 'onto the top of every other object' (bbox centre, bbox
+    top) then every free table spot of ``spots``; uniform probabilities; no randomness."""
+
+    def __init__(
+        self, spots=((-0.15, 0.15), (0.15, -0.15), (0.15, 0.15), (-0.15, -0.15)), stack: bool = True
+    ):
+        self.spots = [np.array(s, dtype=float) for s in spots]
+        self.stack = stack
+
+    def suggest(self, cloud, object_ids, k, rng):
+        ids = cloud.movable_ids
+        boxes = cloud.object_bounds(ids)
+        centres = boxes.mean(axis=1)
+        out = []
+        for oid in object_ids:
+            j = ids.index(oid)
+            Ts = []
+            others = [q for q in range(len(ids)) if q != j]
+            if self.stack:
+                for q in others:
+                    t = np.r_[centres[q, :2] - centres[j, :2], boxes[q, 1, 2] - boxes[j, 0, 2]]
+                    Ts.append(se3.make_transform(translation=t))
+            for s in self.spots:
+                if all(np.hypot(*(s - centres[q, :2])) > 0.07 for q in range(len(ids))):
+                    Ts.append(se3.make_transform(translation=np.r_[s - centres[j, :2], -boxes[j, 0, 2]]))
+            Ts = Ts[:k]
+            out.append((np.array(Ts).reshape(-1, 4, 4), np.full(len(Ts), 1.0 / max(len(Ts), 1))))
+        return out
+
+
+class SkewedObjectSuggester:
+    """Fixture object suggester: p proportional to (id + 1)."""
+
+    def object_probabilities(self, cloud):
+        ids = cloud.movable_ids
+        w = np.arange(1, len(ids) + 1, dtype=float)
+        return dict(zip(ids, w / w.sum(), strict=True))
+
+
+class HeightDeviation:
+    """Fixture deviation estimator: the target height of the moved object's translation (non-zero)."""
+
+    def deviations(self, cloud, actions):
+        return np.array([0.1 + abs(T[2, 3]) for _, T in actions])
+
+
+def packing_scene(
+    on_shelf: dict[int, tuple[float, float]], on_table: dict[int, tuple[float, float]], shelf_z=0.15
+):
+    """Blocks ``block_<i>`` on the shelf board (top ``shelf_z``) or on the table at the given xy."""
+    objs = {}
+    for i, (x, y) in on_shelf.items():
+        objs[i] = box_points((x, y, shelf_z + BLOCK / 2))
+    for i, (x, y) in on_table.items():
+        objs[i] = box_points((x, y, BLOCK / 2))
+    ordered = [(f"block_{i}", objs[i]) for i in sorted(objs)]
+    return make_cloud(ordered, extra=[(SHELF_ID, shelf_points(shelf_z))])
+
+
+def tableware(kind: str, x: float, y: float, z0: float = 0.0) -> np.ndarray:
+    size = {"plate": (0.2, 0.2, 0.02), "bowl": (0.14, 0.14, 0.06), "cup": (0.07, 0.07, 0.09)}[kind]
+    return box_points((x, y, z0 + size[2] / 2), size=size, per_edge=10)

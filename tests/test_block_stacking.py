@@ -65,7 +65,9 @@ def _stack_scene(env, dx=0.0):
     heights = {"blue_block": 0.025, "green_block": 0.075, "red_block": 0.125}
     for i, cls in enumerate(ORDER):
         x = dx if cls == "red_block" else 0.0
-        objects.append({"id": i, "class": cls, "size": [0.05] * 3, "pose": [x, 0.05, heights[cls], 1, 0, 0, 0]})
+        objects.append(
+            {"id": i, "class": cls, "size": [0.05] * 3, "pose": [x, 0.05, heights[cls], 1, 0, 0, 0]}
+        )
     return {"env_id": "SpotBlockStacking-v1", "objects": objects, "goal": {"order": list(ORDER)}}
 
 
@@ -75,7 +77,9 @@ def test_goal_scene_succeeds_and_non_goal_does_not(env):
         _, _, _, _, info = env.step(None)
     assert bool(info["success"][0])
     assert int(info["blocks_placed"][0]) == 3
-    env.reset(options={"scene": _stack_scene(env, dx=0.03)})  # top block 3 cm off in xy: resting but not aligned
+    env.reset(
+        options={"scene": _stack_scene(env, dx=0.03)}
+    )  # top block 3 cm off in xy: resting but not aligned
     info = env.unwrapped.evaluate()
     assert not bool(info["success"][0])
     assert int(info["blocks_placed"][0]) == 2
@@ -117,7 +121,9 @@ def test_plan_length_sampler_matches_bfs():
 
 
 def test_plan_length_env_sampler():
-    e = make_env("SpotBlockStacking", sampler="plan_length", plan_length=4, render_backend="none", obs_mode="state")
+    e = make_env(
+        "SpotBlockStacking", sampler="plan_length", plan_length=4, render_backend="none", obs_mode="state"
+    )
     try:
         for seed in range(3):
             e.reset(seed=seed)

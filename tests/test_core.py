@@ -62,7 +62,9 @@ def test_cloud_rejects_bad_input(tmp_path):
 
 SCENE = {
     "env_id": "SpotBlockStacking-v1",
-    "objects": [{"id": 0, "class": "red_block", "size": [0.05, 0.05, 0.05], "pose": [0, 0, 0.025, 1, 0, 0, 0]}],
+    "objects": [
+        {"id": 0, "class": "red_block", "size": [0.05, 0.05, 0.05], "pose": [0, 0, 0.025, 1, 0, 0, 0]}
+    ],
     "goal": {"order": ["red_block"]},
 }
 

@@ -10,7 +10,12 @@ from spot_maniskill.envs import ENV_IDS, make_env
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_record_episode_writes_mp4_and_trajectory(env_id, tmp_path):
-    env = make_env(env_id, obs_mode="state", render_mode="rgb_array", human_render_camera_configs=dict(width=128, height=128))
+    env = make_env(
+        env_id,
+        obs_mode="state",
+        render_mode="rgb_array",
+        human_render_camera_configs=dict(width=128, height=128),
+    )
     env = RecordEpisode(env, output_dir=str(tmp_path), save_trajectory=True, save_video=True, video_fps=10)
     env.reset(seed=0)
     zero = np.zeros(env.action_space.shape, dtype=np.float32)

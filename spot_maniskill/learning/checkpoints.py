@@ -1,0 +1,122 @@
+"""Checkpoints with a manifest: save / load, and errors that name the command that trains them.
+
+A checkpoint is one ``torch.save`` dict (format ``spot-maniskill-ckpt/1``)::
+
+    {"format", "kind", "config": model config dict, "state_dict", "manifest": {...}}
+
+and a human-readable copy of the manifest next to it (``<name>.manifest.json``). The manifest holds
+the training command, env, data source and split seed, seed, steps, metrics, model config and
+(for the MDE) the label scaler. Shipped checkpoints live at ``assets/checkpoints/<env>/<kind>.pt``.
+Resumable training state (optimizer, scheduler, RNGs) is kept apart in ``<name>.state.pt``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+FORMAT = "spot-maniskill-ckpt/1"
+CHECKPOINT_ROOT = Path(__file__).resolve().parents[2] / "assets" / "checkpoints"
+
+# kind -> (CLI sub-command and options that train it)
+TRAIN_COMMANDS = {
+    "object_suggester": "object-suggester",
+    "taxposed": "placement --model taxposed",
+    "dense_head": "placement --model dense",
+    "mde": "mde",
+}
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, unreadable or of the wrong kind; the message says how to train it."""
+
+
+def _registry():
+    from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig
+    from spot_maniskill.learning.mde import MDE, MDEConfig
+    from spot_maniskill.learning.object_suggester import ObjectSuggester, ObjectSuggesterConfig
+    from spot_maniskill.learning.taxposed import TAXPoseD, TAXPoseDConfig
+
+    return {
+        "object_suggester": (ObjectSuggester, ObjectSuggesterConfig),
+        "taxposed": (TAXPoseD, TAXPoseDConfig),
+        "dense_head": (DenseHead, DenseHeadConfig),
+        "mde": (MDE, MDEConfig),
+    }
+
+
+def kind_of(model: torch.nn.Module) -> str:
+    for kind, (cls, _) in _registry().items():
+        if isinstance(model, cls):
+            return kind
+    raise TypeError(f"not a spot-maniskill model: {type(model).__name__}")
+
+
+def default_path(env: str, kind: str) -> Path:
+    return CHECKPOINT_ROOT / env / f"{kind}.pt"
+
+
+def train_command(kind: str, env: str = "ENV", data: str = "DIR", out: str | Path | None = None) -> str:
+    out = out if out is not None else default_path(env, kind)
+    return f"python -m spot_maniskill.train {TRAIN_COMMANDS[kind]} --env {env} --data {data} --out {out}"
+
+
+def manifest_path(path: str | Path) -> Path:
+    p = Path(path)
+    return p.with_name(p.stem + ".manifest.json")
+
+
+def state_path(path: str | Path) -> Path:
+    p = Path(path)
+    return p.with_name(p.stem + ".state.pt")
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, manifest: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    kind = kind_of(model)
+    manifest = {"kind": kind, "model_config": model.cfg.to_dict(), **manifest}
+    blob = {"format": FORMAT, "kind": kind, "config": model.cfg.to_dict(), "state_dict": model.state_dict(), "manifest": manifest}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    manifest_path(path).write_text(json.dumps(manifest, indent=2, default=str) + "\n")
+    return path
+
+
+def _fail(path: Path, kind: str | None, env: str | None, why: str) -> CheckpointError:
+    if kind is None:
+        how = "train it with `python -m spot_maniskill.train {object-suggester|placement|mde} ...`"
+    else:
+        how = f"train it with `{train_command(kind, env or 'ENV', out=path)}`"
+    return CheckpointError(f"checkpoint {path} {why}; {how}")
+
+
+def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None = None) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise _fail(path, kind, env, "does not exist")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise _fail(path, kind, env, f"is corrupt or unreadable ({type(e).__name__}: {e})") from e
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob:
+        raise _fail(path, kind, env, "is not a spot-maniskill checkpoint")
+    if kind is not None and blob["kind"] != kind:
+        raise _fail(path, kind, env, f"holds a {blob['kind']!r} model, not {kind!r}")
+    return blob
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None, env: str | None = None):
+    """-> (model in eval mode, manifest). Raises `CheckpointError` naming the training command."""
+    blob = read_checkpoint(path, kind, env)
+    cls, cfg_cls = _registry()[blob["kind"]]
+    try:
+        model = cls(cfg_cls.from_dict(blob["config"]))
+        model.load_state_dict(blob["state_dict"])
+    except Exception as e:  # noqa: BLE001
+        raise _fail(Path(path), blob["kind"], env, f"does not match its model ({type(e).__name__}: {e})") from e
+    model.eval()
+    return model, blob["manifest"]

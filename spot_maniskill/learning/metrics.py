@@ -1,0 +1,99 @@
+"""Evaluation metrics of the learned models (used by training validation and `evaluate_models`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from spot_maniskill.learning.data import Transition
+from spot_maniskill.learning.placement import build_batch, transitions_to_items
+from spot_maniskill.learning.symmetry import symmetric_yaw_error
+
+
+@torch.no_grad()
+def placement_metrics(
+    model, transitions: Sequence[Transition], k: int = 10, seed: int = 0, cover_radius: float = 0.02, batch: int = 8
+) -> dict:
+    """Winner-take-all of k samples: translation error of the goal centroid (to the demo goal), yaw error
+    of that winner modulo the object's symmetry, mode coverage (share of valid goals with a sample within
+    ``cover_radius``; and share of scenes with every goal covered), and latency per k-sample call."""
+    model.eval()
+    rng, gen = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
+    terr, rerr, cov, allcov, lat, top1 = [], [], [], [], [], []
+    items = transitions_to_items(transitions)
+    for i in range(0, len(items), batch):
+        b = build_batch(items[i : i + batch], model.cfg.n_action, model.cfg.n_anchor, rng, gen, augment=False)
+        t0 = time.perf_counter()
+        out = model.sample(b, k)
+        lat.append((time.perf_counter() - t0) / len(b.order))
+        T = out["T"]  # (B, k, 4, 4) canonical
+        c = b.action.mean(1)  # (B, 3)
+        pred = torch.einsum("bkij,bj->bki", T[..., :3, :3], c) + T[..., :3, 3]
+        goal = b.goal.mean(1)
+        d = (pred - goal[:, None]).norm(dim=-1)  # (B, k)
+        win = d.argmin(1)
+        for j in range(len(win)):
+            order = int(b.order[j])
+            Tw = T[j, win[j]]
+            dyaw = float(torch.atan2(Tw[1, 0], Tw[0, 0]) - torch.atan2(b.T_gt[j, 1, 0], b.T_gt[j, 0, 0]))
+            terr.append(float(d[j, win[j]]))
+            top1.append(float(d[j, out["prob"][j].argmax()]))
+            if order != 0:
+                rerr.append(np.degrees(symmetric_yaw_error(dyaw, order)))
+            g = b.goal_candidates[j]
+            if g is not None and len(g):
+                dd = torch.cdist(torch.as_tensor(g, dtype=torch.float32), pred[j]).min(1).values
+                covered = (dd < cover_radius).float()
+                cov.append(float(covered.mean()))
+                allcov.append(float(covered.min()))
+    res = {
+        "n": len(terr),
+        "k": k,
+        "wta_translation_m": float(np.mean(terr)),
+        "wta_translation_median_m": float(np.median(terr)),
+        "top1_translation_m": float(np.mean(top1)),
+        "wta_yaw_deg": float(np.mean(rerr)) if rerr else None,
+        "latency_s_per_call": float(np.median(lat)),
+    }
+    if cov:
+        res["mode_coverage"] = float(np.mean(cov))
+        res["all_modes_covered"] = float(np.mean(allcov))
+    return res
+
+
+def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int = 0) -> dict:
+    """Precision / recall / F1 where an object counts as suggested when p >= 1/M (uniform)."""
+    tp = fp = fn = 0
+    lat = []
+    for t in transitions:
+        t0 = time.perf_counter()
+        p = model.probabilities(t.before, seed=seed)
+        lat.append(time.perf_counter() - t0)
+        u = 1.0 / len(p)
+        for oid, v in p.items():
+            hit = v >= u - 1e-9
+            if oid == t.moved_id:
+                tp += hit
+                fn += not hit
+            else:
+                fp += hit
+    prec = tp / max(tp + fp, 1)
+    rec = tp / max(tp + fn, 1)
+    return {
+        "n": len(transitions),
+        "precision": prec,
+        "recall": rec,
+        "f1": 2 * prec * rec / max(prec + rec, 1e-12),
+        "latency_s_per_call": float(np.median(lat)) if lat else None,
+    }
+
+
+def spearman(a, b) -> float:
+    from scipy.stats import spearmanr
+
+    if len(a) < 3:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)

@@ -1,0 +1,48 @@
+"""The package installs under one top-level name and a built wheel carries the assets."""
+
+import importlib
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import gymnasium as gym
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_import_registers_environments_under_one_namespace():
+    import spot_maniskill
+
+    for sub in ("tasks", "planners", "assets", "learning", "execution"):
+        mod = importlib.import_module(f"spot_maniskill.{sub}")
+        assert mod.__name__.startswith("spot_maniskill.")
+    for env_id in ("SpotBlockStacking-v1", "SpotConstrainedPacking-v1", "SpotTableBussing-v1"):
+        assert env_id in gym.registry, env_id
+    assert spot_maniskill.__version__
+
+
+def test_wheel_contains_code_and_assets(tmp_path):
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("spot_maniskill-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert "spot_maniskill/tasks/block_stacking.py" in names
+    assert "spot_maniskill/planners/__init__.py" in names
+    assert not any(n.startswith(("tasks/", "planners/", "assets/")) for n in names)
+    scenes = [n for n in names if n.startswith("spot_maniskill/assets/scenes/") and n.endswith(".json")]
+    assert len(scenes) >= 40

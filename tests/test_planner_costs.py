@@ -1,0 +1,193 @@
+"""Collision cost, heuristics and goals on synthetic clouds."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from planner_synthetic import BLOCK, block_scene, box_points, make_cloud, packing_scene, tableware  # noqa: E402
+
+from spot_maniskill import se3  # noqa: E402
+from spot_maniskill.cloud import CloudError  # noqa: E402
+from spot_maniskill.planners.collision import CollisionConfig, VoxelCollision  # noqa: E402
+from spot_maniskill.planners.heuristics import (  # noqa: E402
+    BlockStackingTask,
+    ConstrainedPackingTask,
+    TableBussingTask,
+    estimate_support_surface,
+    make_task,
+)
+
+
+# --- collision ------------------------------------------------------------------------------------
+def brute_force_ratio(action: np.ndarray, anchor: np.ndarray, cfg: CollisionConfig) -> float:
+    """Reference §3 literally: replicate the action upwards, voxelise both, count shared-voxel points."""
+    v, lo, G = cfg.voxel, cfg.lower, cfg.resolution
+    n = max(int(np.ceil((cfg.z_upper - action[:, 2].max()) / v)) + 1, 1)
+    swept = np.concatenate([action + np.array([0, 0, j * v]) for j in range(n)])
+
+    def vox(p):
+        idx = np.floor((p - lo) / v + 1e-9).astype(int)
+        return idx[np.all((idx >= 0) & (idx < G), axis=1)]
+
+    occ = np.zeros((G, G, G), dtype=bool)
+    a = vox(anchor)
+    occ[a[:, 0], a[:, 1], a[:, 2]] = True
+    s = vox(swept)
+    return float(occ[s[:, 0], s[:, 1], s[:, 2]].sum() / len(swept))
+
+
+def test_collision_matches_brute_force_reference():
+    rng = np.random.default_rng(0)
+    col = VoxelCollision()
+    for _ in range(5):
+        action = rng.uniform([-0.25, -0.25, 0.0], [0.25, 0.25, 0.2], (200, 3)).astype(np.float32)
+        anchor = rng.uniform([-0.1, -0.1, 0.0], [0.1, 0.1, 0.3], (300, 3)).astype(np.float32)
+        grid = col.anchor_grid(anchor)
+        assert col.ratio(action, grid) == pytest.approx(
+            brute_force_ratio(action, anchor, col.config), abs=0.02
+        )
+
+
+def test_collision_pick_high_under_another_block_drop_high_on_overlap_low_when_free():
+    col = VoxelCollision()
+    bottom = box_points((0.0, 0.0, BLOCK / 2))
+    top = box_points((0.0, 0.0, 1.5 * BLOCK))
+    grid = col.anchor_grid(top)
+    pick = float(col.ratio(bottom, grid))
+    assert pick > 0.1  # reference: ~0.2 for a block under a block
+    free_grid = col.anchor_grid(box_points((0.15, 0.15, BLOCK / 2)))
+    assert col.ratio(bottom, free_grid) < 1e-9  # nothing above or around it
+    moves = np.stack([se3.make_transform(translation=t) for t in ([0.137, 0.143, 0], [-0.15, 0.1, 0])])
+    drops = col.ratio(np.einsum("kij,nj->kni", moves[:, :3, :3], bottom) + moves[:, None, :3, 3], free_grid)
+    assert drops.shape == (2,)
+    assert drops[0] > 0.1 and drops[1] < 1e-9  # overlapping drop vs. free drop
+    assert CollisionConfig(table_z=0.6).lower[2] == pytest.approx(0.475)
+
+
+def test_collision_bounds_follow_table_height_and_centre():
+    cfg = CollisionConfig(table_z=0.625, centre_xy=(0.3, 0.0))
+    col = VoxelCollision(cfg)
+    a = box_points((0.3, 0.0, 0.625 + BLOCK / 2))
+    b = box_points((0.3, 0.0, 0.625 + 1.5 * BLOCK))
+    assert col.ratio(a, col.anchor_grid(b)) > 0.1
+    assert VoxelCollision().ratio(a, VoxelCollision().anchor_grid(b)) == 0.0  # outside the default grid
+
+
+# --- block stacking -------------------------------------------------------------------------------
+def test_block_stacking_heuristic_counts_blocks_out_of_place():
+    task = make_task("SpotBlockStacking-v1")
+    spread = block_scene({"red_block": (-0.1, 0, 0), "green_block": (0.0, 0.1, 0), "blue_block": (0.1, 0, 0)})
+    assert task.heuristic(spread) == 2 and not task.goal(spread)  # paper example
+    goal = block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)})
+    assert task.heuristic(goal) == 0 and task.goal(goal)
+    wrong = block_scene({"red_block": (0, 0, 0), "green_block": (0, 0, 1), "blue_block": (0, 0, 2)})
+    assert task.heuristic(wrong) == 3
+    half = block_scene({"blue_block": (0, 0, 0), "red_block": (0, 0, 1), "green_block": (0.1, 0, 0)})
+    assert task.heuristic(half) == 2
+    # a configurable goal order makes the "wrong" stack right
+    assert BlockStackingTask(order=["blue_block", "green_block", "red_block"]).goal(wrong)
+
+
+def test_block_stacking_tolerances_and_table_height():
+    task = BlockStackingTask()
+    near = block_scene({"blue_block": (0, 0, 0), "green_block": (0.01, 0, 1), "red_block": (0.01, 0, 2)})
+    far = block_scene({"blue_block": (0, 0, 0), "green_block": (0.02, 0, 1), "red_block": (0.02, 0, 2)})
+    assert task.goal(near) and not task.goal(far)
+    assert task.heuristic(far) == 2  # blue in place, green 2 cm off -> green and red out of place
+    assert BlockStackingTask(table_z=0.03).heuristic(near) == 3  # bottom no longer at table height
+    # score: better aligned stacks score higher
+    assert task.score(
+        block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)})
+    ) > (task.score(near))
+
+
+def test_block_stacking_batched_evaluate_matches_single():
+    task = BlockStackingTask()
+    clouds = [
+        block_scene({"red_block": (-0.1, 0, 0), "green_block": (0.0, 0.1, 0), "blue_block": (0.1, 0, 0)}),
+        block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)}),
+    ]
+    ids = clouds[0].movable_ids
+    ctx = task.prepare(clouds[0], ids)
+    v = task.evaluate(np.stack([c.object_bounds(ids) for c in clouds]), ctx)
+    assert v.heuristic.tolist() == [task.heuristic(c) for c in clouds] == [2.0, 0.0]
+    assert v.goal.tolist() == [False, True]
+
+
+# --- table bussing --------------------------------------------------------------------------------
+def bussing(cup_xy=(0.08, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.0, 0.0)):
+    return make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0)),
+            ("plate", tableware("plate", *plate2_xy, z0=0.02)),
+            ("bowl", tableware("bowl", *bowl_xy, z0=0.04)),
+            ("cup", tableware("cup", *cup_xy, z0=0.1)),
+        ]
+    )
+
+
+def test_table_bussing_goal_uses_thresholds_not_h_zero():
+    task = make_task("SpotTableBussing-v1")
+    ok = bussing(cup_xy=(0.08, 0.0))
+    h, goal, score = task.evaluate_cloud(ok)
+    assert goal and h == pytest.approx(0.08, abs=1e-3) and score == pytest.approx(-h)
+    assert not task.goal(bussing(cup_xy=(0.1, 0.0)))  # cup beyond 0.09
+    assert not task.goal(bussing(bowl_xy=(0.07, 0.0)))  # bowl beyond 0.06
+    assert task.goal(bussing(bowl_xy=(0.05, 0.0)))
+    far = bussing(cup_xy=(0.2, 0.1), bowl_xy=(-0.2, 0.0), plate2_xy=(0.1, -0.1))
+    assert task.heuristic(far) == pytest.approx(np.hypot(0.2, 0.1) + 0.2 + np.hypot(0.1, 0.1), abs=2e-3)
+
+
+def test_table_bussing_reference_plate_and_override():
+    cloud = bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.05, 0.0))
+    assert TableBussingTask().goal(cloud)  # reference = plate #0, plate #1 is 5 cm off
+    h_ref1 = TableBussingTask(reference_id=1).heuristic(cloud)
+    assert h_ref1 == pytest.approx(0.15, abs=2e-3)  # three objects 5 cm from plate #1
+    with pytest.raises(CloudError, match="plate or bowl"):
+        TableBussingTask().heuristic(make_cloud([("cup", tableware("cup", 0, 0))]))
+
+
+# --- constrained packing --------------------------------------------------------------------------
+def test_shelf_surface_estimate():
+    from planner_synthetic import shelf_points
+
+    s = estimate_support_surface(shelf_points(0.15))
+    assert s.z == pytest.approx(0.15, abs=0.005)
+    assert s.xy_min[0] == pytest.approx(0.05, abs=0.01) and s.xy_max[1] == pytest.approx(0.15, abs=0.01)
+
+
+def test_packing_heuristic_and_goal():
+    task = make_task("SpotConstrainedPacking-v1")
+    done = packing_scene({0: (0.1, -0.1), 1: (0.1, 0.0), 2: (0.2, 0.1)}, {})
+    assert task.goal(done) and task.heuristic(done) == 0
+    one_off = packing_scene({0: (0.1, -0.1), 1: (0.1, 0.0)}, {2: (-0.15, 0.0)})
+    h = task.heuristic(one_off)
+    assert not task.goal(one_off) and 1.0 < h < 1.1
+    two_off = packing_scene({0: (0.1, -0.1)}, {1: (-0.15, 0.1), 2: (-0.15, -0.1)})
+    assert 2.0 < task.heuristic(two_off) < 2.1
+    # a block stacked on a shelved block is not "on the shelf"
+    stacked = make_cloud(
+        [
+            ("block_0", box_points((0.1, 0.0, 0.15 + BLOCK / 2))),
+            ("block_1", box_points((0.1, 0.0, 0.15 + 1.5 * BLOCK))),
+        ],
+        extra=[(-2, __import__("planner_synthetic").shelf_points(0.15))],
+    )
+    assert not task.goal(stacked) and task.heuristic(stacked) >= 1
+    # explicit shelf parameters override the estimate
+    assert ConstrainedPackingTask(shelf_z=0.2, shelf_xy_min=(0, -1), shelf_xy_max=(1, 1)).heuristic(done) >= 3
+
+
+def test_missing_object_errors_name_the_object():
+    cloud = block_scene({"red_block": (-0.1, 0, 0), "green_block": (0.0, 0.1, 0), "blue_block": (0.1, 0, 0)})
+    occluded = cloud.select(cloud.object_ids != 0)  # red_block fully occluded, still in classes
+    with pytest.raises(CloudError, match="red_block#0 has no visible points"):
+        BlockStackingTask().heuristic(occluded)
+    with pytest.raises(CloudError, match="no yellow_block"):
+        BlockStackingTask(order=["yellow_block", "blue_block"]).heuristic(cloud)
