@@ -2,5 +2,6 @@
 
 from spot_maniskill.tasks.block_stacking import SpotBlockStackingEnv
 from spot_maniskill.tasks.constrained_packing import SpotConstrainedPackingEnv
+from spot_maniskill.tasks.table_bussing import SpotTableBussingEnv
 
-__all__ = ["SpotBlockStackingEnv", "SpotConstrainedPackingEnv"]
+__all__ = ["SpotBlockStackingEnv", "SpotTableBussingEnv", "SpotConstrainedPackingEnv"]

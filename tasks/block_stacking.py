@@ -125,6 +125,36 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
 
+    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+        """Move a clear block (nothing on top) onto the table or onto another clear block, random yaw."""
+        s = self.cfg.block_size
+        pos = self.object_poses()[env_index, :, :3].cpu().numpy()
+        n = len(pos)
+
+        def covered(i: int) -> bool:
+            return any(
+                j != i and pos[j, 2] > pos[i, 2] + s / 2 and np.linalg.norm(pos[j, :2] - pos[i, :2]) < s
+                for j in range(n)
+            )
+
+        clear = [i for i in range(n) if not covered(i)]
+        oid = int(rng.choice(clear))
+        targets = [j for j in clear if j != oid]
+        yaw = rng.uniform(0, 2 * np.pi)
+        drop = 0.003
+        if targets and rng.random() < 0.5:
+            j = int(rng.choice(targets))
+            xy = pos[j, :2] + rng.normal(0.0, 0.004, size=2)
+            z = pos[j, 2] + s + drop
+        else:
+            others = [pos[j, :2] for j in range(n) if j != oid]
+            for _ in range(1000):
+                xy = np.array(self.cfg.pile_centre) + rng.uniform(-1, 1, size=2) * self.cfg.pile_half_range
+                if all(np.linalg.norm(xy - o) > 1.6 * s for o in others):
+                    break
+            z = s / 2 + drop
+        return oid, np.array([xy[0], xy[1], z, *se3.yaw_quat(yaw)])
+
     def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
         if not hasattr(self, "_order_idx") or len(self._order_idx) != self.num_envs:
             self._order_idx = torch.zeros((self.num_envs, 3), dtype=torch.long, device=self.device)

@@ -63,12 +63,15 @@ class PackingLayoutConfig:
     side_gap: float = 0.008
     front_margin: float = 0.005
     row_size: int = 2
+    height_allowance: float = 0.01
+    """Rows are preferably ordered short (back) to tall (front), within this: a hand placing a front-row
+    block reaches over the back row, so the back row should not be taller."""
 
 
 @dataclass(frozen=True)
 class ConstrainedPackingConfig:
     n_blocks: int = 4
-    size_x_range: tuple[float, float] = (0.05, 0.07)
+    size_x_range: tuple[float, float] = (0.06, 0.08)
     """Block extent along its own x (usually the long side)."""
     size_y_range: tuple[float, float] = (0.045, 0.06)
     """Block extent along its own y (usually the grasp side)."""
@@ -80,7 +83,7 @@ class ConstrainedPackingConfig:
     max_grasp_width: float = 0.07
     """The shorter horizontal side must fit the 8 cm gripper with 1 cm margin."""
     table_x_range: tuple[float, float] = (-0.22, 0.04)
-    table_abs_y_range: tuple[float, float] = (0.20, 0.33)
+    table_abs_y_range: tuple[float, float] = (0.22, 0.33)
     """Blocks start beside the shelf (either side), far enough from it for the hand."""
     table_clearance: float = 0.02
     """Minimum gap between the bounding circles of two blocks on the table."""
@@ -110,23 +113,32 @@ def pack_rows(
 
     Blocks go in rows of ``layout.row_size`` (back row first, against the back wall's finger gap), each
     block turned so its grasp side lies along x; the rows' blocks are pushed to the side walls. All
-    assignments of blocks to slots are tried and the one with the most slack wins (ties: the first).
-    Returns ``{"poses": [7-D pose per block], "rows": [[ids back->front]], "slack": m, "ratio": r}``.
+    assignments of blocks to slots are tried; those whose rows grow in height towards the front
+    (`PackingLayoutConfig.height_allowance`) are preferred, then the most slack (ties: the first).
+    Returns ``{"poses": [7-D pose per block], "rows": [[ids back->front]], "slack": m, "ratio": r,
+    "height_ordered": bool}``.
     """
     n = len(sizes)
     depth = [grasp_side(s) for s in sizes]  # along world x once placed
     width = [float(max(s[0], s[1])) for s in sizes]  # along world y
     lo, hi = shelf.board_min_xy, shelf.board_max_xy
-    best, best_slack = None, -np.inf
+    height = [float(s[2]) for s in sizes]
+    best, best_score = None, (False, -np.inf)
     for perm in itertools.permutations(range(n)):
         rows = [perm[k : k + layout.row_size] for k in range(0, n, layout.row_size)]
         need_x = sum(max(depth[i] for i in r) for r in rows) + layout.finger_gap * len(rows) + layout.front_margin
         need_y = max(sum(width[i] for i in r) + layout.side_gap * (len(r) + 1) for r in rows)
         slack = min(shelf.board_depth - need_x, shelf.board_width - need_y)
-        if slack >= 0 and slack > best_slack + 1e-12:
-            best, best_slack = rows, slack
+        ordered = all(
+            max(height[i] for i in a) <= min(height[i] for i in b) + layout.height_allowance
+            for a, b in zip(rows[:-1], rows[1:])
+        )
+        score = (ordered, slack)
+        if slack >= 0 and (score[0], score[1] - 1e-12) > best_score:
+            best, best_score = rows, score
     if best is None:
         return None
+    best_ordered, best_slack = best_score
     poses: list[list[float] | None] = [None] * n
     back_face = hi[0]
     for row in best:
@@ -142,7 +154,13 @@ def pack_rows(
             poses[i] = [float(x), float(y), float(z), *map(float, se3.yaw_quat(yaw))]
         back_face -= max(depth[i] for i in row)
     ratio = sum(s[0] * s[1] for s in sizes) / shelf.board_area
-    return {"poses": poses, "rows": [list(r) for r in best], "slack": float(best_slack), "ratio": float(ratio)}
+    return {
+        "poses": poses,
+        "rows": [list(r) for r in best],
+        "slack": float(best_slack),
+        "ratio": float(ratio),
+        "height_ordered": bool(best_ordered),
+    }
 
 
 def sample_block_sizes(

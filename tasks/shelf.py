@@ -57,9 +57,9 @@ class ShelfConfig:
 
     board_centre_xy: tuple[float, float] = (-0.02, 0.0)
     """Centre of the free board rectangle."""
-    board_depth: float = 0.15
+    board_depth: float = 0.16
     """Free board extent along x (open front edge to the back wall's inner face)."""
-    board_width: float = 0.15
+    board_width: float = 0.18
     """Free board extent along y (between the side walls' inner faces)."""
     board_top: float = 0.12
     board_thickness: float = 0.02

@@ -159,7 +159,9 @@ def outer_profile(spec: TablewareSpec) -> np.ndarray:
     """Closed (r, z) outline from the axis at the foot to the axis at the floor top (for `revolve`)."""
     (r_if, ft), (r_il, z_il) = spec.inner_flare()
     R, b, h = spec.outer_radius, spec.base_radius, spec.height
-    return np.array([(0.0, 0.0), (b, 0.0), (R, spec.flare_top), (R, h), (r_il, h), (r_il, z_il), (r_if, ft), (0.0, ft)])
+    return np.array(
+        [(0.0, 0.0), (b, 0.0), (R, spec.flare_top), (R, h), (r_il, h), (r_il, z_il), (r_if, ft), (0.0, ft)]
+    )
 
 
 def wedge_centre_angles(spec: TablewareSpec) -> np.ndarray:
@@ -272,7 +274,11 @@ def mesh_root() -> Path:
 
 
 def _spec_record(spec: TablewareSpec) -> dict:
-    return {k: v for k, v in asdict(spec).items() if k not in ("color", "density", "static_friction", "dynamic_friction")}
+    return {
+        k: v
+        for k, v in asdict(spec).items()
+        if k not in ("color", "density", "static_friction", "dynamic_friction")
+    }
 
 
 def bake(spec: TablewareSpec, root: Path | None = None) -> Path:
@@ -299,7 +305,9 @@ def mesh_files(spec: TablewareSpec, root: Path | None = None) -> tuple[Path, lis
         raise RuntimeError(f"baked meshes in {folder} do not match the {spec.name!r} spec; {hint}")
     pieces = sorted(folder.glob("collision_*.obj"))
     if len(pieces) != 1 + 2 * spec.n_wedges:
-        raise RuntimeError(f"{folder}: expected {1 + 2 * spec.n_wedges} collision pieces, found {len(pieces)}; {hint}")
+        raise RuntimeError(
+            f"{folder}: expected {1 + 2 * spec.n_wedges} collision pieces, found {len(pieces)}; {hint}"
+        )
     return folder / VISUAL_FILE, pieces
 
 

@@ -66,7 +66,7 @@ def test_collision_pick_high_under_another_block_drop_high_on_overlap_low_when_f
     moves = np.stack([se3.make_transform(translation=t) for t in ([0.137, 0.143, 0], [-0.15, 0.1, 0])])
     drops = col.ratio(np.einsum("kij,nj->kni", moves[:, :3, :3], bottom) + moves[:, None, :3, 3], free_grid)
     assert drops.shape == (2,)
-    assert drops[0] > 0.1 and drops[1] < 1e-9  # overlapping drop vs. free drop
+    assert drops[0] > 0.04 and drops[1] < 1e-9  # overlapping drop (hollow, face-sampled boxes) vs. free drop
     assert CollisionConfig(table_z=0.6).lower[2] == pytest.approx(0.475)
 
 

@@ -91,7 +91,7 @@ class DenseHead(nn.Module):
         has_yaw = (batch.order != 0).float()
         l_yaw = ((target * yce).sum(-1) * has_yaw).sum() / has_yaw.sum().clamp_min(1)
         total = l_cls + c.w_offset * l_off + c.w_yaw * l_yaw
-        return total, {"loss": float(total), "cls": float(l_cls), "offset": float(l_off), "yaw_ce": float(l_yaw)}
+        return total, {"loss": float(total.detach()), "cls": float(l_cls), "offset": float(l_off), "yaw_ce": float(l_yaw)}
 
     @torch.no_grad()
     def sample(self, batch: PlacementBatch, k: int) -> dict[str, torch.Tensor]:

@@ -179,7 +179,7 @@ class TAXPoseD(nn.Module):
         with torch.no_grad():
             terr = (pred.mean(1) - tgt.mean(1)).norm(dim=-1).mean()
         stats = {
-            "loss": float(total),
+            "loss": float(total.detach()),
             "displace": float(l_disp),
             "flow": float(l_flow),
             "prior_js": float(l_prior),

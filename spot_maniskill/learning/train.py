@@ -203,16 +203,22 @@ def run_training(args: TrainArgs) -> dict:
 
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     total = max(args.steps, 1)
-    lr_lambda = lambda s: (args.lr_min + 0.5 * (args.lr - args.lr_min) * (1 + math.cos(math.pi * min(s, total) / total))) / args.lr  # noqa: E731
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda)
-    step, best, best_metrics, history = 0, math.inf, {}, []
+
+    def set_lr(frac: float) -> float:
+        # cosine decay over the budget: the larger of the step fraction and (with max_minutes) the time fraction
+        lr = args.lr_min + 0.5 * (args.lr - args.lr_min) * (1 + math.cos(math.pi * min(frac, 1.0)))
+        for g in opt.param_groups:
+            g["lr"] = lr
+        return lr
+
+    step, best, best_metrics, history, elapsed0 = 0, math.inf, {}, [], 0.0
     sp = state_path(args.out)
     if args.resume and sp.is_file():
         st = torch.load(sp, map_location="cpu", weights_only=False)
         model.load_state_dict(st["model"])
         opt.load_state_dict(st["opt"])
-        sched.load_state_dict(st["sched"])
         step, best, best_metrics, history = st["step"], st["best"], st["best_metrics"], st["history"]
+        elapsed0 = st.get("elapsed", 0.0)
         rng.bit_generator.state = st["rng"]
         gen.set_state(st["gen"])
         if isinstance(source, SyntheticStream):
@@ -261,7 +267,7 @@ def run_training(args: TrainArgs) -> dict:
             {
                 "model": model.state_dict(),
                 "opt": opt.state_dict(),
-                "sched": sched.state_dict(),
+                "elapsed": elapsed0 + time.time() - t_start,
                 "step": step,
                 "best": best,
                 "best_metrics": best_metrics,
@@ -278,7 +284,13 @@ def run_training(args: TrainArgs) -> dict:
     t_start = time.time()
     bar = tqdm(total=args.steps, initial=step, desc=f"train {kind}", disable=not args.progress, mininterval=5)
     ema = None
+    lr = set_lr(step / total)
     while step < args.steps:
+        elapsed = elapsed0 + time.time() - t_start
+        frac = step / total
+        if args.max_minutes:
+            frac = max(frac, elapsed / 60 / args.max_minutes)
+        lr = set_lr(frac)
         ts = next(it)
         if kind in ("taxposed", "dense_head"):
             loss, stats = _placement_step(model, ts, rng, gen)
@@ -290,16 +302,15 @@ def run_training(args: TrainArgs) -> dict:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
-        sched.step()
         step += 1
         ema = stats["loss"] if ema is None else 0.95 * ema + 0.05 * stats["loss"]
         bar.update(1)
-        bar.set_postfix(loss=f"{ema:.4g}", lr=f"{sched.get_last_lr()[0]:.2g}")
-        out_of_time = args.max_minutes and (time.time() - t_start) / 60 > args.max_minutes
+        bar.set_postfix(loss=f"{ema:.4g}", lr=f"{lr:.2g}")
+        out_of_time = bool(args.max_minutes) and (elapsed0 + time.time() - t_start) / 60 > args.max_minutes
         last = step >= args.steps or out_of_time
         if step % args.eval_every == 0 or last:
             score, m = validate()
-            m = {**m, "train_loss_ema": ema, "step": step, "minutes": (time.time() - t_start) / 60}
+            m = {**m, "train_loss_ema": ema, "step": step, "minutes": (elapsed0 + time.time() - t_start) / 60}
             history.append(m)
             bar.write(json.dumps({"step": step, **{a: v for a, v in m.items() if not isinstance(v, dict)}}))
             if score <= best:

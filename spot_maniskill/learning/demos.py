@@ -1,0 +1,102 @@
+"""Task-agnostic demonstrations from the simulator: random feasible single-object moves.
+
+Each episode resets the env to a sampled scene and chains ``moves`` transitions: the env proposes a
+feasible move (`sample_demo_move`: a free object onto the table, onto/into another object, onto the
+shelf), the object is placed there, physics settles with the arm held still, and the rendered
+segmented clouds before and after are recorded with the applied world-frame transform (from the
+simulator poses: labels only). Not goal-directed. Output: one npz per episode (`data.py` schema).
+
+    python -m spot_maniskill.learning.demos --env SpotBlockStacking --episodes 100 --moves 4 \
+        --seed 0 --out data/demos/SpotBlockStacking-v1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from mani_skill.utils.structs.pose import Pose
+from tqdm import tqdm
+
+from spot_maniskill import se3
+from spot_maniskill.envs import make_env, resolve_env_id
+from spot_maniskill.learning.data import Transition, episode_path, write_episode
+from spot_maniskill.observation import observe
+
+GENERATOR = "spot-maniskill teleport-and-settle v1"
+
+
+def settle(env, max_sim_steps: int = 300, tol: float = 2e-3, check_every: int = 10) -> int:
+    """Step the physics (arm held by its joint drives, no observation rendered) until every object is
+    slower than ``tol`` m/s; returns the number of simulation steps taken."""
+    base = env.unwrapped
+    for step in range(1, max_sim_steps + 1):
+        base.scene.step()
+        if step % check_every == 0:
+            v = torch.stack([a.linear_velocity[0] for a in base.objects])
+            if float(v.norm(dim=1).max()) < tol:
+                return step
+    return max_sim_steps
+
+
+def teleport(env, object_id: int, pose7: np.ndarray) -> None:
+    actor = env.unwrapped.objects[object_id]
+    pose = torch.tensor(pose7, dtype=torch.float32)[None]
+    actor.set_pose(Pose.create_from_pq(p=pose[:, :3], q=pose[:, 3:]))
+    actor.set_linear_velocity(torch.zeros((1, 3)))
+    actor.set_angular_velocity(torch.zeros((1, 3)))
+
+
+def generate_episode(env, seed: int, moves: int, rng: np.random.Generator) -> list[Transition]:
+    env.reset(seed=seed)
+    base = env.unwrapped
+    env_id = base.spec.id
+    before = observe(env)
+    out = []
+    for t in range(moves):
+        oid, target = base.sample_demo_move(rng)
+        pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
+        teleport(env, oid, target)
+        settle(env)
+        pose1 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
+        after = observe(env)
+        out.append(Transition(before, after, oid, pose1 @ se3.invert(pose0), env_id, seed, index=t))
+        before = after
+    return out
+
+
+def generate(env_name: str, out: Path, episodes: int, moves: int, seed: int, progress: bool = True) -> list[Path]:
+    """Write ``episodes`` episode files of ``moves`` transitions each; deterministic by ``seed``."""
+    env_id = resolve_env_id(env_name)
+    env = make_env(env_id)
+    paths = []
+    try:
+        for e in tqdm(range(episodes), desc=f"demos {env_id}", disable=not progress):
+            ep_seed = seed * 100_000 + e
+            rng = np.random.default_rng(ep_seed)
+            transitions = generate_episode(env, ep_seed, moves, rng)
+            meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed}
+            paths.append(write_episode(episode_path(out, env_id, ep_seed), transitions, meta))
+    finally:
+        env.close()
+    return paths
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m spot_maniskill.learning.demos", description=__doc__.splitlines()[0])
+    p.add_argument("--env", required=True)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--moves", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+    paths = generate(args.env, args.out, args.episodes, args.moves, args.seed)
+    n = args.episodes * args.moves
+    print(json.dumps({"episodes": len(paths), "transitions": n, "out": str(args.out)}))
+
+
+if __name__ == "__main__":
+    main()

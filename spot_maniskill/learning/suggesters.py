@@ -1,0 +1,143 @@
+"""Adapters from the learned models to the planner's suggester protocols (`planners/interfaces.py`).
+
+- `LearnedObjectSuggester.object_probabilities(cloud) -> {id: p}`: all objects in one forward pass.
+- `LearnedPlacementSuggester.suggest(cloud, object_ids, k, rng) -> [(T (k,4,4), p (k,)), ...]`: all
+  requested objects are one batch of the placement model (TAXPose-D-lite or dense head); transforms are
+  world frame (new_points = T @ points); p is each sample's mode mass, normalised over its k.
+  Post-processing per class (`symmetry.py`): 4-fold symmetric objects (blocks) get a geometric yaw
+  snap to the support they land on; order-0 objects (plates, bowls) keep their yaw; an optional yaw
+  clip about the object centroid (SPOT: +-45 deg for blocks).
+- `LearnedDeviationEstimator.deviations(cloud, actions) -> (B,)`: all actions in one forward pass.
+`from_checkpoints(env)` loads all three from ``assets/checkpoints/<env>/`` (errors name the command).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.learning.checkpoints import default_path, load_checkpoint
+from spot_maniskill.learning.ops import symmetric_yaw
+from spot_maniskill.learning.placement import build_batch, to_world
+from spot_maniskill.learning.symmetry import symmetry_order
+
+
+class LearnedObjectSuggester:
+    def __init__(self, model, seed: int = 0):
+        self.model, self.seed = model, seed
+
+    def object_probabilities(self, cloud: SegmentedCloud) -> dict[int, float]:
+        if not cloud.movable_ids:
+            return {}
+        return self.model.probabilities(cloud, seed=self.seed)
+
+
+def _orientation(points: np.ndarray, order: int) -> float:
+    xy = torch.as_tensor(points[:, :2] - points[:, :2].mean(0), dtype=torch.float64)[None]
+    return float(symmetric_yaw(xy, order)[0])
+
+
+def snap_yaw(
+    T: np.ndarray, cloud: SegmentedCloud, object_id: int, order: int, radius: float = 0.04
+) -> np.ndarray:
+    """Geometric yaw snap: rotate the placed object about its goal centroid so that its orientation
+    (mod 2*pi/order) matches that of the object it lands on (nearest in xy within ``radius`` and below
+    it). Unchanged for order 0/1 or when it lands on a support (table/shelf)."""
+    if order < 2:
+        return T
+    pts = cloud.object_points(object_id)
+    placed = se3.apply(T, pts.astype(np.float64))
+    g = placed.mean(0)
+    best, best_d = None, radius
+    for oid in cloud.movable_ids:
+        if oid == object_id:
+            continue
+        q = cloud.object_points(oid)
+        c = q.mean(0)
+        d = float(np.linalg.norm(c[:2] - g[:2]))
+        if d < best_d and c[2] < g[2]:
+            best, best_d = q, d
+    if best is None:
+        return T
+    period = 2 * math.pi / order
+    delta = (_orientation(best, order) - _orientation(placed, order) + period / 2) % period - period / 2
+    return se3.yaw_about(g, delta) @ T
+
+
+def clip_yaw(T: np.ndarray, centroid: np.ndarray, max_yaw: float) -> np.ndarray:
+    """Clip the yaw of T expressed about the object's centroid to +-max_yaw (keeps the target centroid)."""
+    yaw = float(se3.yaw_of(T))
+    if abs(yaw) <= max_yaw:
+        return T
+    target = se3.apply(T, centroid[None].astype(np.float64))[0]
+    new = se3.yaw_about(centroid, float(np.clip(yaw, -max_yaw, max_yaw)))
+    new[:3, 3] += target - se3.apply(new, centroid[None].astype(np.float64))[0]
+    return new
+
+
+class LearnedPlacementSuggester:
+    def __init__(self, model, snap: bool = True, max_yaw_deg: float | None = None):
+        self.model, self.snap, self.max_yaw = model, snap, None if max_yaw_deg is None else math.radians(max_yaw_deg)
+
+    def suggest(
+        self, cloud: SegmentedCloud, object_ids: list[int], k: int, rng: np.random.Generator
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        if not object_ids:
+            return []
+        seed = int(rng.integers(2**31))
+        nrng, gen = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
+        items = [(cloud, int(o), None, None) for o in object_ids]
+        cfg = self.model.cfg
+        with torch.no_grad():
+            b = build_batch(items, cfg.n_action, cfg.n_anchor, nrng, gen, augment=False)
+            out = self.model.sample(b, k)
+        Tw = to_world(out["T"], b.frame)  # (B, k, 4, 4)
+        probs = out["prob"].double().numpy()
+        result = []
+        for i, oid in enumerate(object_ids):
+            order = symmetry_order(cloud.classes.get(int(oid), ""))
+            Ts = []
+            for T in Tw[i]:
+                T = np.array(T, dtype=np.float64)
+                if order == 0:  # rotationally symmetric: keep the current yaw
+                    c = cloud.object_points(oid).astype(np.float64).mean(0)
+                    g = se3.apply(T, c[None])[0]
+                    T = se3.make_transform(np.eye(3), g - c)
+                elif self.snap:
+                    T = snap_yaw(T, cloud, oid, order)
+                if self.max_yaw is not None:
+                    T = clip_yaw(T, cloud.object_points(oid).astype(np.float64).mean(0), self.max_yaw)
+                Ts.append(T)
+            p = probs[i] / max(probs[i].sum(), 1e-12)
+            result.append((np.stack(Ts), p))
+        return result
+
+
+class LearnedDeviationEstimator:
+    def __init__(self, model, scaler=None, seed: int = 0):
+        self.model, self.scaler, self.seed = model, scaler, seed
+
+    def deviations(self, cloud: SegmentedCloud, actions) -> np.ndarray:
+        if not actions:
+            return np.zeros(0, dtype=np.float64)
+        return self.model.predict(cloud, [(int(o), np.asarray(T)) for o, T in actions], seed=self.seed)
+
+
+def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path | None = None):
+    """-> (object suggester, placement suggester, deviation estimator) from the env's checkpoints."""
+
+    def path(kind):
+        return Path(root) / env / f"{kind}.pt" if root is not None else default_path(env, kind)
+
+    obj, _ = load_checkpoint(path("object_suggester"), "object_suggester", env)
+    pl, _ = load_checkpoint(path(placement), placement, env)
+    mde, man = load_checkpoint(path("mde"), "mde", env)
+    from spot_maniskill.learning.mde import LabelScaler
+
+    scaler = LabelScaler(**man["scaler"]) if man.get("scaler") else None
+    return LearnedObjectSuggester(obj), LearnedPlacementSuggester(pl), LearnedDeviationEstimator(mde, scaler)

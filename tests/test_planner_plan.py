@@ -1,0 +1,66 @@
+"""Plan round trip, words and pictures."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from planner_synthetic import FixedSpotsSuggester, scene_of_length  # noqa: E402
+
+from spot_maniskill.planners.configs import make_planner  # noqa: E402
+from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation  # noqa: E402
+from spot_maniskill.planners.plan import Plan  # noqa: E402
+from spot_maniskill.planners.visualize import plan_graph_dot, plot_plan_strip, render_graph, search_graph_dot  # noqa: E402
+
+
+def _plan(length=3, **kw):
+    p = make_planner(
+        "spot", "SpotBlockStacking-v1", FixedSpotsSuggester(), UniformObjectSuggester(), ZeroDeviation(), **kw
+    )
+    return p.plan(scene_of_length(length))
+
+
+def test_plan_json_round_trip(tmp_path):
+    plan = _plan()
+    path = plan.to_json(tmp_path / "plan.json")
+    d = json.loads(path.read_text())
+    assert d["found"] and len(d["steps"]) == 3 and d["clouds"] == "plan.npz"
+    assert path.stat().st_size < 20_000  # clouds live in the npz, not the JSON
+    back = Plan.from_json(path)
+    assert back.found and len(back) == 3 and back.stats.expanded == plan.stats.expanded
+    for a, b in zip(plan.steps, back.steps, strict=True):
+        assert a.object_id == b.object_id and a.object_class == b.object_class
+        np.testing.assert_allclose(a.transform, b.transform)
+        assert a.costs == b.costs
+    np.testing.assert_allclose(back.cloud_after(3).points, plan.cloud_after(3).points)
+    assert back.describe() == plan.describe()
+
+
+def test_no_plan_round_trip(tmp_path):
+    plan = _plan(4, max_expansions=3)
+    assert not plan.found
+    back = Plan.from_json(plan.to_json(tmp_path / "none.json"))
+    assert not back.found and back.stats.reason == "budget" and back.steps == []
+
+
+def test_describe_in_words():
+    text = _plan(3).describe().splitlines()
+    assert text[0].startswith("step 1: move red_block#0 onto the table")
+    assert text[1] == "step 2: move green_block#1 onto blue_block#2"
+    assert text[2] == "step 3: move red_block#0 onto green_block#1"
+
+
+def test_graphs_and_strip(tmp_path):
+    plan = _plan(2)
+    dot = search_graph_dot(plan)
+    assert dot.startswith("digraph") and dot.count("color=red") == 2  # the two plan edges
+    assert plan_graph_dot(plan).count("->") == 2
+    out = render_graph(plan, tmp_path / "search.png", engine=None)  # matplotlib fallback, no graphviz needed
+    assert out.exists() and out.stat().st_size > 1000 and (tmp_path / "search.dot").exists()
+    strip = plot_plan_strip(plan, tmp_path / "strip.png")
+    assert strip.exists() and strip.stat().st_size > 1000

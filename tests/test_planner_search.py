@@ -1,0 +1,249 @@
+"""A* and its baselines on synthetic block-stacking clouds with deterministic fixture suggesters."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from planner_synthetic import (  # noqa: E402
+    FixedSpotsSuggester,
+    HeightDeviation,
+    SkewedObjectSuggester,
+    block_scene,
+    box_points,
+    make_cloud,
+    packing_scene,
+    scene_of_length,
+    tableware,
+)
+
+from spot_maniskill import se3  # noqa: E402
+from spot_maniskill.cloud import CloudError, SegmentedCloud  # noqa: E402
+from spot_maniskill.planners.configs import CONFIGS, make_planner  # noqa: E402
+from spot_maniskill.planners.factories import MissingCheckpointError  # noqa: E402
+from spot_maniskill.planners.heuristics import make_task  # noqa: E402
+from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation  # noqa: E402
+from spot_maniskill.planners.oracles import GeometricPlacementOracle  # noqa: E402
+
+STACK = "SpotBlockStacking-v1"
+
+
+def planner(name="spot", placement=None, obj=None, dev=None, task=STACK, **kw):
+    return make_planner(
+        name,
+        task,
+        placement or FixedSpotsSuggester(),
+        obj or UniformObjectSuggester(),
+        dev or ZeroDeviation(),
+        **kw,
+    )
+
+
+@pytest.mark.parametrize("length", [0, 1, 2, 3, 4])
+def test_astar_finds_optimal_length_plans(length):
+    cloud = scene_of_length(length)
+    task = make_task(STACK)
+    plan = planner().plan(cloud)
+    assert plan.found and plan.stats.path_length == length == len(plan.steps)
+    assert task.goal(plan.cloud_after(length))
+    assert plan.stats.expanded <= 200 and plan.stats.generated > plan.stats.expanded - 1
+    # cost bookkeeping: g is the sum of the step costs
+    assert plan.cost == pytest.approx(sum(s.costs["g_step"] for s in plan.steps))
+    if length:
+        assert set(plan.stats.timing) == {
+            "suggester",
+            "object_suggester",
+            "deviation",
+            "collision",
+            "heuristic",
+            "overhead",
+        }
+
+
+def test_astar_with_geometric_oracle_random_scenes():
+    for seed in range(2):
+        cloud = scene_of_length(3, np.random.default_rng(seed))
+        plan = planner(placement=GeometricPlacementOracle()).plan(cloud)
+        assert plan.found and plan.stats.path_length == 3
+        assert make_task(STACK).goal(plan.cloud_after(3))
+
+
+def test_no_plan_is_a_normal_result_with_statistics():
+    cloud = scene_of_length(2)
+    plan = planner(placement=FixedSpotsSuggester(stack=False), max_expansions=25).plan(cloud)
+    assert not plan.found and plan.steps == [] and plan.stats.path_length == -1
+    assert plan.stats.reason == "budget" and plan.stats.expanded == 25 and plan.stats.generated > 25
+    assert "no plan" in plan.describe()
+    shallow = planner(placement=FixedSpotsSuggester(stack=False), max_depth=1).plan(cloud)
+    assert not shallow.found and shallow.stats.reason == "open_list_empty"
+
+
+def test_last_moved_object_is_not_moved_again_and_depth_limit():
+    plan = planner(max_depth=2, max_expansions=60).plan(scene_of_length(4))
+    nodes = {n.id: n for n in plan.search_graph}
+    for n in plan.search_graph:
+        assert n.depth <= 2
+        if n.parent is not None and nodes[n.parent].moved is not None:
+            assert n.moved != nodes[n.parent].moved
+
+
+def test_multi_goal_picks_best_score():
+    # two goal spots for the last move: on green exactly, or 1 cm off (still a goal, worse alignment)
+    class TwoWays(FixedSpotsSuggester):
+        def suggest(self, cloud, object_ids, k, rng):
+            out = super().suggest(cloud, object_ids, k, rng)
+            res = []
+            for Ts, _ in out:
+                off = Ts.copy()
+                off[:, 0, 3] += 0.01
+                res.append((np.concatenate([off, Ts]), np.full(2 * len(Ts), 1 / (2 * len(Ts)))))
+            return res
+
+    cloud = scene_of_length(1)
+    first = planner(placement=TwoWays(), max_goals=1).plan(cloud)
+    best = planner(placement=TwoWays(), max_goals=4).plan(cloud)
+    assert first.found and best.found and best.stats.goals_found > 1
+    assert best.score > first.score - 1e-12
+    assert best.score == pytest.approx(0.0, abs=1e-6)  # the exactly aligned stack wins
+
+
+def _by_action(nodes):
+    return {(n.moved, np.round(n.T, 6).tobytes()): n.costs for n in nodes}
+
+
+TERMS = {
+    "no_collision": "collision_cost",
+    "no_deviation": "deviation_cost",
+    "no_probability": "probability_cost",
+    "no_object_suggester": "probability_cost",
+}
+
+
+@pytest.mark.parametrize("name", sorted(TERMS))
+def test_each_ablation_changes_exactly_its_term(name):
+    cloud = scene_of_length(4)
+    kw = dict(obj=SkewedObjectSuggester(), dev=HeightDeviation())
+    base = _by_action(planner("spot", **kw).expand_root(cloud))
+    abl = _by_action(planner(name, **kw).expand_root(cloud))
+    assert base.keys() == abl.keys() and len(base) >= 12
+    weighted = {"collision_cost", "deviation_cost", "probability_cost"}
+    changed = set()
+    for key in base:
+        for term in weighted:
+            if base[key][term] != pytest.approx(abl[key][term]):
+                changed.add(term)
+        if name != "no_object_suggester":
+            assert base[key]["p_object"] == pytest.approx(abl[key]["p_object"])
+        sum_terms = sum(abl[key][t] for t in weighted) + abl[key]["action"]
+        assert abl[key]["g_step"] == pytest.approx(sum_terms)
+    assert changed == {TERMS[name]}
+    if name == "no_object_suggester":
+        assert all(c["p_object"] == pytest.approx(1 / 3) for c in abl.values())
+    elif name != "no_probability":
+        assert all(c[TERMS[name]] == 0.0 for c in abl.values())
+    else:
+        assert all(c["probability_cost"] == 0.0 for c in abl.values())
+
+
+def test_duplicate_detection_prunes_revisited_arrangement():
+    class WithIdentity(FixedSpotsSuggester):  # also proposes "put it back where it is"
+        def suggest(self, cloud, object_ids, k, rng):
+            return [
+                (np.concatenate([np.eye(4)[None], T]), np.r_[0.5, p / 2])
+                for T, p in super().suggest(cloud, object_ids, k, rng)
+            ]
+
+    cloud = scene_of_length(2)
+    kids = planner(placement=WithIdentity()).expand_root(cloud)
+    assert all(not np.allclose(k.T, np.eye(4)) for k in kids)  # the root arrangement itself is pruned
+    on = planner(placement=WithIdentity(), max_expansions=40, max_goals=50).plan(scene_of_length(4))
+    off = planner("no_duplicate_detection", placement=WithIdentity(), max_expansions=40, max_goals=50).plan(
+        scene_of_length(4)
+    )
+    assert on.stats.duplicates_pruned > 0 and off.stats.duplicates_pruned == 0
+    seen: dict[tuple, list[float]] = {}
+    for n in on.search_graph:  # an arrangement re-enters the tree only if reached more cheaply
+        seen.setdefault(n.key, []).append(n.g)
+    assert all(all(b < a for a, b in zip(gs, gs[1:], strict=False)) for gs in seen.values())
+    assert len({n.key for n in off.search_graph}) < len(off.search_graph)
+
+
+def test_beam_greedy_and_random_rollouts():
+    cloud = scene_of_length(2)
+    beam = planner("beam").plan(cloud)
+    assert beam.found and beam.stats.path_length == 2 and beam.stats.expanded == 3
+    greedy = planner("greedy").plan(cloud)
+    assert greedy.found and greedy.stats.path_length == 2
+    hard = planner("beam").plan(scene_of_length(4))  # greedy on h cannot unstack: dead end or budget
+    assert hard.stats.expanded <= 200
+    rr = planner("random_rollouts").plan(cloud)
+    assert rr.stats.expanded <= 200 and rr.stats.rollouts >= 1
+    assert rr.stats.generated - 1 <= rr.stats.expanded  # one child per expansion
+    if rr.found:
+        assert make_task(STACK).goal(rr.cloud_after(len(rr.steps)))
+    rr2 = planner("random_rollouts").plan(cloud)
+    assert rr2.stats.expanded == rr.stats.expanded and rr2.found == rr.found  # seeded: deterministic
+
+
+def test_cloud_errors_and_occluded_objects():
+    with pytest.raises(CloudError, match="empty"):
+        planner().plan(SegmentedCloud(np.zeros((0, 3)), np.zeros(0, int), {}))
+    pts = box_points((0, 0, 0.025))
+    pts[3, 1] = np.nan
+    with pytest.raises(CloudError, match="NaN"):
+        SegmentedCloud(pts, np.zeros(len(pts), int), {0: "red_block"})
+    cloud = scene_of_length(1)
+    # a fully occluded distractor the goal does not need: plannable
+    with_ghost = SegmentedCloud(cloud.points, cloud.object_ids, {**cloud.classes, 7: "yellow_block"})
+    assert with_ghost.missing_objects() == {7: "yellow_block"}
+    plan = planner().plan(with_ghost)
+    assert plan.found and plan.stats.path_length == 1
+    # a fully occluded block the goal needs: a message naming it
+    no_red = cloud.select(cloud.object_ids != 0)
+    with pytest.raises(CloudError, match="red_block#0"):
+        planner().plan(no_red)
+
+
+def test_learned_defaults_raise_with_training_command(tmp_path):
+    with pytest.raises(
+        MissingCheckpointError, match=r"python -m spot_maniskill\.train placement --env SpotBlockStacking-v1"
+    ):
+        make_planner("spot", STACK, checkpoint_dir=tmp_path)
+    assert set(CONFIGS) >= {"spot", "beam", "random_rollouts", "greedy", "no_object_suggester", "no_collision",
+                            "no_deviation", "no_probability", "no_duplicate_detection"}  # fmt: skip
+
+
+def test_packing_and_bussing_plans_with_oracle():
+    cloud = packing_scene({0: (0.1, -0.1)}, {1: (-0.15, 0.1), 2: (-0.15, -0.1)})
+    plan = planner(placement=GeometricPlacementOracle(), task="SpotConstrainedPacking-v1").plan(cloud)
+    assert plan.found and plan.stats.path_length == 2
+    assert make_task("SpotConstrainedPacking-v1").goal(plan.cloud_after(2))
+    assert "shelf" in plan.describe()
+    bus = make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0)),
+            ("cup", tableware("cup", 0.15, 0.15)),
+            ("bowl", tableware("bowl", -0.15, 0.1)),
+        ]
+    )
+    plan = planner(placement=GeometricPlacementOracle(), task="SpotTableBussing-v1").plan(bus)
+    assert plan.found and make_task("SpotTableBussing-v1").goal(plan.cloud_after(len(plan.steps)))
+    assert plan.stats.path_length == 2
+
+
+def test_yawed_block_moves_keep_rigidity():
+    cloud = block_scene(
+        {"blue_block": (0.0, 0.0, 0), "green_block": (0.1, 0.0, 0), "red_block": (-0.1, 0.1, 0)},
+        yaw={"green_block": 0.3},
+    )
+    plan = planner(placement=GeometricPlacementOracle()).plan(cloud)
+    assert plan.found
+    for i, step in enumerate(plan.steps):
+        before = plan.cloud_after(i).object_points(step.object_id)
+        after = plan.cloud_after(i + 1).object_points(step.object_id)
+        np.testing.assert_allclose(se3.apply(step.transform, before), after, atol=1e-5)
