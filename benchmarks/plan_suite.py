@@ -12,7 +12,9 @@ scenes plugs in through ``run_suite(scenes=...)``: any iterable of (cloud, optim
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import os
 import platform
 import statistics
 from collections.abc import Callable, Iterable, Iterator
@@ -22,13 +24,14 @@ from typing import Any
 import numpy as np
 
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.planners.collision import CollisionConfig
+from spot_maniskill.planners.collision import CollisionConfig, VoxelCollision
 from spot_maniskill.planners.configs import make_planner
 from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
 from spot_maniskill.planners.oracles import GeometricPlacementOracle
 from spot_maniskill.planners.search import Planner
 from spot_maniskill.planners.synthetic import scene_of_length
 
+PICK_MAX, DROP_MAX = 0.17, 0.10
 ORACLE_LABEL = (
     "synthetic block-stacking clouds; placement = GeometricPlacementOracle (geometric upper-bound "
     "baseline, NOT the learned suggester); object suggester = uniform; deviation = 0"
@@ -63,6 +66,7 @@ def run_suite(
     label: str,
 ) -> dict[str, Any]:
     scenes = list(scenes)
+    checker = VoxelCollision()
     rows = []
     for name in configs:
         planner = make(name)
@@ -70,6 +74,13 @@ def run_suite(
             plan = planner.plan(cloud)
             s = plan.stats
             goal_ok = bool(plan.found and planner.task.goal(plan.cloud_after(len(plan.steps))))
+            # recomputed with reference collision (whatever the config used), against the reference's
+            # (unused) pruning thresholds pick < 0.17, drop < 0.10 at every step
+            ratios = [
+                checker.action_ratios(plan.cloud_after(i), st.object_id, st.transform)
+                for i, st in enumerate(plan.steps)
+            ]
+            feasible = plan.found and all(pk < PICK_MAX and dr < DROP_MAX for pk, dr in ratios)
             rows.append(
                 {
                     "config": name,
@@ -77,6 +88,7 @@ def run_suite(
                     "optimal_length": optimal,
                     "found": plan.found,
                     "goal_verified": goal_ok,
+                    "collision_free": bool(feasible),
                     "path_length": s.path_length,
                     "time_s": s.planning_time,
                     "expanded": s.expanded,
@@ -85,11 +97,9 @@ def run_suite(
                     "timing": s.timing,
                 }
             )
-    return {
-        "label": label,
-        "machine": f"{platform.processor() or platform.machine()}, CPU only",
-        "rows": rows,
-    }
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, CPU only; load average at the end {load}"
+    return {"label": label, "machine": machine, "rows": rows}
 
 
 def _med(xs: list[float]) -> float:
@@ -99,10 +109,11 @@ def _med(xs: list[float]) -> float:
 def markdown(result: dict[str, Any]) -> str:
     rows = result["rows"]
     lines = [
-        f"# Planning benchmark\n\n**Setup:** {result['label']}.\n\nMachine: {result['machine']}.\n",
-        "| config | optimal length | scenes | found | optimal-length plans | median time (s) | max time (s) "
-        "| median generated | median expanded |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"# Planning benchmark\n\n**Setup:** {result['label']}.\n\nMachine: {result['machine']}. "
+        f"Collision-free = every step within the reference thresholds pick < {PICK_MAX}, drop < {DROP_MAX}.\n",
+        "| config | optimal length | scenes | found | optimal-length plans | collision-free plans "
+        "| median time (s) | max time (s) | median generated | median expanded |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     configs = list(dict.fromkeys(r["config"] for r in rows))
     for c in configs:
@@ -111,7 +122,8 @@ def markdown(result: dict[str, Any]) -> str:
             found = [r for r in sel if r["found"]]
             opt = [r for r in found if r["path_length"] == L]
             lines.append(
-                f"| {c} | {L} | {len(sel)} | {len(found)} | {len(opt)} | {_med([r['time_s'] for r in sel]):.3f} "
+                f"| {c} | {L} | {len(sel)} | {len(found)} | {len(opt)} | {sum(r['collision_free'] for r in sel)} "
+                f"| {_med([r['time_s'] for r in sel]):.3f} "
                 f"| {max(r['time_s'] for r in sel):.3f} | {_med([r['generated'] for r in sel]):.0f} "
                 f"| {_med([r['expanded'] for r in sel]):.0f} |"
             )
@@ -122,17 +134,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/plan_suite_oracle"))
     ap.add_argument(
-        "--configs", default="spot,beam,greedy,random_rollouts,no_collision,no_duplicate_detection"
+        "--configs",
+        default="spot,beam,greedy,random_rollouts,no_collision,no_probability,no_duplicate_detection",
     )
     ap.add_argument("--per-length", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--lift", type=float, default=0.0, help="collision lift (0 = reference semantics)")
+    ap.add_argument("--env", default="SpotBlockStacking-v1")
+    ap.add_argument(
+        "--scenes",
+        default=None,
+        help="module:function returning an iterable of (SegmentedCloud, optimal_length); default: synthetic blocks",
+    )
     args = ap.parse_args()
     label = ORACLE_LABEL + (f"; collision lift {args.lift} m" if args.lift else "; reference collision")
-    make = oracle_planner_factory(collision=CollisionConfig(lift=args.lift))
-    result = run_suite(
-        synthetic_block_suite(args.per_length, seed=args.seed), make, args.configs.split(","), label
-    )
+    make = oracle_planner_factory(args.env, collision=CollisionConfig(lift=args.lift))
+    if args.scenes:
+        module, func = args.scenes.split(":")
+        scenes = getattr(importlib.import_module(module), func)()
+        label = label.replace("synthetic block-stacking clouds", f"scenes from {args.scenes} ({args.env})")
+    else:
+        scenes = synthetic_block_suite(args.per_length, seed=args.seed)
+    result = run_suite(scenes, make, args.configs.split(","), label)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(result, indent=1))
     md = markdown(result)

@@ -27,6 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from spot_maniskill import se3
+from spot_maniskill.cloud import SegmentedCloud
+
 
 @dataclass(frozen=True)
 class CollisionConfig:
@@ -57,6 +60,14 @@ class CollisionConfig:
 
 class VoxelCollision:
     """Pick/drop collision ratios on a fixed grid; `anchor_grid` is built once per (node, object)."""
+
+    def action_ratios(self, cloud: SegmentedCloud, object_id: int, T: np.ndarray) -> tuple[float, float]:
+        """(pick, drop) ratios of moving ``object_id`` by world-frame ``T`` in ``cloud`` (e.g. to check a
+        plan step independently of the planner's weights)."""
+        movable = cloud.object_ids >= 0
+        obj = cloud.points[cloud.object_ids == object_id]
+        grid = self.anchor_grid(cloud.points[movable & (cloud.object_ids != object_id)])
+        return float(self.ratio(obj, grid)), float(self.ratio(se3.apply(np.asarray(T), obj), grid))
 
     def __init__(self, config: CollisionConfig | None = None) -> None:
         self.config = config or CollisionConfig()

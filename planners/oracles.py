@@ -46,6 +46,9 @@ class OracleConfig:
     """Minimum xy clearance between a placed footprint and other objects' footprints."""
     min_move: float = 0.03
     """Table/shelf spots closer than this (xy) to where the object already is are skipped."""
+    shelf: SupportSurface | None = None
+    """Shelf surface to place onto; None = estimated from the SHELF_ID points (``shelf_layer`` layer)."""
+    shelf_layer: str = "highest"
     weights: tuple[float, float, float] = (2.0, 1.0, 1.0)
     """Unnormalised probability of a stack, shelf and table proposal."""
 
@@ -61,10 +64,12 @@ class GeometricPlacementOracle:
         cfg = self.config
         out = []
         shelf = cloud.object_points(SHELF_ID)
-        if "shelf" in cfg.targets and len(shelf):
+        if "shelf" in cfg.targets and cfg.shelf is not None:
+            out.append(("shelf", cfg.shelf))
+        elif "shelf" in cfg.targets and len(shelf):
             key = hash((len(shelf), shelf[0].tobytes(), shelf[-1].tobytes()))  # the shelf never moves
             if key not in self._shelf_cache:
-                self._shelf_cache[key] = estimate_support_surface(shelf)
+                self._shelf_cache[key] = estimate_support_surface(shelf, which=cfg.shelf_layer)
             out.append(("shelf", self._shelf_cache[key]))
         if "table" in cfg.targets:
             table = cloud.object_points(TABLE_ID)
@@ -127,11 +132,12 @@ class GeometricPlacementOracle:
             if not cands:
                 results.append((np.zeros((0, 4, 4)), np.zeros(0)))
                 continue
-            Ts, ps = [], []
-            for kind, xy, bottom, target_yaw in cands:
-                dyaw = float(se3.wrap_angle(4 * (target_yaw - yaws[oid])) / 4) if cfg.yaw == "align" else 0.0
-                t = np.array([xy[0] - centres[j, 0], xy[1] - centres[j, 1], bottom - boxes[j, 0, 2]])
-                Ts.append(se3.yaw_about(centres[j], dyaw, t))
-                ps.append(weight[kind])
-            results.append((np.stack(Ts), normalise_probabilities(np.array(ps))))
+            xy = np.array([c[1] for c in cands])
+            t = np.column_stack([xy - centres[j, :2], np.array([c[2] for c in cands]) - boxes[j, 0, 2]])
+            dyaw = np.zeros(len(cands))
+            if cfg.yaw == "align":
+                dyaw = se3.wrap_angle(4 * (np.array([c[3] for c in cands]) - yaws[oid])) / 4
+            Ts = se3.yaw_about(centres[j], dyaw, t)
+            ps = np.array([weight[c[0]] for c in cands])
+            results.append((Ts, normalise_probabilities(ps)))
         return results

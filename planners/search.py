@@ -11,6 +11,11 @@ children's bounding boxes. Edge cost (reference §1.2):
 
     g_step = action_cost + w_c (pick + drop) + w_d deviation + w_p (1 - p_obj p_T)
 
+Baselines: ``beam`` keeps only the best child of each expansion (by h, or by f for ``greedy``) and
+stops at the first goal or a dead end; ``random_rollouts`` picks one child uniformly among all the
+candidates of a node (every object except the last-moved one, k each), rolls out to a goal or the
+depth limit, and restarts from the root until the expansion budget is spent.
+
 Duplicate detection (on by default, not in the reference): each object's pose is summarised by its
 initial bbox centre moved by the cumulative transform (quantised to ``dup_xy``) plus yaw and tilt
 (quantised to ``dup_angle``); a child whose arrangement was already reached at equal or lower g is
@@ -172,6 +177,8 @@ class Planner:
         t = time.perf_counter()
         if cfg.use_object_suggester:
             probs = self.object_suggester.object_probabilities(cloud)
+            if not isinstance(probs, dict):  # an array over cloud.movable_ids
+                probs = dict(zip(self.ids, np.asarray(probs, dtype=float).reshape(-1).tolist(), strict=True))
         else:
             probs = {i: 1.0 / self.M for i in self.ids}
         tm["object_suggester"] += time.perf_counter() - t

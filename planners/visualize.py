@@ -101,7 +101,7 @@ def _render_matplotlib(plan: Plan, path: Path, which: str) -> Path:
     else:
         keep = [n for n in plan.search_graph if n.in_plan]
     pos = _tree_layout(plan, keep)
-    fig, ax = plt.subplots(figsize=(max(6, 0.25 * len(keep)), 5))
+    fig, ax = plt.subplots(figsize=(min(max(6, 0.4 * len(keep)), 40), 5))
     for n in keep:
         if n.parent in pos:
             (x0, y0), (x1, y1) = pos[n.parent], pos[n.id]
@@ -110,7 +110,7 @@ def _render_matplotlib(plan: Plan, path: Path, which: str) -> Path:
         x, y = pos[n.id]
         colour = "#ffd966" if n.goal else ("#f8cecc" if n.in_plan else "#dae8fc")
         ax.scatter([x], [y], s=60, c=colour, edgecolors="k", zorder=3)
-        if n.in_plan or len(keep) <= 40:
+        if n.in_plan or len(keep) <= 12:
             ax.annotate(_label(plan, n).replace("\\n", "\n"), (x, y), fontsize=6, ha="center", va="bottom")
     ax.set_axis_off()
     ax.set_title(

@@ -58,7 +58,6 @@ fi
 # --- checks ----------------------------------------------------------------------------------
 "$VPY" - <<'PY' || die "no Vulkan rendering device usable by SAPIEN (need Mesa lavapipe >= 24.3: mesa-vulkan-drivers from bookworm-backports)"
 import sapien
-dev = sapien.render.get_device_summary() if hasattr(sapien.render, "get_device_summary") else ""
 sapien.render.RenderSystem()  # raises if no Vulkan device is found
 PY
 log "ok ($("$VPY" -c 'import torch, numpy, sapien, mani_skill; print(f"torch {torch.__version__}, numpy {numpy.__version__}, sapien {sapien.__version__}, mani_skill {mani_skill.__version__}")'))"

@@ -191,3 +191,15 @@ def test_missing_object_errors_name_the_object():
         BlockStackingTask().heuristic(occluded)
     with pytest.raises(CloudError, match="no yellow_block"):
         BlockStackingTask(order=["yellow_block", "blue_block"]).heuristic(cloud)
+
+
+def test_action_ratios_on_a_cloud():
+    from planner_synthetic import scene_of_length
+
+    cloud = scene_of_length(4)  # green on red on blue
+    col = VoxelCollision()
+    lift_red = se3.make_transform(translation=[0.2, 0.2, -BLOCK])
+    pick, drop = col.action_ratios(cloud, 0, lift_red)  # red has green on top
+    assert pick > 0.1 and drop == 0.0
+    pick, drop = col.action_ratios(cloud, 1, se3.make_transform(translation=[0.2, 0.2, -2 * BLOCK]))
+    assert pick < 0.03 and drop == 0.0  # green is free (only the shared contact layer)

@@ -247,3 +247,42 @@ def test_yawed_block_moves_keep_rigidity():
         before = plan.cloud_after(i).object_points(step.object_id)
         after = plan.cloud_after(i + 1).object_points(step.object_id)
         np.testing.assert_allclose(se3.apply(step.transform, before), after, atol=1e-5)
+
+
+def test_batched_child_heuristics_match_per_cloud_evaluation():
+    p = planner(placement=GeometricPlacementOracle())
+    cloud = scene_of_length(3, np.random.default_rng(3))
+    kids = p.expand_root(cloud)
+    task = make_task(STACK)
+    assert len(kids) > 10
+    for kid in kids:
+        h, goal, score = task.evaluate_cloud(p.node_cloud(kid))
+        assert kid.h == pytest.approx(h) and kid.goal == goal and kid.score == pytest.approx(score, abs=1e-6)
+
+
+def test_object_suggester_may_return_an_array():
+    class ArraySuggester:
+        def object_probabilities(self, cloud):
+            return np.array([0.5, 0.3, 0.2])
+
+    kids = planner(obj=ArraySuggester()).expand_root(scene_of_length(2))
+    assert {k.moved: k.costs["p_object"] for k in kids} == {0: 0.5, 1: 0.3, 2: 0.2}
+
+
+def test_geometric_oracle_proposals_from_points_only():
+    cloud = scene_of_length(2)  # three blocks on the table
+    (T, p), (T2, _) = GeometricPlacementOracle().suggest(cloud, [0, 1], 10, np.random.default_rng(0))
+    assert T.shape == (10, 4, 4) and p.shape == (10,) and p.sum() == pytest.approx(1.0)
+    red = cloud.object_points(0)
+    boxes = cloud.object_bounds()
+    moved = [se3.apply(t, red) for t in T]
+    # the first two proposals put red's bbox bottom on green's / blue's bbox top, centred
+    for m, q in zip(moved[:2], (1, 2), strict=True):
+        assert m[:, 2].min() == pytest.approx(boxes[q, 1, 2], abs=1e-5)
+        np.testing.assert_allclose((m.min(0) + m.max(0))[:2] / 2, boxes[q].mean(0)[:2], atol=1e-5)
+    # the rest are table spots clear of the other blocks
+    for m in moved[2:]:
+        assert m[:, 2].min() == pytest.approx(0.0, abs=1e-5)  # bbox bottom onto the table top (z = 0)
+        for q in (1, 2):
+            assert np.abs((m.min(0) + m.max(0))[:2] / 2 - boxes[q].mean(0)[:2]).max() > 0.05
+    assert p[0] > p[-1]  # stacking proposals are weighted higher

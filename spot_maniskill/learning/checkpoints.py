@@ -101,7 +101,7 @@ def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001
-        raise _fail(path, kind, env, f"is corrupt or unreadable ({type(e).__name__}: {e})") from e
+        raise _fail(path, kind, env, f"is corrupt or unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob:
         raise _fail(path, kind, env, "is not a spot-maniskill checkpoint")
     if kind is not None and blob["kind"] != kind:
@@ -117,6 +117,6 @@ def load_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
         model = cls(cfg_cls.from_dict(blob["config"]))
         model.load_state_dict(blob["state_dict"])
     except Exception as e:  # noqa: BLE001
-        raise _fail(Path(path), blob["kind"], env, f"does not match its model ({type(e).__name__}: {e})") from e
+        raise _fail(Path(path), blob["kind"], env, f"does not match its model ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
     model.eval()
     return model, blob["manifest"]

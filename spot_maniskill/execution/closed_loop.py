@@ -1,0 +1,236 @@
+"""Execute a whole SPOT plan, open loop or closed loop (re-observe after every step, replan on deviation).
+
+Closed loop: after each step the cloud is re-observed and compared, object by object (symmetric mean
+Chamfer distance), with the plan's predicted cloud for that step (``plan.cloud_after(k)``; for a plan
+without clouds, the executed-from cloud with the moved object transformed). When a step failed or some
+object deviates by more than ``deviation_threshold``, ``planner_fn(cloud)`` is asked for a new plan from the
+new observation and execution continues with it (at most ``max_replans`` times). Open loop executes the
+steps one after the other and stops at the first failed step.
+
+Execution success is the env's own ``evaluate()["success"]`` at the end (simulator truth: judging only).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.execution.executor import (
+    ExecutorConfig,
+    StepExecutor,
+    StepResult,
+    _jsonable,
+    chamfer_distance,
+    drive,
+    render_cloud,
+)
+from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
+
+PlannerFn = Callable[[SegmentedCloud], "Plan | None"]
+AfterStep = Callable[[Any, StepResult], None]
+
+DEFAULT_DEVIATION_THRESHOLD = 0.01
+"""Per-object Chamfer distance (m) that triggers a replan; a good pick-and-place of a 5 cm block leaves
+about 2 mm (partial views of the moved block), untouched objects under 1 mm."""
+
+
+@dataclass
+class ExecutionResult:
+    """Outcome of a plan execution (`to_dict` / `to_json` for files)."""
+
+    success: bool
+    reason: str
+    """"done" (all steps executed), "no_plan", "step_failed", "replan_failed", "max_replans"."""
+    closed_loop: bool
+    steps: list[StepResult] = field(default_factory=list)
+    replans: list[dict[str, Any]] = field(default_factory=list)
+    env_steps: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds: execution (steps incl. planning/observing), replanning (planner_fn), total."""
+    evaluation: dict[str, Any] = field(default_factory=dict)
+    """The env's ``evaluate()`` flags at the end."""
+    plan_lengths: list[int] = field(default_factory=list)
+    """Length of the initial plan and of each replanned one."""
+
+    @property
+    def n_replans(self) -> int:
+        return len(self.replans)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _jsonable(
+            {
+                "success": self.success,
+                "reason": self.reason,
+                "closed_loop": self.closed_loop,
+                "n_replans": self.n_replans,
+                "env_steps": self.env_steps,
+                "timings": self.timings,
+                "evaluation": self.evaluation,
+                "plan_lengths": self.plan_lengths,
+                "steps": [s.to_dict() for s in self.steps],
+                "replans": self.replans,
+            }
+        )
+
+    def to_json(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1))
+        return path
+
+
+def object_deviations(observed: SegmentedCloud, predicted: SegmentedCloud) -> dict[int, float]:
+    """Chamfer distance per movable object present in the prediction (inf if it vanished from view)."""
+    out = {}
+    for oid in predicted.movable_ids:
+        out[oid] = chamfer_distance(observed.object_points(oid), predicted.object_points(oid))
+    return out
+
+
+def plan_from_actions(
+    cloud: SegmentedCloud, actions: list[tuple[int, np.ndarray]], task: str = "", config: str = "hand"
+) -> Plan:
+    """A `Plan` of the given <object, T> steps with predicted clouds (for hand-made or scripted plans)."""
+    steps, predicted, cur = [], [], cloud
+    for oid, T in actions:
+        T = np.asarray(T, dtype=np.float64)
+        steps.append(PlanStep(int(oid), cloud.classes.get(int(oid), "?"), T))
+        cur = cur.transform_object(int(oid), T)
+        predicted.append(cur.points)
+    stats = SearchStats(found=True, reason="hand", path_length=len(steps))
+    return Plan(task, config, steps, stats, initial=cloud, predicted=predicted)
+
+
+def _predicted(plan: Plan, k: int, executed_from: SegmentedCloud, step: PlanStep) -> SegmentedCloud:
+    if plan.initial is not None and len(plan.predicted) >= k + 1:
+        return plan.cloud_after(k + 1)
+    return executed_from.transform_object(step.object_id, step.transform)
+
+
+def plan_actions(
+    executor: StepExecutor,
+    plan: Plan,
+    cloud: SegmentedCloud | None = None,
+    planner_fn: PlannerFn | None = None,
+    closed_loop: bool = True,
+    max_replans: int = 3,
+    deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
+    after_step: AfterStep | None = None,
+) -> Generator[np.ndarray, None, ExecutionResult]:
+    """The actions of a whole plan execution; returns the `ExecutionResult` (without ``success``)."""
+    t0 = time.perf_counter()
+    env = executor.env
+    out = ExecutionResult(False, "", closed_loop)
+    t_replan = 0.0
+    if plan is None or not plan.found:
+        out.reason = "no_plan"
+        return out
+    if cloud is None:
+        cloud = plan.initial if plan.initial is not None else executor.observe()
+    out.plan_lengths.append(len(plan))
+    k, index = 0, 0
+    while k < len(plan.steps):
+        step = plan.steps[k]
+        result = yield from executor.step_actions(cloud, step.object_id, step.transform, index)
+        out.steps.append(result)
+        out.env_steps += result.env_steps
+        index += 1
+        if after_step is not None:
+            after_step(env, result)
+            result.cloud = None
+        new_cloud = result.cloud if result.cloud is not None else executor.observe()
+        result.deviation = object_deviations(new_cloud, _predicted(plan, k, cloud, step))
+        worst = max(result.deviation.values(), default=0.0)
+        cloud = new_cloud
+        need = (not result.ok) or worst > deviation_threshold
+        if not closed_loop:
+            if not result.ok:
+                out.reason = "step_failed"
+                break
+            k += 1
+            continue
+        if not need:
+            k += 1
+            continue
+        why = result.reason if not result.ok else f"deviation {worst:.4f} m"
+        if planner_fn is None:
+            if not result.ok:
+                out.reason = "step_failed"
+                break
+            k += 1
+            continue
+        if out.n_replans >= max_replans:
+            out.reason = "max_replans"
+            break
+        t1 = time.perf_counter()
+        new_plan = planner_fn(cloud)
+        dt = time.perf_counter() - t1
+        t_replan += dt
+        found = new_plan is not None and new_plan.found
+        out.replans.append(
+            {"after_step": index - 1, "why": why, "found": found, "length": len(new_plan) if found else None,
+             "seconds": dt}
+        )
+        if not found:
+            out.reason = "replan_failed"
+            break
+        plan, k = new_plan, 0
+        out.plan_lengths.append(len(plan))
+    else:
+        out.reason = "done"
+    out.timings = {"replanning": t_replan, "total": time.perf_counter() - t0}
+    out.timings["execution"] = out.timings["total"] - t_replan
+    return out
+
+
+def _evaluate(env) -> dict[str, Any]:
+    info = env.unwrapped.evaluate()
+    flags = {}
+    for k, v in info.items():
+        try:
+            flags[k] = np.asarray(v.cpu() if hasattr(v, "cpu") else v).reshape(-1)[0].item()
+        except Exception:
+            continue
+    return flags
+
+
+def execute_plan(
+    env,
+    plan: Plan | None,
+    planner_fn: PlannerFn | None = None,
+    closed_loop: bool = True,
+    max_replans: int = 3,
+    deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
+    cloud: SegmentedCloud | None = None,
+    executor: StepExecutor | None = None,
+    config: ExecutorConfig | None = None,
+    after_step: AfterStep | None = None,
+) -> ExecutionResult:
+    """Blocking execution of ``plan`` from the env's current state (``cloud``: the observation it was
+    planned from; default the plan's initial cloud, else a fresh render). ``plan=None`` with a
+    ``planner_fn`` plans from a fresh observation first. ``after_step(env, step_result)`` runs after each
+    step, before the re-observation (tests use it to disturb the scene)."""
+    t0 = time.perf_counter()
+    executor = executor or StepExecutor(env, config or ExecutorConfig())
+    t_plan = 0.0
+    if plan is None and planner_fn is not None:
+        cloud = cloud or render_cloud(env, executor.config.cloud)
+        t1 = time.perf_counter()
+        plan = planner_fn(cloud)
+        t_plan = time.perf_counter() - t1
+    gen = plan_actions(executor, plan, cloud, planner_fn, closed_loop, max_replans, deviation_threshold, after_step)
+    result, n, t_env = drive(env, gen)
+    result.env_steps = n
+    result.timings["motion"] = t_env
+    result.timings["initial_planning"] = t_plan
+    result.timings["total"] = time.perf_counter() - t0
+    result.evaluation = _evaluate(env)
+    result.success = bool(result.evaluation.get("success", False))
+    return result

@@ -1,0 +1,556 @@
+"""Execute one SPOT plan step <object, T> on the Panda with ManiSkill's motion planner.
+
+Everything the executor decides comes from the segmented point cloud and the robot's own state (joint
+positions, TCP forward kinematics, finger opening); simulator object poses are never read.
+
+One step, with T the world-frame 4x4 applied to the object's points:
+
+1. grasps from the object's points (`grasps.grasp_candidates`), nearest the wrist's yaw first;
+2. for each candidate, the whole motion is planned dry (mplib, chained from the current joints) and the
+   first candidate whose every segment plans is kept: pre-grasp above -> descend -> (close) -> lift straight
+   up to a transit height clearing every other object -> transit to above the place pose -> descend to the
+   place pose (+ a few mm) -> (open) -> retreat up -> back to the observation pose (`OBSERVE_QPOS`);
+3. the place pose is ``T @ grasp`` (the object is assumed rigidly held at its pre-grasp estimate, so the
+   object ends at T applied to its pose, rotation included);
+4. other objects are obstacles for mplib from their observed points (voxel subsampled); the held object
+   is an attached box during the transit;
+5. checks: no grasp, a segment that does not plan, fingers closed on nothing after the grasp / the lift /
+   the transit (finger opening from the joint encoders), and, after re-observing, the object's points far
+   from T applied to its old points.
+
+The motion is a generator of ``pd_joint_pos`` actions (7 arm joints + gripper command), planned lazily
+from the robot's current joints: `execute_step` drives it with ``env.step`` (blocking) and
+`spot_maniskill.execution.policy.SpotPolicy` hands the same actions out one per ``act`` call.
+Failures are returned as a `StepResult` with ``ok=False`` and a reason, never raised.
+
+Rendering a point cloud costs ~0.3 s per ``env.step`` on this CPU (two 256^2 cameras); `cheap_steps`
+switches the env's step observations to ``state_dict`` while the arm moves, and `render_cloud` renders a
+cloud on demand in either mode (the env must be made with ``obs_mode="pointcloud"`` so the cameras have
+position and segmentation textures).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import time
+from collections.abc import Generator, Iterator
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.execution.grasps import Grasp, GraspConfig, GraspError, grasp_candidates
+from spot_maniskill.observation import CloudConfig, cloud_from_observation, voxel_subsample
+from spot_maniskill.tasks.base import OBSERVE_QPOS
+
+Actions = Generator[np.ndarray, None, Any]
+
+OPEN, CLOSED = 1.0, -1.0
+"""Normalised gripper commands of ``pd_joint_pos`` (finger targets 0.04 m and -0.01 m)."""
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    pregrasp_height: float = 0.06
+    """Pre-grasp (and post-place retreat) TCP offset straight up from the grasp (m)."""
+    min_lift: float = 0.08
+    """The held object is lifted at least this far above where it was picked."""
+    transit_clearance: float = 0.04
+    """The held object's bottom clears the highest other object by this during the transit."""
+    release_height: float = 0.006
+    """The object is released this far above its target pose."""
+    joint_vel_limits: float = 0.9
+    joint_acc_limits: float = 0.9
+    """Fractions of the Panda's limits for mplib's time parameterisation (0.5 for dishes, maniskill.md §4)."""
+    gripper_steps: int = 10
+    settle_steps: int = 3
+    """Extra steps holding a segment's last waypoint so the PD controller catches up."""
+    min_grasp_width: float = 0.004
+    """Finger opening (m) below which the gripper holds nothing (halved for thin grasps such as a rim)."""
+    release_opening: float | None = None
+    """Finger opening (m, both fingers) to release to; None opens fully."""
+    obstacle_voxel: float = 0.01
+    obstacle_radius: float = 0.004
+    """Voxel size for the obstacle points handed to mplib and their collision radius (m)."""
+    attach_held: bool = True
+    """Model the held object as an attached box during the transit."""
+    rrt_planning_time: float = 1.0
+    verify: bool = True
+    """Re-observe after the step and compare with T applied to the object's old points."""
+    target_tolerance: float = 0.03
+    """Bbox-centre distance (m) of the re-observed object from its prediction beyond which the step failed."""
+    return_to_observe: bool = True
+    reuse_tolerance: float = 0.03
+    """A dry-run segment is followed as planned when the joints are within this (rad) of its start;
+    otherwise it is re-planned from the actual joints."""
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    cloud: CloudConfig = field(default_factory=CloudConfig)
+
+
+@dataclass
+class StepResult:
+    """Outcome of one plan step (JSON-serialisable through `to_dict`)."""
+
+    ok: bool
+    reason: str
+    """"ok", or the failure: "no_points", "no_grasp", "unreachable" (no candidate's motion plans),
+    "plan_failed:<segment>", "not_grasped", "dropped", "off_target"."""
+    step_index: int
+    object_id: int
+    object_class: str
+    phase: str = ""
+    """Last phase reached ("plan", a segment name, "verify", "done")."""
+    env_steps: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds: planning (mplib), observe (rendering), motion (env.step, when driven by `execute_step`), total."""
+    grasp: dict[str, Any] | None = None
+    candidates_tried: int = 0
+    gripper_width: float | None = None
+    placement_error: float | None = None
+    """Distance (m) of the re-observed object's bbox centre from its predicted one."""
+    chamfer: float | None = None
+    """Symmetric mean Chamfer distance (m) between the re-observed and predicted object points."""
+    deviation: dict[int, float] = field(default_factory=dict)
+    """Per-object Chamfer distance to the plan's prediction (filled in by the closed loop)."""
+    cloud: SegmentedCloud | None = field(default=None, repr=False)
+    """Cloud observed after the step (not serialised)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: v for k, v in asdict(self).items() if k != "cloud"}
+        d["deviation"] = {str(k): float(v) for k, v in self.deviation.items()}
+        return _jsonable(d)
+
+
+# --- observations -----------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def step_obs_mode(env, mode: str | None) -> Iterator[None]:
+    """Temporarily set what ``env.step``/``get_obs`` returns (e.g. ``"state_dict"``: no rendering); None
+    leaves it alone. The structure of the pointcloud observation mode (its cameras) is unchanged."""
+    base = env.unwrapped
+    old = base._obs_mode
+    if mode is not None:
+        base._obs_mode = mode
+    try:
+        yield
+    finally:
+        base._obs_mode = old
+
+
+def cheap_steps(env) -> contextlib.AbstractContextManager:
+    """``with cheap_steps(env): ...`` steps without rendering the cameras."""
+    return step_obs_mode(env, "state_dict")
+
+
+def render_cloud(env, config: CloudConfig | None = None) -> SegmentedCloud:
+    """Render the cameras now and segment the cloud (works while `cheap_steps` is active)."""
+    config = config or CloudConfig()
+    base = env.unwrapped
+    if base.obs_mode_struct.visual.position is False:
+        raise ValueError("render_cloud needs an env made with obs_mode='pointcloud'")
+    with step_obs_mode(env, "pointcloud"):
+        obs = base.get_obs()
+    return cloud_from_observation(obs, base.segmentation_map(), base.object_class_names, config)
+
+
+# --- geometry helpers ------------------------------------------------------------------------------------
+def bbox_centre(points: np.ndarray) -> np.ndarray:
+    return 0.5 * (points.min(axis=0) + points.max(axis=0))
+
+
+def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric mean nearest-neighbour distance (m) between two point sets (`learning.ops.knn`)."""
+    import torch
+
+    from spot_maniskill.learning.ops import knn
+
+    if len(a) == 0 or len(b) == 0:
+        return float("inf")
+    ta = torch.as_tensor(np.asarray(a, dtype=np.float32))[None]
+    tb = torch.as_tensor(np.asarray(b, dtype=np.float32))[None]
+    dab, _ = knn(ta, tb, 1)
+    dba, _ = knn(tb, ta, 1)
+    return float(0.5 * (dab.sqrt().mean() + dba.sqrt().mean()))
+
+
+def _pose7(T: np.ndarray) -> np.ndarray:
+    return se3.matrix_to_pose(T)
+
+
+def _raise(T: np.ndarray, dz: float) -> np.ndarray:
+    out = np.array(T, dtype=np.float64, copy=True)
+    out[2, 3] += dz
+    return out
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+@dataclass
+class _Segment:
+    name: str
+    target: np.ndarray
+    """4x4 TCP target, or (7,) joint target for kind "qpos"."""
+    kind: str = "pose"
+    methods: tuple[str, ...] = ("screw",)
+    attach: bool = False
+    gripper_after: float | None = None
+    result: dict | None = None
+    start: np.ndarray | None = None
+
+
+class StepExecutor:
+    """Pick-and-place executor for one ManiSkill SPOT env (``control_mode="pd_joint_pos"``, one sub-scene)."""
+
+    def __init__(self, env, config: ExecutorConfig = ExecutorConfig()):
+        from mani_skill.examples.motionplanning.panda.motionplanner import PandaArmMotionPlanningSolver
+
+        base = env.unwrapped
+        if base.control_mode not in ("pd_joint_pos",):
+            raise ValueError(f"the executor needs control_mode='pd_joint_pos', got {base.control_mode!r}")
+        if base.num_envs != 1:
+            raise ValueError(f"the executor drives one sub-scene, got num_envs={base.num_envs}")
+        self.env = env
+        self.base = base
+        self.config = config
+        self.solver = PandaArmMotionPlanningSolver(
+            env,
+            debug=False,
+            vis=False,
+            base_pose=base.agent.robot.pose,
+            visualize_target_grasp_pose=False,
+            print_env_info=False,
+            joint_vel_limits=config.joint_vel_limits,
+            joint_acc_limits=config.joint_acc_limits,
+        )
+        self.mp = self.solver.planner
+        self.gripper = OPEN
+        self.planning_time = 0.0
+        self.observe_time = 0.0
+
+    # --- robot state (proprioception) ------------------------------------------------------------------
+    def qpos(self) -> np.ndarray:
+        return self.base.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+
+    def tcp(self) -> np.ndarray:
+        return se3.pose_to_matrix(self.base.agent.tcp.pose.raw_pose[0].cpu().numpy())
+
+    def gripper_width(self) -> float:
+        q = self.qpos()
+        return float(q[7] + q[8])
+
+    def hold_action(self) -> np.ndarray:
+        return np.hstack([self.qpos()[:7], self.gripper])
+
+    def observe(self) -> SegmentedCloud:
+        t0 = time.perf_counter()
+        cloud = render_cloud(self.env, self.config.cloud)
+        self.observe_time += time.perf_counter() - t0
+        return cloud
+
+    # --- mplib ----------------------------------------------------------------------------------------------
+    def set_obstacles(self, points: np.ndarray | None) -> bool:
+        """Give mplib these world points as obstacles; returns whether there are any."""
+        if points is None or len(points) == 0:
+            return False
+        pts = np.asarray(points, dtype=np.float64)
+        pts = pts[voxel_subsample(pts, self.config.obstacle_voxel)]
+        self.mp.update_point_cloud(pts, radius=self.config.obstacle_radius)
+        return True
+
+    def attach_box(self, grasp: Grasp) -> None:
+        obj = grasp.object_in_tcp()
+        size = np.maximum(grasp.object_extents - 0.004, 0.005)
+        self.mp.update_attached_box(size.tolist(), _pose7(obj).tolist())
+
+    def _quiet(self):
+        return contextlib.redirect_stdout(io.StringIO())
+
+    def plan_pose(self, target: np.ndarray, qpos: np.ndarray, method: str, obstacles: bool, attach: bool):
+        """mplib plan from ``qpos`` (9,) to the TCP pose ``target`` (world 4x4); the result dict or None."""
+        t0 = time.perf_counter()
+        dt = self.base.control_timestep
+        goal = _pose7(target)
+        try:
+            with self._quiet():
+                if method == "screw":
+                    res = self.mp.plan_screw(goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach)
+                else:
+                    res = self.mp.plan_qpos_to_pose(
+                        goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach,
+                        planning_time=self.config.rrt_planning_time, wrt_world=True,
+                    )
+        except Exception:  # mplib raises on some degenerate inputs; a failed plan either way
+            res = None
+        self.planning_time += time.perf_counter() - t0
+        if res is None or res.get("status") != "Success" or len(res["position"]) == 0:
+            return None
+        return res
+
+    def plan_qpos(self, goal: np.ndarray, qpos: np.ndarray, obstacles: bool):
+        t0 = time.perf_counter()
+        try:
+            with self._quiet():
+                res = self.mp.plan_qpos_to_qpos(
+                    [np.asarray(goal, dtype=np.float64)], qpos, time_step=self.base.control_timestep,
+                    use_point_cloud=obstacles, planning_time=self.config.rrt_planning_time,
+                )
+        except Exception:
+            res = None
+        self.planning_time += time.perf_counter() - t0
+        if res is None or res.get("status") != "Success" or len(res["position"]) == 0:
+            return None
+        return res
+
+    def _plan_segment(self, seg: _Segment, qpos: np.ndarray, obstacles: bool) -> dict | None:
+        if seg.kind == "qpos":
+            res = self.plan_qpos(seg.target, qpos, obstacles)
+            if res is None:  # fall back to a screw motion to the observation TCP pose
+                res = self.plan_pose(self._observe_tcp(), qpos, "screw", obstacles, False)
+            return res
+        for method in seg.methods:
+            res = self.plan_pose(seg.target, qpos, method, obstacles, seg.attach)
+            if res is not None:
+                return res
+        return None
+
+    def _observe_tcp(self) -> np.ndarray:
+        q = np.array(OBSERVE_QPOS, dtype=np.float64)
+        self.mp.pinocchio_model.compute_forward_kinematics(q)
+        link = self.mp.link_name_2_idx[self.mp.move_group]
+        pose = np.asarray(self.mp.pinocchio_model.get_link_pose(link))
+        base = se3.pose_to_matrix(self.base.agent.robot.pose.raw_pose[0].cpu().numpy())
+        return base @ se3.pose_to_matrix(pose)
+
+    # --- actions --------------------------------------------------------------------------------------------
+    def follow(self, result: dict) -> Actions:
+        path = result["position"]
+        for q in path:
+            yield np.hstack([q, self.gripper])
+        for _ in range(self.config.settle_steps):
+            yield np.hstack([path[-1], self.gripper])
+
+    def set_gripper(self, command: float, steps: int | None = None) -> Actions:
+        self.gripper = float(command)
+        hold = self.qpos()[:7]
+        for _ in range(self.config.gripper_steps if steps is None else steps):
+            yield np.hstack([hold, self.gripper])
+
+    def release_command(self) -> float:
+        w = self.config.release_opening
+        if w is None:
+            return OPEN
+        return float(np.clip(2 * (w / 2 + 0.01) / 0.05 - 1, -1.0, 1.0))
+
+    def recover(self, obstacles: np.ndarray | None = None) -> Actions:
+        """After a failure: open the gripper, move up a little, return to the observation pose (best effort)."""
+        yield from self.set_gripper(OPEN)
+        has = self.set_obstacles(obstacles)
+        up = _raise(self.tcp(), self.config.pregrasp_height)
+        res = self.plan_pose(up, self.qpos(), "screw", False, False)
+        if res is not None:
+            yield from self.follow(res)
+        if self.config.return_to_observe:
+            res = self.plan_qpos(np.array(OBSERVE_QPOS[:7]), self.qpos(), has)
+            if res is None:
+                res = self.plan_qpos(np.array(OBSERVE_QPOS[:7]), self.qpos(), False)
+            if res is not None:
+                yield from self.follow(res)
+
+    # --- one step -----------------------------------------------------------------------------------------
+    def step_actions(
+        self, cloud: SegmentedCloud, object_id: int, T: np.ndarray, step_index: int = 0
+    ) -> Generator[np.ndarray, None, StepResult]:
+        """Actions executing <object_id, T> from ``cloud``; returns the `StepResult` (generator value)."""
+        cfg = self.config
+        t_start = time.perf_counter()
+        self.planning_time = self.observe_time = 0.0
+        T = np.asarray(T, dtype=np.float64)
+        cls = cloud.classes.get(object_id, "?")
+        result = StepResult(False, "", step_index, int(object_id), cls, phase="plan")
+        n_steps = 0
+
+        def finish(ok: bool, reason: str) -> StepResult:
+            result.ok, result.reason, result.env_steps = ok, reason, n_steps
+            result.timings.update(
+                planning=self.planning_time, observe=self.observe_time, total=time.perf_counter() - t_start
+            )
+            return result
+
+        pts = cloud.object_points(object_id)
+        if len(pts) < cfg.grasp.min_points:
+            return finish(False, "no_points")
+        try:
+            candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
+        except GraspError as e:
+            result.grasp = {"error": str(e)}
+            return finish(False, "no_grasp")
+
+        others = cloud.select((cloud.object_ids >= 0) & (cloud.object_ids != object_id))
+        placed = se3.apply(T, pts.astype(np.float64))
+        has_obstacles = self.set_obstacles(others.points)
+
+        chosen, segments = None, None
+        last_fail = "unreachable"
+        for g in candidates:
+            result.candidates_tried += 1
+            if cfg.attach_held:
+                self.attach_box(g)
+            segs = self._segments(g, T, pts, placed, others.points)
+            failed = self._dry_run(segs, has_obstacles)
+            if failed is None:
+                chosen, segments = g, segs
+                break
+            last_fail = failed
+        if chosen is None:
+            result.grasp = {"last_failed_segment": last_fail}
+            return finish(False, "unreachable")
+        result.grasp = {
+            "kind": chosen.kind,
+            "tcp": _pose7(chosen.tcp),
+            "closing_yaw": chosen.closing_yaw,
+            "width": chosen.width,
+            "object_centre": chosen.object_centre,
+            "place_tcp": _pose7(T @ chosen.tcp),
+        }
+
+        failure = None
+        for seg in segments:
+            result.phase = seg.name
+            q = self.qpos()
+            res = seg.result
+            if seg.start is None or np.max(np.abs(seg.start[:7] - q[:7])) > cfg.reuse_tolerance:
+                if seg.name == "return":  # the moved object is an obstacle now (at its prediction)
+                    has_obstacles = self.set_obstacles(np.concatenate([others.points, placed]))
+                if seg.attach and cfg.attach_held:
+                    self.attach_box(chosen)
+                res = self._plan_segment(seg, q, has_obstacles)
+                if res is None:
+                    failure = f"plan_failed:{seg.name}"
+                    break
+            for a in self.follow(res):
+                n_steps += 1
+                yield a
+            if seg.gripper_after is not None:
+                for a in self.set_gripper(seg.gripper_after):
+                    n_steps += 1
+                    yield a
+            if seg.name in ("approach", "lift", "transit"):
+                width = self.gripper_width()
+                result.gripper_width = width
+                if width < max(0.0015, min(cfg.min_grasp_width, 0.5 * chosen.width)):
+                    failure = "not_grasped" if seg.name == "approach" else "dropped"
+                    break
+        if failure is not None:
+            # put down whatever is held where it is and get the arm out of the cameras' view
+            for a in self.recover(others.points):
+                n_steps += 1
+                yield a
+            if cfg.verify:
+                result.cloud = self.observe()
+            return finish(False, failure)
+
+        if cfg.verify:
+            result.phase = "verify"
+            after = self.observe()
+            result.cloud = after
+            got = after.object_points(object_id)
+            if len(got) == 0:
+                result.placement_error = float("inf")
+                return finish(False, "off_target")
+            result.placement_error = float(np.linalg.norm(bbox_centre(got) - bbox_centre(placed)))
+            result.chamfer = chamfer_distance(got, placed)
+            if result.placement_error > cfg.target_tolerance:
+                return finish(False, "off_target")
+        result.phase = "done"
+        return finish(True, "ok")
+
+    def _segments(self, g: Grasp, T: np.ndarray, pts: np.ndarray, placed: np.ndarray, others: np.ndarray):
+        cfg = self.config
+        place = T @ g.tcp
+        hang = g.tcp[2, 3] - float(pts[:, 2].min())  # how far the held object reaches below the TCP
+        top = float(others[:, 2].max()) if len(others) else 0.0
+        transit_z = max(
+            g.tcp[2, 3] + cfg.min_lift,
+            place[2, 3] + cfg.pregrasp_height,
+            top + cfg.transit_clearance + hang,
+        )
+        lift = _raise(g.tcp, transit_z - g.tcp[2, 3])
+        above_place = _raise(place, transit_z - place[2, 3])
+        segs = [
+            _Segment("pregrasp", _raise(g.tcp, cfg.pregrasp_height), methods=("screw", "rrt")),
+            _Segment("approach", g.tcp, gripper_after=CLOSED),
+            _Segment("lift", lift),
+            _Segment("transit", above_place, methods=("screw", "rrt"), attach=cfg.attach_held),
+            _Segment("place", _raise(place, cfg.release_height), gripper_after=self.release_command()),
+            _Segment("retreat", _raise(place, cfg.release_height + cfg.pregrasp_height)),
+        ]
+        if cfg.return_to_observe:
+            segs.append(_Segment("return", np.array(OBSERVE_QPOS[:7], dtype=np.float64), kind="qpos"))
+        return segs
+
+    def _dry_run(self, segs: list[_Segment], obstacles: bool) -> str | None:
+        """Plan every segment chained from the current joints; the first failing segment's name or None."""
+        q = self.qpos()
+        for seg in segs:
+            if seg.name == "return":
+                # planned for real after the place (its obstacles include the moved object)
+                seg.start = None
+                continue
+            seg.start = q.copy()
+            res = self._plan_segment(seg, q, obstacles)
+            if res is None:
+                return seg.name
+            seg.result = res
+            q = q.copy()
+            q[:7] = res["position"][-1]
+        return None
+
+
+def drive(env, actions: Generator[np.ndarray, None, Any], cheap: bool = True) -> tuple[Any, int, float]:
+    """Step ``env`` with every action of the generator; returns (its return value, env steps, seconds in
+    ``env.step``). With ``cheap`` the steps return ``state_dict`` observations (no rendering)."""
+    n, t_env = 0, 0.0
+    with step_obs_mode(env, "state_dict" if cheap else None):
+        try:
+            action = next(actions)
+            while True:
+                t0 = time.perf_counter()
+                env.step(action)
+                t_env += time.perf_counter() - t0
+                n += 1
+                action = next(actions)
+        except StopIteration as stop:
+            return stop.value, n, t_env
+
+
+def execute_step(
+    env,
+    cloud: SegmentedCloud,
+    object_id: int,
+    T: np.ndarray,
+    step_index: int = 0,
+    executor: StepExecutor | None = None,
+    config: ExecutorConfig = ExecutorConfig(),
+) -> StepResult:
+    """Blocking: execute <object_id, T> observed in ``cloud``; never raises on a planning failure."""
+    executor = executor or StepExecutor(env, config)
+    t0 = time.perf_counter()
+    result, n, t_env = drive(env, executor.step_actions(cloud, object_id, T, step_index))
+    result.timings["motion"] = t_env
+    result.timings["total"] = time.perf_counter() - t0
+    result.env_steps = n
+    return result

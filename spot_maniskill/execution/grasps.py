@@ -1,0 +1,297 @@
+"""Grasps chosen from an object's segmented points only (no simulator poses), dispatched on the object class.
+
+A grasp is a world-frame 4x4 pose of the Panda's ``panda_hand_tcp`` (columns: ortho, closing, approaching;
+ManiSkill's ``Panda.build_grasp_pose`` convention), here always top-down (approaching = -z):
+
+- **blocks** (any class name containing ``"block"``): the block's yaw and footprint come from the
+  minimum-area rectangle of the xy projection of its points, its top from the highest points; the fingers
+  close across the shorter side (the longer side too when it fits the gripper, as a fallback), the TCP
+  ``block_depth`` below the top.
+- **dishes** (``plate``, ``bowl``, ``cup``): centre and rim radius from a least-squares circle through the
+  points of the top band (the vertical lip), the rim top from the highest points; the fingers pinch the lip
+  on the far side from the robot base (closing axis radial), the TCP ``rim_depth`` below the rim top
+  (maniskill.md §4: robot-side rim grasps knocked the bowl). A revolved dish's yaw cannot be seen in a cloud,
+  so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim.
+
+Every grasp of a parallel gripper has a twin rotated 180 deg about the approach axis. `grasp_candidates`
+returns both (and the fallbacks), ordered by how far the TCP would have to turn from its current yaw; the
+executor takes the first one the arm can reach at both the pick and the place.
+
+New object families: write ``fn(points, config, robot_xy) -> list[Grasp]`` and `register_grasp` it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from spot_maniskill import se3
+from spot_maniskill.tasks.base import PANDA_BASE
+
+GRIPPER_MAX_OPENING = 0.08
+"""Panda finger opening (m) when fully open."""
+
+
+class GraspError(ValueError):
+    """No grasp can be computed from these points (too few, too wide, unknown class)."""
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    block_depth: float = 0.025
+    """TCP depth below a block's top (ManiSkill's FINGER_LENGTH); capped at half the block's height."""
+    top_band: float = 0.004
+    """Points within this of the highest point form a block's top face."""
+    yaw_step_deg: float = 0.5
+    """Angular resolution of the minimum-area rectangle search."""
+    max_width: float = GRIPPER_MAX_OPENING - 0.006
+    """Widest object side the fingers can close on (with clearance)."""
+    rim_depth: float = 0.01
+    """TCP depth below a dish's rim top (maniskill.md §4: 1 cm below the top of a >= 2 cm lip)."""
+    rim_band: float = 0.012
+    """Points within this of a dish's rim top are used for the circle fit."""
+    rim_wall: float = 0.004
+    """Expected lip thickness (m): the finger opening of a rim pinch."""
+    rim_fallback_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0)
+    """Alternative rim angles (from the far side) tried after the far-side pinch."""
+    square_tolerance: float = 0.005
+    """Footprint sides closer than this count as equally good to close across."""
+    min_points: int = 10
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One top-down grasp, with what was estimated about the object (world frame)."""
+
+    tcp: np.ndarray
+    """4x4 TCP pose at the grasp."""
+    kind: str
+    """"top_down" (blocks) or "rim" (dishes)."""
+    width: float
+    """Expected finger opening when closed on the object (m)."""
+    object_centre: np.ndarray
+    """Estimated centre of the object's bounding box (3,)."""
+    object_extents: np.ndarray
+    """Estimated extents in the grasp frame: along ortho (TCP x), closing (TCP y), height (3,)."""
+    top: float
+    bottom: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def closing_yaw(self) -> float:
+        return closing_yaw(self.tcp)
+
+    def flipped(self) -> Grasp:
+        """The same grasp turned 180 deg about the approach axis."""
+        return replace(self, tcp=self.tcp @ se3.make_transform(se3.rot_z(np.pi)))
+
+    def object_in_tcp(self) -> np.ndarray:
+        """Assumed pose (4x4) of the object's estimated centre frame in the TCP frame once grasped: the
+        grasp frame's axes, at the estimated centre."""
+        centre = se3.make_transform(self.tcp[:3, :3], self.object_centre)
+        return se3.invert(self.tcp) @ centre
+
+
+# --- estimators -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BlockEstimate:
+    centre: np.ndarray
+    """Footprint-rectangle centre in xy, half-way between top and bottom in z."""
+    yaw: float
+    """Yaw of the rectangle's first side (mod pi/2, in [-pi/4, pi/4))."""
+    extents: np.ndarray
+    """(side along yaw, side along yaw + 90 deg, height)."""
+    top: float
+    bottom: float
+
+
+def min_area_rectangle(xy: np.ndarray, step_deg: float = 0.5) -> tuple[float, np.ndarray, np.ndarray]:
+    """Minimum-area enclosing rectangle of 2-D points: (yaw in [-pi/4, pi/4), centre (2,), sides (2,)).
+
+    Coarse sweep over [0, 90) deg of the points' convex hull, then a fine sweep around the best angle."""
+    pts = _hull_points(np.asarray(xy, dtype=np.float64))
+
+    def sweep(angles):
+        c, s = np.cos(angles), np.sin(angles)
+        u = pts @ np.stack([c, s])  # (N, A): coordinate along the side at angle a
+        v = pts @ np.stack([-s, c])
+        area = (u.max(0) - u.min(0)) * (v.max(0) - v.min(0))
+        return angles[int(np.argmin(area))]
+
+    a = sweep(np.deg2rad(np.arange(0.0, 90.0, step_deg)))
+    fine = step_deg / 20
+    a = sweep(a + np.deg2rad(np.arange(-step_deg, step_deg + fine, fine)))
+    a = float(se3.wrap_angle(a * 4) / 4)  # mod 90 deg into [-45, 45)
+    c, s = np.cos(a), np.sin(a)
+    u, v = pts @ np.array([c, s]), pts @ np.array([-s, c])
+    cu, cv = (u.max() + u.min()) / 2, (v.max() + v.min()) / 2
+    centre = cu * np.array([c, s]) + cv * np.array([-s, c])
+    return a, centre, np.array([u.max() - u.min(), v.max() - v.min()])
+
+
+def _hull_points(xy: np.ndarray) -> np.ndarray:
+    if len(xy) < 4:
+        return xy
+    try:
+        from scipy.spatial import ConvexHull
+
+        return xy[ConvexHull(xy).vertices]
+    except Exception:  # degenerate (collinear) input: use all points
+        return xy
+
+
+def estimate_block(points: np.ndarray, config: GraspConfig = GraspConfig()) -> BlockEstimate:
+    """Yaw, footprint and height of an upright box from its (partial) points."""
+    points = _check_points(points, config)
+    top = float(np.percentile(points[:, 2], 99.5))
+    bottom = float(points[:, 2].min())
+    yaw, centre, sides = min_area_rectangle(points[:, :2], config.yaw_step_deg)
+    return BlockEstimate(
+        np.array([centre[0], centre[1], (top + bottom) / 2]), yaw, np.array([sides[0], sides[1], top - bottom]), top, bottom
+    )
+
+
+@dataclass(frozen=True)
+class DishEstimate:
+    centre: np.ndarray
+    """Axis position in xy, half-way between rim top and bottom in z."""
+    rim_radius: float
+    """Radius of the circle through the top band (about the middle of the lip wall)."""
+    top: float
+    bottom: float
+
+
+def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algebraic (Kasa) least-squares circle: (centre (2,), radius)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    A = np.column_stack([2 * xy, np.ones(len(xy))])
+    b = (xy**2).sum(1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    centre = sol[:2]
+    return centre, float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
+
+
+def estimate_dish(points: np.ndarray, config: GraspConfig = GraspConfig()) -> DishEstimate:
+    """Centre, rim radius and rim height of an upright revolved dish from its (partial) points."""
+    points = _check_points(points, config)
+    top = float(np.percentile(points[:, 2], 99.5))
+    band = points[points[:, 2] > top - config.rim_band]
+    if len(band) < config.min_points:
+        band = points
+    centre, r = fit_circle(band[:, :2])
+    bottom = float(points[:, 2].min())
+    return DishEstimate(np.array([centre[0], centre[1], (top + bottom) / 2]), r, top, bottom)
+
+
+def _check_points(points: np.ndarray, config: GraspConfig) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) < config.min_points:
+        raise GraspError(f"only {len(points)} points (need {config.min_points})")
+    return points
+
+
+# --- poses ----------------------------------------------------------------------------------------------
+def top_down_tcp(position: np.ndarray, closing_yaw_rad: float) -> np.ndarray:
+    """TCP 4x4 approaching straight down with the fingers closing along (cos a, sin a, 0)."""
+    closing = np.array([np.cos(closing_yaw_rad), np.sin(closing_yaw_rad), 0.0])
+    approaching = np.array([0.0, 0.0, -1.0])
+    ortho = np.cross(closing, approaching)
+    return se3.make_transform(np.stack([ortho, closing, approaching], axis=1), np.asarray(position, float))
+
+
+def closing_yaw(tcp: np.ndarray) -> float:
+    """Yaw of the TCP's closing (y) axis projected on the table plane."""
+    return float(np.arctan2(tcp[1, 1], tcp[0, 1]))
+
+
+def yaw_alternatives(tcp: np.ndarray, order: int = 2) -> list[np.ndarray]:
+    """The TCP pose turned by multiples of 2 pi / order about its approach axis (order 2: the 180 deg twin)."""
+    return [tcp @ se3.make_transform(se3.rot_z(2 * np.pi * k / order)) for k in range(order)]
+
+
+# --- per-class grasp families ------------------------------------------------------------------------------
+GraspFn = Callable[[np.ndarray, GraspConfig, np.ndarray], list[Grasp]]
+
+
+def block_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) -> list[Grasp]:
+    """Top-down grasps across the shorter side of the footprint (then the longer one if it fits)."""
+    est = estimate_block(points, config)
+    depth = min(config.block_depth, 0.5 * est.extents[2])
+    position = np.array([est.centre[0], est.centre[1], est.top - depth])
+    out = []
+    # closing across side k: the fingers close along that side's direction
+    sides = ((est.extents[0], est.extents[1], est.yaw), (est.extents[1], est.extents[0], est.yaw + np.pi / 2))
+    narrow = min(est.extents[0], est.extents[1])
+    for width, other, yaw in sides:
+        if width > config.max_width:
+            continue
+        # near-square footprints: both sides rank equal, so the yaw nearest the wrist wins
+        rank = 0 if width <= narrow + config.square_tolerance else 1
+        tcp = top_down_tcp(position, yaw)
+        out.append(
+            Grasp(tcp, "top_down", float(width), est.centre, np.array([other, width, est.extents[2]]), est.top,
+                  est.bottom, {"rank": rank, "block_yaw": est.yaw, "sides": est.extents[:2].tolist()})
+        )
+    if not out:
+        raise GraspError(f"block footprint {np.round(est.extents[:2], 3).tolist()} is wider than the gripper")
+    return out
+
+
+def rim_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) -> list[Grasp]:
+    """Top-down pinches of the lip: far side from the robot first, then the fallback angles."""
+    est = estimate_dish(points, config)
+    away = est.centre[:2] - np.asarray(robot_xy, dtype=np.float64)[:2]
+    base_angle = float(np.arctan2(away[1], away[0]))
+    z = est.top - config.rim_depth
+    out = []
+    for offset in (0.0, *config.rim_fallback_deg):
+        a = base_angle + np.deg2rad(offset)
+        radial = np.array([np.cos(a), np.sin(a), 0.0])
+        position = np.array([*(est.centre[:2] + est.rim_radius * radial[:2]), z])
+        tcp = top_down_tcp(position, a)
+        d = 2 * est.rim_radius
+        out.append(
+            Grasp(tcp, "rim", config.rim_wall, est.centre, np.array([d, d, est.top - est.bottom]), est.top, est.bottom,
+                  {"rank": len(out), "rim_radius": est.rim_radius, "rim_angle": a})
+        )
+    return out
+
+
+DISH_CLASSES = ("plate", "bowl", "cup")
+_REGISTRY: list[tuple[Callable[[str], bool], GraspFn]] = [
+    (lambda c: "block" in c, block_grasps),
+    (lambda c: c in DISH_CLASSES, rim_grasps),
+]
+
+
+def register_grasp(matches: Callable[[str], bool] | str, fn: GraspFn) -> None:
+    """Add a grasp family for classes matching ``matches`` (a predicate or an exact class name); it takes
+    precedence over the built-in ones."""
+    pred = (lambda c, name=matches: c == name) if isinstance(matches, str) else matches
+    _REGISTRY.insert(0, (pred, fn))
+
+
+def grasp_family(object_class: str) -> GraspFn:
+    for pred, fn in _REGISTRY:
+        if pred(object_class):
+            return fn
+    raise GraspError(f"no grasp family for class {object_class!r}")
+
+
+def grasp_candidates(
+    object_class: str,
+    points: np.ndarray,
+    current_tcp: np.ndarray | None = None,
+    config: GraspConfig = GraspConfig(),
+    robot_xy: np.ndarray | tuple[float, float] = PANDA_BASE[:2],
+) -> list[Grasp]:
+    """All grasps of one object with their 180 deg twins, ordered by the family's rank, then nearest to the
+    current TCP yaw (so the wrist turns as little as possible). Raises `GraspError` when there is none."""
+    base = grasp_family(object_class)(np.asarray(points), config, np.asarray(robot_xy, dtype=np.float64))
+    ref = closing_yaw(current_tcp) if current_tcp is not None else 0.0
+    out = [t for g in base for t in (g, g.flipped())]
+    return sorted(
+        out, key=lambda t: (t.info.get("rank", 0), abs(float(se3.wrap_angle(t.closing_yaw - ref))))
+    )

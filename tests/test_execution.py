@@ -1,0 +1,220 @@
+"""Plan execution: point-cloud grasps, one pick-and-place step with the motion planner, failure reports,
+closed-loop replanning, SPOT as a step-by-step policy. Simulator poses are read only to judge."""
+
+import numpy as np
+import pytest
+import sapien
+
+from spot_maniskill import se3
+from spot_maniskill.envs import make_env
+from spot_maniskill.execution import (
+    SpotPolicy,
+    StepExecutor,
+    cheap_steps,
+    execute_plan,
+    execute_step,
+    grasp_candidates,
+    plan_from_actions,
+    render_cloud,
+)
+from spot_maniskill.execution.closed_loop import object_deviations
+from spot_maniskill.execution.grasps import (
+    GraspConfig,
+    GraspError,
+    closing_yaw,
+    estimate_block,
+    estimate_dish,
+    min_area_rectangle,
+)
+
+RED, GREEN, BLUE = 0, 1, 2
+EXTRA_YAW = np.deg2rad(30.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    # plan_length=1: red alone on the table, green on blue; the one move is red onto green
+    e = make_env("SpotBlockStacking", control_mode="pd_joint_pos", sampler="plan_length", plan_length=1)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def executor(env):
+    env.reset(seed=0)
+    return StepExecutor(env)
+
+
+def _yaw_mod90(a):
+    return float(se3.wrap_angle(np.asarray(a) * 4) / 4)
+
+
+def _pose(env, oid):
+    return se3.pose_to_matrix(env.unwrapped.object_poses()[0, oid].numpy())
+
+
+def stack_transform(cloud, src=RED, dst=GREEN, extra_yaw=0.0):
+    """T (from the cloud only) putting ``src`` on top of ``dst``, yaw-aligned plus ``extra_yaw``."""
+    es, ed = estimate_block(cloud.object_points(src)), estimate_block(cloud.object_points(dst))
+    dyaw = _yaw_mod90(ed.yaw - es.yaw) + extra_yaw
+    t = np.array([ed.centre[0], ed.centre[1], ed.top + (es.top - es.bottom) / 2]) - es.centre
+    return se3.yaw_about(es.centre, dyaw, t)
+
+
+def free_spot_transform(cloud, src=RED, distance=0.12):
+    """T sliding ``src`` along the table to a free spot ``distance`` away (from the cloud only)."""
+    c = estimate_block(cloud.object_points(src)).centre
+    others = [estimate_block(cloud.object_points(o)).centre for o in cloud.movable_ids if o != src]
+    for a in np.linspace(0, 2 * np.pi, 16, endpoint=False):
+        p = c[:2] + distance * np.array([np.cos(a), np.sin(a)])
+        if -0.2 < p[0] < 0.15 and abs(p[1]) < 0.2 and all(np.linalg.norm(p - o[:2]) > 0.1 for o in others):
+            return se3.make_transform(translation=[p[0] - c[0], p[1] - c[1], 0.0])
+    raise AssertionError("no free spot")
+
+
+# --- grasps ---------------------------------------------------------------------------------------------
+def test_min_area_rectangle_recovers_a_rotated_rectangle():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([-0.03, -0.02], [0.03, 0.02], size=(400, 2))
+    a = np.deg2rad(27.0)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    yaw, centre, sides = min_area_rectangle(xy @ R.T + [0.1, -0.05])
+    assert abs(np.rad2deg(_yaw_mod90(yaw - a))) < 1.0
+    np.testing.assert_allclose(centre, [0.1, -0.05], atol=2e-3)
+    np.testing.assert_allclose(sorted(sides), [0.04, 0.06], atol=3e-3)
+
+
+def test_block_grasp_from_rendered_cloud_recovers_yaw_and_centre(env):
+    for seed in (0, 1, 2):
+        env.reset(seed=seed)
+        cloud = render_cloud(env)
+        for oid in cloud.movable_ids:
+            pose = _pose(env, oid)
+            est = estimate_block(cloud.object_points(oid))
+            assert abs(np.rad2deg(_yaw_mod90(est.yaw - se3.yaw_of(pose)))) < 3.0, (seed, oid)
+            assert np.linalg.norm(est.centre - pose[:3, 3]) < 0.01, (seed, oid)
+            assert abs(est.top - (pose[2, 3] + 0.025)) < 0.005
+            grasps = grasp_candidates(cloud.classes[oid], cloud.object_points(oid), current_tcp=None)
+            assert len(grasps) == 4  # both sides of a cube, each with its 180 deg twin
+            for g in grasps:
+                assert abs(np.rad2deg(_yaw_mod90(g.closing_yaw - se3.yaw_of(pose)))) < 3.0
+                np.testing.assert_allclose(g.tcp[:3, 2], [0, 0, -1], atol=1e-9)  # top-down
+                assert abs(g.tcp[2, 3] - (est.top - 0.025)) < 1e-9
+                assert 0.045 < g.width < 0.056
+
+
+def test_grasp_candidates_prefer_the_wrist_yaw_and_reject_wide_objects():
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(-0.025, 0.025, 300), rng.uniform(-0.02, 0.02, 300), rng.uniform(0, 0.05, 300)])
+    tcp = se3.make_transform(se3.rot_z(0.0) @ np.diag([1.0, -1.0, -1.0]))  # closing yaw -90 deg
+    grasps = grasp_candidates("red_block", pts, current_tcp=tcp)
+    # the shorter side (4 cm, along y) first; of its twins the one nearest -90 deg
+    assert abs(grasps[0].width - 0.04) < 3e-3
+    assert abs(np.rad2deg(se3.wrap_angle(grasps[0].closing_yaw - closing_yaw(tcp)))) < 1.0
+    assert abs(np.rad2deg(se3.wrap_angle(grasps[1].closing_yaw - grasps[0].closing_yaw))) == pytest.approx(180, abs=1e-6)
+    wide = pts * [3.0, 3.0, 1.0]
+    with pytest.raises(GraspError):
+        grasp_candidates("red_block", wide)
+    with pytest.raises(GraspError):
+        grasp_candidates("teapot", pts)
+
+
+def test_rim_grasp_pinches_the_far_side_below_the_rim_top():
+    rng = np.random.default_rng(2)
+    a = rng.uniform(0, 2 * np.pi, 1500)
+    r = rng.uniform(0.070, 0.075, 1500)
+    z = rng.uniform(0.0, 0.065, 1500)
+    centre = np.array([0.05, 0.12])
+    pts = np.column_stack([centre[0] + r * np.cos(a), centre[1] + r * np.sin(a), z])
+    est = estimate_dish(pts)
+    np.testing.assert_allclose(est.centre[:2], centre, atol=2e-3)
+    assert abs(est.rim_radius - 0.0725) < 3e-3
+    g = grasp_candidates("bowl", pts)[0]
+    away = centre - np.array([-0.615, 0.0])
+    radial = (g.tcp[:2, 3] - centre) / np.linalg.norm(g.tcp[:2, 3] - centre)
+    assert radial @ (away / np.linalg.norm(away)) > 0.999  # far side from the robot
+    assert abs(abs(g.tcp[:2, 1] @ radial) - 1) < 1e-4  # fingers close radially
+    assert abs(g.tcp[2, 3] - (est.top - GraspConfig().rim_depth)) < 1e-9
+
+
+# --- execution ------------------------------------------------------------------------------------------
+def test_one_step_plan_executes_with_rotation(env, executor):
+    env.reset(seed=0)
+    cloud = render_cloud(env)
+    T = stack_transform(cloud, extra_yaw=EXTRA_YAW)
+    goal = T @ _pose(env, RED)
+    result = execute_plan(env, plan_from_actions(cloud, [(RED, T)]), closed_loop=False, cloud=cloud, executor=executor)
+    assert result.reason == "done" and result.steps[0].ok, result.to_dict()
+    assert result.success and result.evaluation["blocks_placed"] == 3
+    final = _pose(env, RED)
+    assert np.linalg.norm(final[:3, 3] - goal[:3, 3]) < 0.01
+    assert abs(np.rad2deg(_yaw_mod90(se3.yaw_of(final) - se3.yaw_of(goal)))) < 5.0
+    # the rotation really was applied: red sits 30 deg (mod 90) off green
+    assert abs(np.rad2deg(_yaw_mod90(se3.yaw_of(final) - se3.yaw_of(_pose(env, GREEN)))) - 30.0) < 5.0
+    step = result.steps[0]
+    assert 100 < step.env_steps < 600 and step.placement_error < 0.01
+    d = result.to_dict()
+    assert d["steps"][0]["ok"] and isinstance(d["steps"][0]["grasp"]["tcp"], list)
+
+
+def test_unreachable_step_is_reported_not_raised(env, executor):
+    env.reset(seed=1)
+    cloud = render_cloud(env)
+    T = se3.make_transform(translation=[2.0, 0.0, 0.0])
+    r = execute_step(env, cloud, RED, T, executor=executor)
+    assert not r.ok and r.reason == "unreachable" and r.env_steps == 0
+    assert r.candidates_tried == 4
+    r = execute_step(env, cloud.select(cloud.object_ids != RED), RED, T, executor=executor)
+    assert not r.ok and r.reason == "no_points"
+
+
+def test_closed_loop_replans_after_a_nudge(env, executor):
+    env.reset(seed=2)
+    cloud = render_cloud(env)
+    plan = plan_from_actions(cloud, [(RED, free_spot_transform(cloud)), (RED, np.eye(4))])
+    calls = []
+
+    def planner_fn(c):  # deterministic stand-in for SPOT: red onto green, from the new cloud
+        calls.append(c)
+        return plan_from_actions(c, [(RED, stack_transform(c))])
+
+    def nudge(e, step_result):  # test-only disturbance: shove red 4 cm after the first step
+        if step_result.step_index == 0:
+            red = e.unwrapped.objects[RED]
+            p = red.pose.sp
+            red.set_pose(sapien.Pose(p.p + np.array([0.0, 0.04, 0.0]), p.q))
+
+    result = execute_plan(env, plan, planner_fn=planner_fn, closed_loop=True, executor=executor, after_step=nudge)
+    assert result.n_replans == 1 and len(calls) == 1, result.to_dict()
+    assert result.replans[0]["after_step"] == 0 and result.replans[0]["why"].startswith("deviation")
+    assert result.steps[0].deviation[RED] > 0.02 and result.steps[0].deviation[GREEN] < 0.005
+    assert [s.ok for s in result.steps] == [True, True] and result.plan_lengths == [2, 1]
+    assert result.success
+
+
+def test_deviation_is_small_for_an_unchanged_scene(env):
+    env.reset(seed=3)
+    a, b = render_cloud(env), render_cloud(env)
+    dev = object_deviations(b, a)
+    assert set(dev) == {RED, GREEN, BLUE} and max(dev.values()) < 1e-3
+    moved = a.transform_object(RED, se3.make_transform(translation=[0.03, 0, 0]))
+    assert object_deviations(b, moved)[RED] > 0.02
+
+
+def test_policy_runs_spot_in_a_plain_loop(env):
+    obs, _ = env.reset(seed=4)
+    cloud = render_cloud(env)
+    plan = plan_from_actions(cloud, [(RED, stack_transform(cloud))])
+    policy = SpotPolicy(env, plan=plan, closed_loop=False)
+    policy.reset(obs)
+    successes = []
+    with cheap_steps(env):
+        for _ in range(1000):
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            successes.append(bool(info["success"][0]))
+            if policy.done:
+                break
+    assert policy.done and policy.result.success, policy.result.to_dict()
+    assert successes[-1] and any(successes)  # ManiSkill's success_at_end / success_once
+    assert policy.result.env_steps == policy.n_actions
+    assert policy.result.env_steps == len(successes) - 1  # the last call held still

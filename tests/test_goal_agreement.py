@@ -1,0 +1,55 @@
+"""The planner's point-cloud goal functions agree with the environments' simulator-side `evaluate()`."""
+
+import numpy as np
+import pytest
+
+from spot_maniskill.envs import make_env
+from spot_maniskill.observation import observe
+from spot_maniskill.planners.heuristics import make_task
+from spot_maniskill.suites import load_suite
+
+ORDER = ["red_block", "green_block", "blue_block"]
+
+
+@pytest.fixture(scope="module")
+def blocks_env():
+    e = make_env("SpotBlockStacking")
+    yield e
+    e.close()
+
+
+def _stack(dx_top=0.0, yaw_deg=(0, 20, 40), base=(0.0, 0.05)):
+    objects, z = [], {"blue_block": 0.025, "green_block": 0.075, "red_block": 0.125}
+    for i, cls in enumerate(ORDER):
+        yaw = np.deg2rad(yaw_deg[i])
+        x = base[0] + (dx_top if cls == "red_block" else 0.0)
+        pose = [x, base[1], z[cls], float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+        objects.append({"id": i, "class": cls, "size": [0.05] * 3, "pose": pose})
+    return {"env_id": "SpotBlockStacking-v1", "objects": objects, "goal": {"order": ORDER}}
+
+
+@pytest.mark.parametrize(
+    "scene, expected",
+    [
+        (_stack(), True),
+        (_stack(base=(-0.12, -0.1), yaw_deg=(45, 0, 10)), True),
+        (_stack(dx_top=0.03), False),
+        (_stack(dx_top=0.008), True),
+    ],
+)
+def test_block_goal_matches_evaluate_on_constructed_scenes(blocks_env, scene, expected):
+    obs, _ = blocks_env.reset(options={"scene": scene})
+    sim = bool(blocks_env.unwrapped.evaluate()["success"][0])
+    task = make_task("SpotBlockStacking-v1", order=scene["goal"]["order"])
+    assert sim == expected
+    assert task.goal(observe(blocks_env, obs)) == sim
+
+
+def test_block_goal_matches_evaluate_on_suite_scenes(blocks_env):
+    task = make_task("SpotBlockStacking-v1", order=ORDER)
+    for scene in load_suite("block_stacking/len1")[:5] + load_suite("block_stacking/len3")[:5]:
+        obs, _ = blocks_env.reset(options={"scene": scene})
+        cloud = observe(blocks_env, obs)
+        assert not bool(blocks_env.unwrapped.evaluate()["success"][0])
+        assert not task.goal(cloud)
+        assert task.heuristic(cloud) >= 1

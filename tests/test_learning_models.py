@@ -1,0 +1,201 @@
+"""Learned models: equivariance, diversity rescoring, tiny training, checkpoints, planner adapters."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig
+from spot_maniskill.learning.dgcnn import DGCNNConfig
+from spot_maniskill.learning.mde import MDE, MDEConfig, deviation_label
+from spot_maniskill.learning.object_suggester import ObjectSuggester, ObjectSuggesterConfig
+from spot_maniskill.learning.placement import build_batch, transitions_to_items
+from spot_maniskill.learning.pointnet2 import PointNet2Config
+from spot_maniskill.learning.suggesters import (
+    LearnedDeviationEstimator,
+    LearnedObjectSuggester,
+    LearnedPlacementSuggester,
+    snap_yaw,
+)
+from spot_maniskill.learning.synthetic import make_deviation_sample, make_transition
+from spot_maniskill.learning.taxposed import TAXPoseD, TAXPoseDConfig, select_latents
+
+torch.set_num_threads(2)
+SMALL = DGCNNConfig(in_dim=4, widths=(16, 16, 32, 32), emb_dims=32, k=8)
+
+
+def small_taxposed():
+    torch.manual_seed(0)
+    cfg = TAXPoseDConfig(
+        n_action=32,
+        n_anchor=96,
+        decoder=SMALL,
+        prior=DGCNNConfig(in_dim=3, widths=(16, 16, 16, 16), emb_dims=32, k=8),
+        posterior=DGCNNConfig(in_dim=4, widths=(16, 16, 16, 16), emb_dims=32, k=8),
+        ff=64,
+    )
+    return TAXPoseD(cfg)
+
+
+def small_dense():
+    torch.manual_seed(0)
+    return DenseHead(DenseHeadConfig(n_action=32, n_anchor=128, encoder=SMALL, action_dims=32))
+
+
+def small_pn2(in_dim):
+    return PointNet2Config(in_dim=in_dim, nsample=16, mlp1=(16, 16, 32), mlp2=(32, 32, 64), mlp_global=(64,), out_dim=64)
+
+
+def _yaw_motion(yaw, xy):
+    return se3.yaw_about(np.zeros(3), yaw, [xy[0], xy[1], 0.0])
+
+
+def _moved(cloud: SegmentedCloud, G: np.ndarray) -> SegmentedCloud:
+    return SegmentedCloud(se3.apply(G, cloud.points), cloud.object_ids, cloud.classes)
+
+
+@pytest.mark.parametrize("make", [small_taxposed, small_dense])
+def test_placement_output_moves_with_the_scene(make):
+    """Yaw + planar translation of the whole scene moves every suggestion with it: T' = G T G^-1."""
+    model = make().eval()
+    sugg = LearnedPlacementSuggester(model, snap=False)
+    t = make_transition("SynthStacking", 3)
+    G = _yaw_motion(1.1, [0.3, -0.2])
+    (T1, p1), = sugg.suggest(t.before, [t.moved_id], 5, np.random.default_rng(7))
+    (T2, p2), = sugg.suggest(_moved(t.before, G), [t.moved_id], 5, np.random.default_rng(7))
+    expect = G @ T1 @ se3.invert(G)
+    np.testing.assert_allclose(T2, expect, atol=2e-4)
+    np.testing.assert_allclose(p1, p2, atol=1e-5)
+    assert T1.shape == (5, 4, 4) and p1.shape == (5,) and abs(p1.sum() - 1) < 1e-6
+
+
+def test_rescoring_suppresses_nearby_points_even_with_negative_logits():
+    # two clusters of points; all logits negative; cluster A slightly preferred
+    pts = torch.cat([torch.zeros(20, 3) + torch.linspace(0, 0.01, 20)[:, None], torch.ones(20, 3)])[None]
+    logits = torch.cat([torch.full((20,), -1.0), torch.full((20,), -1.2)])[None]
+    idx_log, mass = select_latents(logits, pts, 2, "log", 1e-4, 0.05)
+    idx_nms, _ = select_latents(logits, pts, 2, "nms", 1e-4, 0.05)
+    idx_top, _ = select_latents(logits, pts, 2, "topk", 1e-4, 0.05)
+    for idx in (idx_log, idx_nms):
+        assert (idx[0, 0] < 20) and (idx[0, 1] >= 20), "second pick must come from the other cluster"
+    assert (idx_top[0] < 20).all()  # plain top-k stays in one mode
+    assert mass[0, 0] == pytest.approx(20 * math.exp(-1) / (20 * math.exp(-1) + 20 * math.exp(-1.2)), rel=1e-4)
+
+
+def test_tiny_dense_training_lowers_loss_and_beats_chance():
+    model = small_dense()
+    opt = torch.optim.AdamW(model.parameters(), 3e-3)
+    ts = [make_transition("SynthStacking", s) for s in range(16)]
+    rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+    items = transitions_to_items(ts)
+    evalb = build_batch(items, 32, 128, np.random.default_rng(1), torch.Generator().manual_seed(1))
+
+    def near_goal_mass():
+        with torch.no_grad():
+            logits, _, _ = model(evalb)
+        prob = torch.softmax(logits, -1)
+        near = torch.stack(
+            [
+                (torch.cdist(evalb.anchor[i], torch.as_tensor(evalb.goal_candidates[i], dtype=torch.float32)).min(1).values < 0.045)
+                for i in range(len(ts))
+            ]
+        ).float()
+        return float((prob * near).sum(-1).mean()), float(near.mean())
+
+    before, chance = near_goal_mass()
+    losses = []
+    for step in range(60):
+        b = build_batch([items[(step * 4 + j) % 16] for j in range(4)], 32, 128, rng, gen, augment=True)
+        loss, _ = model.loss(b)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    after, _ = near_goal_mass()
+    assert np.mean(losses[-10:]) < np.mean(losses[:10])
+    assert after > 2 * chance and after > before
+
+
+def test_tiny_taxposed_training_lowers_loss():
+    model = small_taxposed()
+    opt = torch.optim.AdamW(model.parameters(), 2e-3)
+    ts = [make_transition("SynthStacking", s) for s in range(4)]
+    b = build_batch(transitions_to_items(ts), 32, 96, np.random.default_rng(0), torch.Generator().manual_seed(0), augment=True)
+    gen = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(25):
+        loss, stats = model.loss(b, gen)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        losses.append(float(loss))
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+    out = model.sample(b, 4)
+    assert out["T"].shape == (4, 4, 4, 4) and torch.allclose(out["prob"].sum(-1), torch.ones(4))
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    model = small_dense().eval()
+    path = save_checkpoint(tmp_path / "SynthStacking" / "dense_head.pt", model, {"command": "x", "steps": 3, "metrics": {"a": 1}})
+    loaded, manifest = load_checkpoint(path, "dense_head")
+    assert manifest["steps"] == 3 and manifest["model_config"]["n_anchor"] == 128
+    b = build_batch(transitions_to_items([make_transition("SynthStacking", 1)]), 32, 128, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        assert torch.allclose(model(b)[0], loaded(b)[0])
+    assert (tmp_path / "SynthStacking" / "dense_head.manifest.json").is_file()
+
+    with pytest.raises(CheckpointError, match=r"python -m spot_maniskill\.train placement --model dense --env SpotBlockStacking-v1"):
+        load_checkpoint(tmp_path / "missing.pt", "dense_head", "SpotBlockStacking-v1")
+    bad = tmp_path / "corrupt.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"corrupt.*python -m spot_maniskill\.train mde"):
+        load_checkpoint(bad, "mde", "SpotBlockStacking-v1")
+    with pytest.raises(CheckpointError, match="object-suggester"):
+        load_checkpoint(path, "object_suggester")  # wrong kind
+
+
+def test_adapters_conform_to_planner_interfaces():
+    interfaces = pytest.importorskip("spot_maniskill.planners.interfaces")
+    torch.manual_seed(0)
+    t = make_transition("SynthStacking", 5)
+    obj = LearnedObjectSuggester(ObjectSuggester(ObjectSuggesterConfig(n_points=256, encoder=small_pn2(1), hidden=(32,))))
+    pl = LearnedPlacementSuggester(small_dense().eval())
+    mde = LearnedDeviationEstimator(MDE(MDEConfig(n_points=256, encoder=small_pn2(3), hidden=(32,))))
+    assert isinstance(obj, interfaces.ObjectSuggester)
+    assert isinstance(pl, interfaces.PlacementSuggester)
+    assert isinstance(mde, interfaces.DeviationEstimator)
+    p = obj.object_probabilities(t.before)
+    assert sorted(p) == t.before.movable_ids and abs(sum(p.values()) - 1) < 1e-9
+    out = pl.suggest(t.before, [0, 2], 4, np.random.default_rng(0))
+    assert len(out) == 2 and out[0][0].shape == (4, 4, 4) and out[1][1].shape == (4,)
+    acts = [(i, T) for T in out[0][0] for i in (0,)] + [(2, out[1][0][0])]
+    d = mde.deviations(t.before, acts)
+    assert d.shape == (5,) and np.isfinite(d).all()
+
+
+def test_yaw_snap_aligns_cube_with_its_support():
+    t = make_transition("SynthStacking", 11)
+    cloud, oid = t.before, t.moved_id
+    T = t.transform.copy()
+    c_goal = se3.apply(T, cloud.object_points(oid).astype(np.float64).mean(0)[None])[0]
+    Tbad = se3.yaw_about(c_goal, 0.5) @ T  # 28.6 deg off the demo's (support-aligned) yaw
+    Ts = snap_yaw(Tbad, cloud, oid, 4)
+    err = (se3.yaw_of(Ts @ se3.invert(T)) + math.pi / 4) % (math.pi / 2) - math.pi / 4
+    assert abs(err) < math.radians(6)
+    np.testing.assert_allclose(se3.apply(Ts, c_goal[None] * 0 + cloud.object_points(oid).mean(0))[0], c_goal, atol=1e-6)
+
+
+def test_mde_label_orders_good_and_bad_executions():
+    s = make_deviation_sample("SynthStacking", 0)
+    pred = s.predicted
+    good = deviation_label(pred, pred, s.start, eps=1e-4)
+    fell = s.start.transform_object(s.moved_id, se3.make_transform(translation=[0.08, 0.0, -0.05]) @ s.transform)
+    bad = deviation_label(pred, fell, s.start, eps=1e-4)
+    n_obj = len(s.start.movable_ids)
+    assert good < n_obj and bad > good + 0.5
