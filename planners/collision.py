@@ -33,16 +33,22 @@ from spot_maniskill.cloud import SegmentedCloud
 
 @dataclass(frozen=True)
 class CollisionConfig:
-    resolution: int = 32
-    size: float = 0.4
-    centre_xy: tuple[float, float] = (0.0, 0.0)
+    """Voxel grid of the collision cost. The reference uses 32³ voxels of 1.25 cm over a 0.4 m cube; we
+    keep the voxel size and cover the whole workspace of our tasks: 40³ over 0.5 m centred at
+    (-0.05, 0), from 12.5 cm below the table top to 37.5 cm above it."""
+
+    resolution: int = 40
+    size: float = 0.5
+    centre_xy: tuple[float, float] = (-0.05, 0.0)
     table_z: float = 0.0
     below_table: float = 0.125
     """How far the grid reaches below the table top (reference: 0.625 − 0.5)."""
     lift: float = 0.0
-    """Raise the action points by this much before sweeping. 0 = reference. Objects resting on each other
-    share a voxel layer, so a block merely sitting on another costs ~0.02 pick/drop; ``lift = voxel``
-    removes that contact artefact while keeping real overlaps (deeper than one voxel) expensive."""
+    """Raise the action points by this much before sweeping (0 = reference). Objects resting on each other
+    share a voxel layer, so a block merely sitting on another costs ~0.02 pick/drop and A* wades through
+    table moves first (4-step block stacking, geometric oracle: 1,753 generated nodes with 0 vs 448 with
+    one voxel); but one voxel also cuts the cost of shallow overlapping drops below what keeps plans
+    collision-free (a synthetic 4-step problem was then "solved" in 2 colliding steps), so it stays 0."""
 
     @property
     def voxel(self) -> float:

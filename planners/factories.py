@@ -1,10 +1,11 @@
 """Where the learned models come from.
 
-The SPOT config's default suggesters are the learned ones. Another module registers a loader per kind
+The SPOT config's default suggesters are the learned ones. The learning code registers a loader per kind
 (``register_learned_loader("placement", fn)`` with ``fn(env_id, checkpoint_path) -> suggester``); until a
 checkpoint exists these factories raise `MissingCheckpointError` naming the command that trains it.
-Checkpoints are looked up as ``<checkpoint_dir>/<env_id>/<kind>.pt``; ``checkpoint_dir`` defaults to
-``$SPOT_CHECKPOINT_DIR`` or ``assets/checkpoints`` in the repository.
+Checkpoints are looked up as ``<checkpoint_dir>/<env_id>/<file>.pt`` with the file names of
+`CHECKPOINT_FILES` (the names `spot_maniskill.learning.checkpoints` writes); ``checkpoint_dir`` defaults
+to ``$SPOT_CHECKPOINT_DIR`` or ``assets/checkpoints`` in the repository.
 """
 
 from __future__ import annotations
@@ -14,8 +15,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-KINDS = {"placement": "placement", "object": "object", "deviation": "mde"}
+KINDS = {"placement": "placement", "object": "object-suggester", "deviation": "mde"}
 """Model kind -> sub-command of ``python -m spot_maniskill.train``."""
+
+CHECKPOINT_FILES = {
+    "placement": ("taxposed", "dense_head"),
+    "object": ("object_suggester",),
+    "deviation": ("mde",),
+}
+"""Model kind -> checkpoint file stems, in order of preference."""
 
 _LOADERS: dict[str, Callable[[str, Path], Any]] = {}
 
@@ -36,9 +44,9 @@ def default_checkpoint_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
 
 
-def checkpoint_path(kind: str, env_id: str, checkpoint_dir: str | Path | None = None) -> Path:
+def checkpoint_candidates(kind: str, env_id: str, checkpoint_dir: str | Path | None = None) -> list[Path]:
     root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
-    return root / env_id / f"{kind}.pt"
+    return [root / env_id / f"{stem}.pt" for stem in CHECKPOINT_FILES[kind]]
 
 
 def load_learned(
@@ -47,17 +55,22 @@ def load_learned(
     """The learned model of ``kind`` for ``env_id``; raises `MissingCheckpointError` if none exists."""
     if kind not in KINDS:
         raise ValueError(f"unknown model kind {kind!r}; expected one of {sorted(KINDS)}")
-    path = Path(checkpoint) if checkpoint is not None else checkpoint_path(kind, env_id, checkpoint_dir)
+    paths = (
+        [Path(checkpoint)] if checkpoint is not None else checkpoint_candidates(kind, env_id, checkpoint_dir)
+    )
     hint = (
         f"train one with `python -m spot_maniskill.train {KINDS[kind]} --env {env_id}`, or pass a "
         f"{kind} suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the geometric "
         "upper-bound baseline, for placement)"
     )
-    if not path.exists():
-        raise MissingCheckpointError(f"no {kind} checkpoint for {env_id} at {path}: {hint}")
+    found = [p for p in paths if p.exists()]
+    if not found:
+        raise MissingCheckpointError(
+            f"no {kind} checkpoint for {env_id} (looked for {', '.join(map(str, paths))}): {hint}"
+        )
     if kind not in _LOADERS:
         raise MissingCheckpointError(
-            f"found {path} but no loader is registered for {kind!r} models "
+            f"found {found[0]} but no loader is registered for {kind!r} models "
             "(planners.factories.register_learned_loader); " + hint
         )
-    return _LOADERS[kind](env_id, path)
+    return _LOADERS[kind](env_id, found[0])

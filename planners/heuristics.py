@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
+from spot_maniskill.shapes import object_boxes
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,7 @@ def estimate_support_surface(
 
     A z histogram with ``bin_size`` bins; bins holding at least ``density`` × the fullest bin are
     dense; contiguous dense bins form a layer. The surface height is the median z of the chosen layer's
-    points and its extent their 2nd–98th xy percentiles. Vertical walls spread over many bins and so do
+    points and its extent their 1st–99th xy percentiles. Vertical walls spread over many bins and so do
     not form layers; a cupboard roof does, so pass ``which="lowest"`` or explicit parameters if the
     highest layer is not the one objects rest on.
     """
@@ -98,7 +99,7 @@ def estimate_support_surface(
         raise ValueError(f"which must be 'highest' or 'lowest', got {which!r}")
     a, b = layers[-1] if which == "highest" else layers[0]
     sel = pts[(z >= edges[a]) & (z <= edges[b])]
-    lo, hi = np.percentile(sel[:, :2], 2, axis=0), np.percentile(sel[:, :2], 98, axis=0)
+    lo, hi = np.percentile(sel[:, :2], 1, axis=0), np.percentile(sel[:, :2], 99, axis=0)
     z_top = float(np.median(sel[:, 2]))
     return SupportSurface(z_top, (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
 
@@ -121,7 +122,7 @@ class TaskSpec:
     def evaluate_cloud(self, cloud: SegmentedCloud) -> tuple[float, bool, float]:
         ids = cloud.movable_ids
         ctx = self.prepare(cloud, ids)
-        v = self.evaluate(cloud.object_bounds(ids)[None], ctx)
+        v = self.evaluate(object_boxes(cloud, ids)[None], ctx)
         return float(v.heuristic[0]), bool(v.goal[0]), float(v.score[0])
 
     def heuristic(self, cloud: SegmentedCloud) -> float:
@@ -235,8 +236,8 @@ class ConstrainedPackingTask(TaskSpec):
 
     The surface (height, xy extent) is ``shelf_z``/``shelf_xy_min``/``shelf_xy_max`` if given, else
     estimated from the SHELF_ID points (`estimate_support_surface`, highest dense layer). A block is on
-    the shelf when its bbox bottom is within ``z_tol`` of the surface and its bbox centre lies inside the
-    extent shrunk by ``margin`` — which also rules out blocks stacked on each other. h = number of blocks
+    the shelf when its bbox bottom is within ``z_tol`` of the surface and its bbox footprint lies inside
+    the extent (see ``footprint``) — which also rules out blocks stacked on each other. h = number of blocks
     not on the shelf + a tie-breaker < 0.1 (their mean distance to the surface, capped at 1 m, × 0.1).
     Score = −Σ |bottom − surface z| (flush placements first).
     """
@@ -249,6 +250,10 @@ class ConstrainedPackingTask(TaskSpec):
     shelf_xy_max: tuple[float, float] | None = None
     surface: str = "highest"
     z_tol: float = 0.01
+    footprint: bool = True
+    """Require the whole bbox footprint inside the surface extent (± ``xy_tol``), as the env's
+    ``evaluate()`` does; False = only the bbox centre inside the extent shrunk by ``margin``."""
+    xy_tol: float = 0.005
     margin: float = 0.0
 
     def shelf_surface(self, cloud: SegmentedCloud) -> SupportSurface:
@@ -276,7 +281,12 @@ class ConstrainedPackingTask(TaskSpec):
         b = boxes[:, cols]
         dz = np.abs(b[:, :, 0, 2] - surf.z)
         xy = box_centres(b)[..., :2]
-        on = (dz < self.z_tol) & surf.contains_xy(xy, self.margin)
+        if self.footprint:
+            lo, hi = np.asarray(surf.xy_min) - self.xy_tol, np.asarray(surf.xy_max) + self.xy_tol
+            inside = np.all((b[:, :, 0, :2] >= lo) & (b[:, :, 1, :2] <= hi), axis=-1)
+        else:
+            inside = surf.contains_xy(xy, self.margin)
+        on = (dz < self.z_tol) & inside
         dist = np.minimum(np.hypot(surf.distance_xy(xy), dz), 1.0)
         off = ~on
         n_off = off.sum(axis=1)

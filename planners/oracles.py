@@ -18,16 +18,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
 from spot_maniskill.planners.heuristics import SupportSurface, estimate_support_surface
 from spot_maniskill.planners.interfaces import Suggestions, normalise_probabilities
-
-
-def estimate_yaw90(points: np.ndarray) -> float:
-    """Yaw (mod 90°, in [-45°, 45°)) of a roughly square footprint from its xy points' 4-fold moment."""
-    xy = points[:, :2] - 0.5 * (points[:, :2].min(axis=0) + points[:, :2].max(axis=0))
-    z = xy[:, 0] + 1j * xy[:, 1]
-    m = np.sum(z**4)
-    if abs(m) < 1e-12:
-        return 0.0
-    return float(se3.wrap_angle(np.angle(m) - np.pi) / 4.0)
+from spot_maniskill.shapes import footprint_yaw, object_boxes
 
 
 @dataclass(frozen=True)
@@ -45,7 +36,8 @@ class OracleConfig:
     gap: float = 0.01
     """Minimum xy clearance between a placed footprint and other objects' footprints."""
     min_move: float = 0.03
-    """Table/shelf spots closer than this (xy) to where the object already is are skipped."""
+    """Table/shelf spots closer than this (xy) to where the object already is, and stacking onto the
+    object it already rests on, are skipped (near no-op moves)."""
     shelf: SupportSurface | None = None
     """Shelf surface to place onto; None = estimated from the SHELF_ID points (``shelf_layer`` layer)."""
     shelf_layer: str = "highest"
@@ -91,11 +83,11 @@ class GeometricPlacementOracle:
     ) -> list[Suggestions]:
         cfg = self.config
         ids = cloud.movable_ids
-        boxes = cloud.object_bounds(ids)
+        boxes = object_boxes(cloud, ids)
         centres = 0.5 * (boxes[:, 0] + boxes[:, 1])
         yaws = {}
         if cfg.yaw == "align":
-            yaws = {i: estimate_yaw90(cloud.object_points(i)) for i in ids}
+            yaws = {i: footprint_yaw(cloud.object_points(i)) for i in ids}
         surfaces = self._surfaces(cloud)
         weight = dict(zip(("stack", "shelf", "table"), cfg.weights, strict=True))
         results: list[Suggestions] = []
@@ -107,6 +99,9 @@ class GeometricPlacementOracle:
             cands: list[tuple[str, np.ndarray, float, float]] = []  # kind, target xy, bottom z, yaw
             if "stack" in cfg.targets:
                 for q in others:
+                    shift = np.linalg.norm(centres[q, :2] - centres[j, :2])
+                    if shift < cfg.min_move and abs(boxes[q, 1, 2] - boxes[j, 0, 2]) < 0.01:
+                        continue  # already resting on q: a no-op
                     cands.append(("stack", centres[q, :2], boxes[q, 1, 2], yaws.get(ids[q], 0.0)))
             spots: list[tuple[str, np.ndarray, float, float]] = []
             for kind, surf in surfaces:

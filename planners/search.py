@@ -38,6 +38,7 @@ from spot_maniskill.planners.configs import PlannerConfig
 from spot_maniskill.planners.heuristics import TaskSpec
 from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
 from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
+from spot_maniskill.shapes import corner_bounds, object_corners
 
 TIMERS = ("suggester", "object_suggester", "deviation", "collision", "heuristic")
 
@@ -114,7 +115,10 @@ class Planner:
         self.context = self.task.prepare(cloud, self.ids)
         self.index = [np.flatnonzero(cloud.object_ids == i) for i in self.ids]
         self.movable = np.flatnonzero(cloud.object_ids >= 0)
-        self.boxes0 = cloud.object_bounds(self.ids)
+        # Each object is tracked by the corners of its yaw-aligned box: exact under the planner's rigid
+        # transforms and unbiased by which faces the cameras saw (see `spot_maniskill.shapes`).
+        self.corners0 = object_corners(cloud, self.ids)
+        self.boxes0 = corner_bounds(self.corners0)
         self.centre0 = 0.5 * (self.boxes0[:, 0] + self.boxes0[:, 1])
         self.timing = dict.fromkeys(TIMERS, 0.0)
         self.stats = SearchStats()
@@ -124,7 +128,7 @@ class Planner:
     def _keys(self, cols: np.ndarray, cum: np.ndarray) -> np.ndarray:
         """Quantised pose (B, 5) of objects ``cols`` (B,) under cumulative transforms (B, 4, 4)."""
         c = self.centre0[cols]
-        pos = np.einsum("bij,bj->bi", cum[:, :3, :3], c) + cum[:, :3, 3]
+        pos = (cum[:, :3, :3] @ c[:, :, None])[:, :, 0] + cum[:, :3, 3]
         q = np.round(pos / self.config.dup_xy)
         n_yaw = max(int(round(2 * np.pi / self.config.dup_angle)), 1)
         yaw = np.round(se3.wrap_angle(se3.yaw_of(cum)) / self.config.dup_angle) % n_yaw
@@ -203,7 +207,7 @@ class Planner:
             if len(Ts) == 0:
                 continue
             obj = pts[self.index[j]]
-            new = np.einsum("kij,nj->kni", Ts[:, :3, :3], obj) + Ts[:, None, :3, 3]
+            new = obj.astype(np.float64) @ Ts[:, :3, :3].transpose(0, 2, 1) + Ts[:, None, :3, 3]  # (k, P, 3)
             t = time.perf_counter()
             if cfg.use_collision:
                 others = self.movable[self.cloud.object_ids[self.movable] != self.ids[j]]
@@ -213,8 +217,9 @@ class Planner:
             else:
                 pick, drop = 0.0, np.zeros(len(Ts))
             tm["collision"] += time.perf_counter() - t
+            corners = se3.apply(Ts, se3.apply(node.cum[j], self.corners0[j]))  # (k, 8, 3)
             boxes = np.repeat(node.boxes[None], len(Ts), axis=0)
-            boxes[:, j, 0], boxes[:, j, 1] = new.min(axis=1), new.max(axis=1)
+            boxes[:, j] = corner_bounds(corners)
             out["cols"].append(np.full(len(Ts), j))
             out["T"].append(Ts)
             out["cum"].append(Ts @ node.cum[j])

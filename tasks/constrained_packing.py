@@ -70,6 +70,13 @@ class PackingLayoutConfig:
 
 @dataclass(frozen=True)
 class ConstrainedPackingConfig:
+    """Blocks, their table spawn region, validation limits and success tolerances (metres, radians).
+
+    Sizes are per block axis; footprints 6-8 x 4.5-6 cm and heights 4-7 cm suit the Panda's 8 cm gripper
+    (grasp side <= 6 cm) and, with `ShelfConfig`'s 16 x 18 cm board, 94 % of size draws pack (the rest are
+    redrawn) at a mean footprint fill of 51 % (42-60 %).
+    """
+
     n_blocks: int = 4
     size_x_range: tuple[float, float] = (0.06, 0.08)
     """Block extent along its own x (usually the long side)."""
@@ -91,8 +98,9 @@ class ConstrainedPackingConfig:
     max_pose_tries: int = 2000
     z_tolerance: float = 0.01
     """A block rests on a surface when its lowest corner is within this of the surface height."""
-    xy_tolerance: float = 0.005
-    """How far a shelved block's footprint may stick out of the free board rectangle."""
+    xy_tolerance: float = 0.01
+    """How far a shelved block's footprint may stick out of the free board rectangle; only matters at the
+    open front edge (walls bound the rest). Motion-planned places land ~6 mm towards the robot (measured)."""
     stack_overlap: float = 0.005
     """Minimum xy overlap of two footprints for one block to count as resting on the other."""
     static_lin_thresh: float = 1e-2
@@ -126,7 +134,9 @@ def pack_rows(
     best, best_score = None, (False, -np.inf)
     for perm in itertools.permutations(range(n)):
         rows = [perm[k : k + layout.row_size] for k in range(0, n, layout.row_size)]
-        need_x = sum(max(depth[i] for i in r) for r in rows) + layout.finger_gap * len(rows) + layout.front_margin
+        need_x = (
+            sum(max(depth[i] for i in r) for r in rows) + layout.finger_gap * len(rows) + layout.front_margin
+        )
         need_y = max(sum(width[i] for i in r) + layout.side_gap * (len(r) + 1) for r in rows)
         slack = min(shelf.board_depth - need_x, shelf.board_width - need_y)
         ordered = all(
@@ -146,9 +156,19 @@ def pack_rows(
         for k, i in enumerate(row):
             x = back_face - 0.5 * depth[i]
             if k % 2 == 0:  # alternate: against the left wall, then against the right wall
-                y = hi[1] - layout.side_gap - 0.5 * width[i] - sum(width[j] + layout.side_gap for j in row[:k:2])
+                y = (
+                    hi[1]
+                    - layout.side_gap
+                    - 0.5 * width[i]
+                    - sum(width[j] + layout.side_gap for j in row[:k:2])
+                )
             else:
-                y = lo[1] + layout.side_gap + 0.5 * width[i] + sum(width[j] + layout.side_gap for j in row[1:k:2])
+                y = (
+                    lo[1]
+                    + layout.side_gap
+                    + 0.5 * width[i]
+                    + sum(width[j] + layout.side_gap for j in row[1:k:2])
+                )
             yaw = 0.5 * np.pi if sizes[i][0] >= sizes[i][1] else 0.0  # grasp side along world x
             z = shelf.board_top + 0.5 * sizes[i][2]
             poses[i] = [float(x), float(y), float(z), *map(float, se3.yaw_quat(yaw))]
@@ -169,11 +189,15 @@ def sample_block_sizes(
     """Block sizes uniform in the config's ranges, resampled until `pack_rows` packs them."""
     ranges = np.array([cfg.size_x_range, cfg.size_y_range, cfg.size_z_range])
     for _ in range(cfg.max_size_tries):
-        sizes = [tuple(float(v) for v in rng.uniform(ranges[:, 0], ranges[:, 1])) for _ in range(cfg.n_blocks)]
+        sizes = [
+            tuple(float(v) for v in rng.uniform(ranges[:, 0], ranges[:, 1])) for _ in range(cfg.n_blocks)
+        ]
         packing = pack_rows(sizes, shelf, cfg.layout)
         if packing is not None:
             return sizes, packing
-    raise RuntimeError(f"no packable size set in {cfg.max_size_tries} draws: the board is too small for the ranges")
+    raise RuntimeError(
+        f"no packable size set in {cfg.max_size_tries} draws: the board is too small for the ranges"
+    )
 
 
 def footprint_radius(size: Sequence[float]) -> float:
@@ -201,7 +225,9 @@ def sample_table_poses(
             poses.append([float(xy[0]), float(xy[1]), 0.5 * float(s[2]), *map(float, q)])
         if len(poses) == len(sizes):
             return poses
-    raise RuntimeError("could not place the blocks on the table; widen table_*_range or lower table_clearance")
+    raise RuntimeError(
+        "could not place the blocks on the table; widen table_*_range or lower table_clearance"
+    )
 
 
 def sample_packing_scene(
@@ -228,7 +254,9 @@ def sample_packing_scene(
         poses = packing["poses"]
     else:
         poses = sample_table_poses(sizes, cfg, rng)
-    objects = tuple(SceneObject(i, BLOCK_CLASS, tuple(s), tuple(p)) for i, (s, p) in enumerate(zip(sizes, poses)))
+    objects = tuple(
+        SceneObject(i, BLOCK_CLASS, tuple(s), tuple(p)) for i, (s, p) in enumerate(zip(sizes, poses))
+    )
     meta = {"sampler": sampler, "packing": packing}
     return Scene(env_id, objects, {"type": "shelve_all", "support": "shelf"}, meta)
 
@@ -236,7 +264,9 @@ def sample_packing_scene(
 def _flat_box(o: SceneObject, tall: float = 10.0) -> SceneObject:
     """The object's footprint as a tall box at z = 0 (reduces the 3-D SAT test to 2-D)."""
     yaw = float(se3.yaw_of(se3.pose_to_matrix(np.array(o.pose))))
-    return SceneObject(o.id, o.cls, (o.size[0], o.size[1], tall), (o.pose[0], o.pose[1], 0.0, *se3.yaw_quat(yaw)))
+    return SceneObject(
+        o.id, o.cls, (o.size[0], o.size[1], tall), (o.pose[0], o.pose[1], 0.0, *se3.yaw_quat(yaw))
+    )
 
 
 def _footprint_aabb(o: SceneObject) -> tuple[np.ndarray, np.ndarray]:
@@ -287,10 +317,13 @@ def generate_suite(
     out_dir: str | Path = SUITE_DIR,
     seeds: Sequence[int] = SUITE_SEEDS,
     goal_seeds: Sequence[int] = GOAL_SEEDS,
-    cfg: ConstrainedPackingConfig = ConstrainedPackingConfig(),
-    shelf: ShelfConfig = ShelfConfig(),
+    cfg: ConstrainedPackingConfig | None = None,
+    shelf: ShelfConfig | None = None,
 ) -> list[Path]:
-    """Write the benchmark scenes ``NNN.json`` (random, one per seed) and packed ``goal_NNN.json``."""
+    """Write the benchmark scenes ``NNN.json`` (random, one per seed) and packed ``goal_NNN.json``
+    (defaults: the env's default configs; the shipped suite is ``generate_suite()``)."""
+    cfg = cfg or ConstrainedPackingConfig()
+    shelf = shelf or ShelfConfig()
     out_dir = Path(out_dir)
     paths = []
     for prefix, sampler, seed_list in (("", "random", seeds), ("goal_", "goal", goal_seeds)):
@@ -308,22 +341,22 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
     **Task Description:**
     Four blocks of random sizes start on the table beside a small open shelf (a board 12 cm above the
     table with a low back wall and side walls, no roof; see `ShelfConfig`). All of them must end on the
-    shelf board. The free board (15 x 15 cm) is only modestly larger than the four footprints (56 % filled
-    on average), so the blocks fit only when placed with care: a first block in the middle or at the front
-    leaves no room for the others.
+    shelf board. The free board (16 x 18 cm) holds the four footprints (51 % of its area on average) plus
+    the fingers' clearances with ~6 mm to spare, so the blocks fit only when placed with care: a first block
+    in the middle leaves no room for any other, and random placements fit all four < 1 % of the time.
 
     **Randomizations:**
-    - block sizes per axis uniform in `ConstrainedPackingConfig.size_*_range` (x 5-7 cm, y 4.5-6 cm,
+    - block sizes per axis uniform in `ConstrainedPackingConfig.size_*_range` (x 6-8 cm, y 4.5-6 cm,
       z 4-7 cm), resampled until the back-to-front packer `pack_rows` fits them (every episode is feasible;
       the packing is stored in ``scene.meta["packing"]``); sizes are geometry, so this env reconfigures on
       every reset by default (``reconfiguration_freq=1``);
     - `sampler="random"` (default): upright blocks at random yaw on the table beside the shelf
-      (x in [-0.22, 0.04], |y| in [0.20, 0.33]), bounding circles 2 cm apart;
+      (x in [-0.22, 0.04], |y| in [0.22, 0.33]), bounding circles 2 cm apart;
     - `sampler="goal"`: the blocks already packed on the board (for tests).
 
     **Success Conditions:**
     - every block rests on the free board: its lowest corner within 1 cm of the board top and its whole
-      footprint inside the board rectangle (5 mm tolerance);
+      footprint inside the board rectangle (1 cm tolerance, i.e. up to 1 cm overhang at the open front);
     - no block rests on another block;
     - all blocks are static and the robot holds none of them.
     SPOT's rule also requires already-placed blocks to stay undisturbed and P2P's stricter rule that no
@@ -379,10 +412,13 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         return sample_packing_scene(self.cfg, self.shelf_cfg, rng, self.sampler, geometry, self._env_id())
 
     def validate_scene(self, scene: Scene) -> None:
-        super().validate_scene(scene)
         cfg = self.cfg
+        if scene.env_id != self._env_id():
+            raise SceneError(f"scene is for {scene.env_id!r}, not {self._env_id()!r}")
         if len(scene.objects) != cfg.n_blocks:
-            raise SceneError(f"constrained packing needs exactly {cfg.n_blocks} blocks, got {len(scene.objects)}")
+            raise SceneError(
+                f"constrained packing needs exactly {cfg.n_blocks} blocks, got {len(scene.objects)}"
+            )
         for o in scene.objects:
             if min(o.size) < cfg.min_size or max(o.size) > cfg.max_size:
                 raise SceneError(
@@ -393,6 +429,7 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                     f"object {o.id} ({o.cls}): shorter horizontal side {grasp_side(o.size):.3f} m exceeds the "
                     f"gripper's {cfg.max_grasp_width} m"
                 )
+        super().validate_scene(scene)  # classes, ids, table bounds, block-block overlaps
         for o in scene.objects:
             for part in self.shelf_cfg.boxes():
                 if self._overlap(o, part.as_scene_object()):
@@ -405,7 +442,9 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         cfg, shelf = self.cfg, self.shelf_cfg
         pose = self.object_poses()  # (b, M, 7)
         R = quaternion_to_matrix(pose[..., 3:])  # (b, M, 3, 3)
-        corners = torch.einsum("bmij,mkj->bmki", R, self._corner_offsets) + pose[..., None, :3]  # (b, M, 8, 3)
+        corners = (
+            torch.einsum("bmij,mkj->bmki", R, self._corner_offsets) + pose[..., None, :3]
+        )  # (b, M, 8, 3)
         bottom, top = corners[..., 2].amin(-1), corners[..., 2].amax(-1)  # (b, M)
         lo, hi = corners[..., :2].amin(-2), corners[..., :2].amax(-2)  # (b, M, 2)
         board_lo = torch.tensor(shelf.board_min_xy, dtype=lo.dtype, device=lo.device)
@@ -414,12 +453,18 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         on_shelf = inside & (torch.abs(bottom - shelf.board_top) < cfg.z_tolerance)
         # rests_on[b, i, j]: block i's bottom touches block j's top with overlapping footprints.
         touching = torch.abs(bottom[:, :, None] - top[:, None, :]) < cfg.z_tolerance
-        overlap = (lo[:, :, None] < hi[:, None, :] - cfg.stack_overlap) & (lo[:, None, :] < hi[:, :, None] - cfg.stack_overlap)
+        overlap = (lo[:, :, None] < hi[:, None, :] - cfg.stack_overlap) & (
+            lo[:, None, :] < hi[:, :, None] - cfg.stack_overlap
+        )
         eye = torch.eye(pose.shape[1], dtype=torch.bool, device=pose.device)
         rests_on = touching & overlap.all(-1) & ~eye
         any_stacked = rests_on.any(-1).any(-1)
         static = torch.stack(
-            [a.is_static(lin_thresh=cfg.static_lin_thresh, ang_thresh=cfg.static_ang_thresh) for a in self.objects], 1
+            [
+                a.is_static(lin_thresh=cfg.static_lin_thresh, ang_thresh=cfg.static_ang_thresh)
+                for a in self.objects
+            ],
+            1,
         ).all(1)
         grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
         n_on_shelf = on_shelf.sum(1)

@@ -29,30 +29,30 @@ SHELF_COLOR = (0.55, 0.45, 0.35, 1.0)
 class ShelfConfig:
     """Shelf geometry (metres, world frame; x points away from the robot, z up, table top z = 0).
 
-    ==========================  =========  ===================================================================
-    quantity                    value      why
-    ==========================  =========  ===================================================================
-    board centre (x, y)         (-0.02, 0)  0.595 m from the Panda base: the far (back) edge is 0.67 m away,
-                                           within top-down reach; the front edge (0.52 m) clears the arm's rest
-                                           pose.
-    free board depth (x)        0.150      two rows of blocks whose grasp side (4.5-6 cm) points along x,
-                                           with 2 cm finger gaps behind each row
-    free board width (y)        0.150      two blocks side by side (5-7 cm long sides) with 8 mm gaps
-    free board area             225 cm²    four mean blocks (31.5 cm² each) fill 56 %, the largest 75 %
-    board top height            0.120      a real shelf (blocks start on the table 12 cm lower) but low enough
-                                           that a 7 cm block is placed with the hand at z ~ 0.3 m
+    ==========================  ==========  ==================================================================
+    quantity                    value       why
+    ==========================  ==========  ==================================================================
+    board centre (x, y)         (-0.02, 0)  0.595 m from the Panda base; the front edge is 0.515 m and the
+                                            back wall's inner face 0.675 m away, within top-down reach, and
+                                            the front edge clears the arm's rest pose (TCP at x = -0.28)
+    free board depth (x)        0.160       two rows of blocks with their grasp side (4.5-6 cm) along x and
+                                            a 2 cm finger gap behind each row (15 mm fingertips)
+    free board width (y)        0.180       two blocks side by side (6-8 cm long sides), 8 mm gaps
+    free board area             288 cm²     four blocks fill 51 % on average (42-60 %); with the finger and
+                                            side clearances they need ~98 % (mean spare 6 mm)
+    board top height            0.120       a real shelf (blocks start on the table 12 cm lower), low enough
+                                            for a top-down place with the hand at z ~ 0.3 m
     board thickness             0.020
     wall thickness              0.010
-    wall height above board     0.030      lower than every block (4-7 cm), so the +x cameras see over the
-                                           back wall and a top-down approach only needs the 2 cm finger gap
-                                           between the back wall and the back row
-    leg size (square)           0.025      four legs under the outer corners of the board
-    ==========================  =========  ===================================================================
+    wall height above board     0.030       lower than every block (4-7 cm), so the +x cameras see over the
+                                            back wall and the hand (3.7 cm above the TCP) clears the walls
+    leg size (square)           0.025       four legs under the outer corners of the board
+    ==========================  ==========  ==================================================================
 
     The "free board" is the rectangle between the back wall, the side walls and the open front edge: blocks
     count as shelved when their whole footprint lies in it. A block centred on the board leaves at most
-    (0.15 - 0.045) / 2 = 5.3 cm on each side, less than any second block plus its gap, so a careless first
-    placement already makes the packing impossible.
+    (0.16 - 0.045) / 2 = 5.8 cm in front of and behind it and (0.18 - 0.06) / 2 = 6 cm beside it, less than
+    any second block plus its clearances, so a careless first placement already makes the packing impossible.
     """
 
     board_centre_xy: tuple[float, float] = (-0.02, 0.0)
@@ -108,14 +108,21 @@ class ShelfConfig:
         board_z = self.board_top - 0.5 * self.board_thickness
         wall_z = self.board_top + 0.5 * h
         parts = [
-            ShelfBox("board", (centre_xy[0], centre_xy[1], board_z), (outer[0], outer[1], self.board_thickness)),
+            ShelfBox(
+                "board", (centre_xy[0], centre_xy[1], board_z), (outer[0], outer[1], self.board_thickness)
+            ),
             ShelfBox("back_wall", (hi[0] - 0.5 * t, centre_xy[1], wall_z), (t, outer[1], h)),
             ShelfBox("left_wall", (centre_xy[0], hi[1] - 0.5 * t, wall_z), (outer[0], t, h)),
             ShelfBox("right_wall", (centre_xy[0], lo[1] + 0.5 * t, wall_z), (outer[0], t, h)),
         ]
         leg_h = self.board_top - self.board_thickness
         s = self.leg_size
-        for name, fx, fy in (("front_right", 0, 0), ("front_left", 0, 1), ("back_right", 1, 0), ("back_left", 1, 1)):
+        for name, fx, fy in (
+            ("front_right", 0, 0),
+            ("front_left", 0, 1),
+            ("back_right", 1, 0),
+            ("back_left", 1, 1),
+        ):
             x = lo[0] + 0.5 * s if fx == 0 else hi[0] - 0.5 * s
             y = lo[1] + 0.5 * s if fy == 0 else hi[1] - 0.5 * s
             parts.append(ShelfBox(f"leg_{name}", (x, y, 0.5 * leg_h), (s, s, leg_h)))
@@ -133,7 +140,9 @@ class ShelfBox:
     def as_scene_object(self) -> SceneObject:
         """The part as a scene object, for `boxes_overlap` against the task's objects."""
         c = tuple(float(v) for v in self.centre)
-        return SceneObject(-1, f"shelf:{self.name}", tuple(float(v) for v in self.size), (*c, 1.0, 0.0, 0.0, 0.0))
+        return SceneObject(
+            -1, f"shelf:{self.name}", tuple(float(v) for v in self.size), (*c, 1.0, 0.0, 0.0, 0.0)
+        )
 
 
 def build_shelf(scene: ManiSkillScene, config: ShelfConfig, name: str = "shelf") -> Actor:

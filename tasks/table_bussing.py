@@ -14,7 +14,7 @@ from mani_skill.utils.structs.actor import Actor
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
 from spot_maniskill.tasks import bussing_samplers
-from spot_maniskill.tasks.base import SpotRearrangementEnv, boxes_overlap
+from spot_maniskill.tasks.base import DEFAULT_CAMERAS, CameraSpec, SpotRearrangementEnv, boxes_overlap
 from spot_maniskill.tasks.tableware import (
     TABLEWARE,
     TablewareSpec,
@@ -32,6 +32,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 SAMPLERS = ("random", "plan_length")
 PLAN_LENGTHS = (2, 3, 4, 5)
 GOAL_TYPE = "stack_on_reference"
+LOW_CAMERA = CameraSpec("cam_front_low", (0.65, 0.0, 0.2), (-0.05, 0.0, 0.03))
+"""Third camera, low on the +x side: sees under plates lying on bowls (with the default pair alone a bowl
+under a plate kept as few as 17-60 points; with it >= 500 in every symbolic state)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
     """
 
     object_classes = tuple(TABLEWARE)
+    cameras = DEFAULT_CAMERAS + (LOW_CAMERA,)
 
     def __init__(self, *args, variant="two_plates", sampler="random", plan_length=None, **kwargs):
         if variant not in VARIANTS:
@@ -161,6 +165,11 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         return poses
 
     def validate_scene(self, scene: Scene) -> None:
+        for o in scene.objects:  # before the overlap test, which relies on the class geometry
+            if o.cls in TABLEWARE and not np.allclose(o.size, TABLEWARE[o.cls].size, atol=1e-4):
+                raise SceneError(
+                    f"object {o.id} ({o.cls}): size must be {list(TABLEWARE[o.cls].size)}, got {list(o.size)}"
+                )
         super().validate_scene(scene)
         classes = [o.cls for o in scene.objects]
         want = VARIANTS[self.variant]
@@ -168,11 +177,6 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
             have = ", ".join(f"{n} {c}" for c, n in sorted(Counter(classes).items()))
             need = ", ".join(f"{n} {c}" for c, n in sorted(Counter(want).items()))
             raise SceneError(f"variant {self.variant!r} needs {need}; the scene has {have}")
-        for o in scene.objects:
-            if not np.allclose(o.size, TABLEWARE[o.cls].size, atol=1e-4):
-                raise SceneError(
-                    f"object {o.id} ({o.cls}): size must be {list(TABLEWARE[o.cls].size)}, got {list(o.size)}"
-                )
         goal_type = scene.goal.get("type", GOAL_TYPE)
         if goal_type != GOAL_TYPE:
             raise SceneError(f"goal.type must be {GOAL_TYPE!r}, got {goal_type!r}")

@@ -47,7 +47,9 @@ def small_dense():
 
 
 def small_pn2(in_dim):
-    return PointNet2Config(in_dim=in_dim, nsample=16, mlp1=(16, 16, 32), mlp2=(32, 32, 64), mlp_global=(64,), out_dim=64)
+    return PointNet2Config(
+        in_dim=in_dim, nsample=16, mlp1=(16, 16, 32), mlp2=(32, 32, 64), mlp_global=(64,), out_dim=64
+    )
 
 
 def _yaw_motion(yaw, xy):
@@ -65,8 +67,8 @@ def test_placement_output_moves_with_the_scene(make):
     sugg = LearnedPlacementSuggester(model, snap=False)
     t = make_transition("SynthStacking", 3)
     G = _yaw_motion(1.1, [0.3, -0.2])
-    (T1, p1), = sugg.suggest(t.before, [t.moved_id], 5, np.random.default_rng(7))
-    (T2, p2), = sugg.suggest(_moved(t.before, G), [t.moved_id], 5, np.random.default_rng(7))
+    ((T1, p1),) = sugg.suggest(t.before, [t.moved_id], 5, np.random.default_rng(7))
+    ((T2, p2),) = sugg.suggest(_moved(t.before, G), [t.moved_id], 5, np.random.default_rng(7))
     expect = G @ T1 @ se3.invert(G)
     np.testing.assert_allclose(T2, expect, atol=2e-4)
     np.testing.assert_allclose(p1, p2, atol=1e-5)
@@ -83,7 +85,9 @@ def test_rescoring_suppresses_nearby_points_even_with_negative_logits():
     for idx in (idx_log, idx_nms):
         assert (idx[0, 0] < 20) and (idx[0, 1] >= 20), "second pick must come from the other cluster"
     assert (idx_top[0] < 20).all()  # plain top-k stays in one mode
-    assert mass[0, 0] == pytest.approx(20 * math.exp(-1) / (20 * math.exp(-1) + 20 * math.exp(-1.2)), rel=1e-4)
+    assert mass[0, 0] == pytest.approx(
+        20 * math.exp(-1) / (20 * math.exp(-1) + 20 * math.exp(-1.2)), rel=1e-4
+    )
 
 
 def test_tiny_dense_training_lowers_loss_and_beats_chance():
@@ -100,7 +104,14 @@ def test_tiny_dense_training_lowers_loss_and_beats_chance():
         prob = torch.softmax(logits, -1)
         near = torch.stack(
             [
-                (torch.cdist(evalb.anchor[i], torch.as_tensor(evalb.goal_candidates[i], dtype=torch.float32)).min(1).values < 0.045)
+                (
+                    torch.cdist(
+                        evalb.anchor[i], torch.as_tensor(evalb.goal_candidates[i], dtype=torch.float32)
+                    )
+                    .min(1)
+                    .values
+                    < 0.045
+                )
                 for i in range(len(ts))
             ]
         ).float()
@@ -124,7 +135,14 @@ def test_tiny_taxposed_training_lowers_loss():
     model = small_taxposed()
     opt = torch.optim.AdamW(model.parameters(), 2e-3)
     ts = [make_transition("SynthStacking", s) for s in range(4)]
-    b = build_batch(transitions_to_items(ts), 32, 96, np.random.default_rng(0), torch.Generator().manual_seed(0), augment=True)
+    b = build_batch(
+        transitions_to_items(ts),
+        32,
+        96,
+        np.random.default_rng(0),
+        torch.Generator().manual_seed(0),
+        augment=True,
+    )
     gen = torch.Generator().manual_seed(0)
     losses = []
     for _ in range(25):
@@ -142,15 +160,26 @@ def test_tiny_taxposed_training_lowers_loss():
 
 def test_checkpoint_round_trip_and_errors(tmp_path):
     model = small_dense().eval()
-    path = save_checkpoint(tmp_path / "SynthStacking" / "dense_head.pt", model, {"command": "x", "steps": 3, "metrics": {"a": 1}})
+    path = save_checkpoint(
+        tmp_path / "SynthStacking" / "dense_head.pt", model, {"command": "x", "steps": 3, "metrics": {"a": 1}}
+    )
     loaded, manifest = load_checkpoint(path, "dense_head")
     assert manifest["steps"] == 3 and manifest["model_config"]["n_anchor"] == 128
-    b = build_batch(transitions_to_items([make_transition("SynthStacking", 1)]), 32, 128, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    b = build_batch(
+        transitions_to_items([make_transition("SynthStacking", 1)]),
+        32,
+        128,
+        np.random.default_rng(0),
+        torch.Generator().manual_seed(0),
+    )
     with torch.no_grad():
         assert torch.allclose(model(b)[0], loaded(b)[0])
     assert (tmp_path / "SynthStacking" / "dense_head.manifest.json").is_file()
 
-    with pytest.raises(CheckpointError, match=r"python -m spot_maniskill\.train placement --model dense --env SpotBlockStacking-v1"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"python -m spot_maniskill\.train placement --model dense --env SpotBlockStacking-v1",
+    ):
         load_checkpoint(tmp_path / "missing.pt", "dense_head", "SpotBlockStacking-v1")
     bad = tmp_path / "corrupt.pt"
     bad.write_bytes(b"not a checkpoint")
@@ -164,7 +193,9 @@ def test_adapters_conform_to_planner_interfaces():
     interfaces = pytest.importorskip("spot_maniskill.planners.interfaces")
     torch.manual_seed(0)
     t = make_transition("SynthStacking", 5)
-    obj = LearnedObjectSuggester(ObjectSuggester(ObjectSuggesterConfig(n_points=256, encoder=small_pn2(1), hidden=(32,))))
+    obj = LearnedObjectSuggester(
+        ObjectSuggester(ObjectSuggesterConfig(n_points=256, encoder=small_pn2(1), hidden=(32,)))
+    )
     pl = LearnedPlacementSuggester(small_dense().eval())
     mde = LearnedDeviationEstimator(MDE(MDEConfig(n_points=256, encoder=small_pn2(3), hidden=(32,))))
     assert isinstance(obj, interfaces.ObjectSuggester)
@@ -188,14 +219,18 @@ def test_yaw_snap_aligns_cube_with_its_support():
     Ts = snap_yaw(Tbad, cloud, oid, 4)
     err = (se3.yaw_of(Ts @ se3.invert(T)) + math.pi / 4) % (math.pi / 2) - math.pi / 4
     assert abs(err) < math.radians(6)
-    np.testing.assert_allclose(se3.apply(Ts, c_goal[None] * 0 + cloud.object_points(oid).mean(0))[0], c_goal, atol=1e-6)
+    np.testing.assert_allclose(
+        se3.apply(Ts, c_goal[None] * 0 + cloud.object_points(oid).mean(0))[0], c_goal, atol=1e-6
+    )
 
 
 def test_mde_label_orders_good_and_bad_executions():
     s = make_deviation_sample("SynthStacking", 0)
     pred = s.predicted
     good = deviation_label(pred, pred, s.start, eps=1e-4)
-    fell = s.start.transform_object(s.moved_id, se3.make_transform(translation=[0.08, 0.0, -0.05]) @ s.transform)
+    fell = s.start.transform_object(
+        s.moved_id, se3.make_transform(translation=[0.08, 0.0, -0.05]) @ s.transform
+    )
     bad = deviation_label(pred, fell, s.start, eps=1e-4)
     n_obj = len(s.start.movable_ids)
     assert good < n_obj and bad > good + 0.5

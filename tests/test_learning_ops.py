@@ -110,7 +110,10 @@ def test_canonical_frame_is_yaw_equivariant():
     rng = np.random.default_rng(3)
     x = torch.tensor(rng.normal(size=(2, 80, 3)) * [0.2, 0.05, 0.03] + [0.3, -0.1, 0.05])
     x[:, :10] += torch.tensor([0.2, 0.0, 0.0], dtype=torch.float64)  # skew so the sign is defined
-    G = ops.to_transform(ops.yaw_matrix(torch.tensor([0.7, -2.0], dtype=torch.float64)), torch.tensor([[0.1, 0.2, 0.0], [-0.3, 0.0, 0.0]]).double())
+    G = ops.to_transform(
+        ops.yaw_matrix(torch.tensor([0.7, -2.0], dtype=torch.float64)),
+        torch.tensor([[0.1, 0.2, 0.0], [-0.3, 0.0, 0.0]]).double(),
+    )
     F1 = ops.canonical_frame(x)
     F2 = ops.canonical_frame(ops.apply_transform(G, x))
     np.testing.assert_allclose((F2 @ G).numpy(), F1.numpy(), atol=1e-8)

@@ -203,3 +203,10 @@ def test_action_ratios_on_a_cloud():
     assert pick > 0.1 and drop == 0.0
     pick, drop = col.action_ratios(cloud, 1, se3.make_transform(translation=[0.2, 0.2, -2 * BLOCK]))
     assert pick < 0.03 and drop == 0.0  # green is free (only the shared contact layer)
+
+
+def test_packing_footprint_must_lie_on_the_board():
+    edge = packing_scene({0: (0.24, 0.0)}, {})  # centre on the board, footprint 1.5 cm over the edge
+    assert not ConstrainedPackingTask().goal(edge)
+    assert ConstrainedPackingTask(footprint=False).goal(edge)
+    assert ConstrainedPackingTask().goal(packing_scene({0: (0.22, 0.0)}, {}))

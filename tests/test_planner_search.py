@@ -286,3 +286,33 @@ def test_geometric_oracle_proposals_from_points_only():
         for q in (1, 2):
             assert np.abs((m.min(0) + m.max(0))[:2] / 2 - boxes[q].mean(0)[:2]).max() > 0.05
     assert p[0] > p[-1]  # stacking proposals are weighted higher
+
+
+def test_geometric_oracle_skips_no_op_stacking():
+    cloud = scene_of_length(1)  # green already rests on blue, red on the table elsewhere
+    ((T, _),) = GeometricPlacementOracle().suggest(cloud, [1], 10, np.random.default_rng(0))
+    green = cloud.object_points(1)
+    boxes = cloud.object_bounds()
+    centres = [(lambda m: (m.min(0) + m.max(0)) / 2)(se3.apply(t, green)) for t in T]
+    assert not any(np.linalg.norm(c[:2] - boxes[2].mean(0)[:2]) < 0.03 for c in centres)  # no "onto blue"
+    assert any(np.linalg.norm(c[:2] - boxes[0].mean(0)[:2]) < 1e-5 for c in centres)  # "onto red" is offered
+
+
+def test_registered_loader_is_used_when_a_checkpoint_exists(tmp_path):
+    from spot_maniskill.planners import factories
+
+    (tmp_path / STACK).mkdir()
+    (tmp_path / STACK / "taxposed.pt").write_bytes(b"")
+    with pytest.raises(MissingCheckpointError, match="no loader is registered"):
+        factories.load_learned("placement", STACK, checkpoint_dir=tmp_path)
+    saved = dict(factories._LOADERS)
+    try:
+        factories.register_learned_loader("placement", lambda env, path: ("loaded", env, path.name))
+        assert factories.load_learned("placement", STACK, checkpoint_dir=tmp_path) == (
+            "loaded",
+            STACK,
+            "taxposed.pt",
+        )
+    finally:
+        factories._LOADERS.clear()
+        factories._LOADERS.update(saved)

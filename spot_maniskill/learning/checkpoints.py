@@ -77,8 +77,17 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, manifest: dict) ->
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     kind = kind_of(model)
-    manifest = {"kind": kind, "model_config": model.cfg.to_dict(), **manifest}
-    blob = {"format": FORMAT, "kind": kind, "config": model.cfg.to_dict(), "state_dict": model.state_dict(), "manifest": manifest}
+    # plain JSON types only, so the file loads with torch.load(weights_only=True)
+    manifest = json.loads(
+        json.dumps({"kind": kind, "model_config": model.cfg.to_dict(), **manifest}, default=str)
+    )
+    blob = {
+        "format": FORMAT,
+        "kind": kind,
+        "config": model.cfg.to_dict(),
+        "state_dict": model.state_dict(),
+        "manifest": manifest,
+    }
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)
@@ -99,9 +108,14 @@ def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
     if not path.is_file():
         raise _fail(path, kind, env, "does not exist")
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        from torch.torch_version import TorchVersion  # a str subclass some older manifests hold
+
+        with torch.serialization.safe_globals([TorchVersion]):
+            blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001
-        raise _fail(path, kind, env, f"is corrupt or unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
+        raise _fail(
+            path, kind, env, f"is corrupt or unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]})"
+        ) from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob:
         raise _fail(path, kind, env, "is not a spot-maniskill checkpoint")
     if kind is not None and blob["kind"] != kind:
@@ -117,6 +131,11 @@ def load_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
         model = cls(cfg_cls.from_dict(blob["config"]))
         model.load_state_dict(blob["state_dict"])
     except Exception as e:  # noqa: BLE001
-        raise _fail(Path(path), blob["kind"], env, f"does not match its model ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
+        raise _fail(
+            Path(path),
+            blob["kind"],
+            env,
+            f"does not match its model ({type(e).__name__}: {str(e).splitlines()[0][:120]})",
+        ) from e
     model.eval()
     return model, blob["manifest"]

@@ -32,7 +32,9 @@ from spot_maniskill.learning.symmetry import yaw_period
 class DenseHeadConfig:
     n_action: int = 128
     n_anchor: int = 384
-    encoder: DGCNNConfig = field(default_factory=lambda: DGCNNConfig(in_dim=4, widths=(32, 32, 64, 128), emb_dims=128))
+    encoder: DGCNNConfig = field(
+        default_factory=lambda: DGCNNConfig(in_dim=4, widths=(32, 32, 64, 128), emb_dims=128)
+    )
     action_dims: int = 128
     yaw_bins: int = 18
     sigma: float = 0.02
@@ -46,7 +48,9 @@ class DenseHeadConfig:
     @classmethod
     def from_dict(cls, d: dict) -> DenseHeadConfig:
         d = dict(d)
-        d["encoder"] = DGCNNConfig(**{a: tuple(v) if isinstance(v, list) else v for a, v in d["encoder"].items()})
+        d["encoder"] = DGCNNConfig(
+            **{a: tuple(v) if isinstance(v, list) else v for a, v in d["encoder"].items()}
+        )
         return cls(**d)
 
 
@@ -58,7 +62,11 @@ class DenseHead(nn.Module):
         self.action_net = nn.Sequential(nn.Linear(3, 64), nn.LeakyReLU(0.2), nn.Linear(64, cfg.action_dims))
         d = cfg.encoder.emb_dims + cfg.action_dims
         self.head = nn.Sequential(
-            nn.Linear(d, 128), nn.LeakyReLU(0.2), nn.Linear(128, 64), nn.LeakyReLU(0.2), nn.Linear(64, 4 + cfg.yaw_bins)
+            nn.Linear(d, 128),
+            nn.LeakyReLU(0.2),
+            nn.Linear(128, 64),
+            nn.LeakyReLU(0.2),
+            nn.Linear(64, 4 + cfg.yaw_bins),
         )
 
     def forward(self, batch: PlacementBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -87,11 +95,18 @@ class DenseHead(nn.Module):
         period = self._periods(batch.order)
         frac = torch.remainder(yaw, period) / period
         bins = (frac * c.yaw_bins + 0.5).long() % c.yaw_bins  # bin centres at multiples of period/bins
-        yce = -torch.log_softmax(yl, -1).gather(-1, bins[:, None, None].expand(-1, yl.shape[1], 1)).squeeze(-1)
+        yce = (
+            -torch.log_softmax(yl, -1).gather(-1, bins[:, None, None].expand(-1, yl.shape[1], 1)).squeeze(-1)
+        )
         has_yaw = (batch.order != 0).float()
         l_yaw = ((target * yce).sum(-1) * has_yaw).sum() / has_yaw.sum().clamp_min(1)
         total = l_cls + c.w_offset * l_off + c.w_yaw * l_yaw
-        return total, {"loss": float(total.detach()), "cls": float(l_cls), "offset": float(l_off), "yaw_ce": float(l_yaw)}
+        return total, {
+            "loss": float(total.detach()),
+            "cls": float(l_cls.detach()),
+            "offset": float(l_off.detach()),
+            "yaw_ce": float(l_yaw.detach()),
+        }
 
     @torch.no_grad()
     def sample(self, batch: PlacementBatch, k: int) -> dict[str, torch.Tensor]:
@@ -123,5 +138,3 @@ class DenseHead(nn.Module):
         t = centre - torch.einsum("bkij,bkj->bki", R, a_c)
         p = mass / mass.sum(-1, keepdim=True).clamp_min(1e-12)
         return {"T": to_transform(R, t), "prob": p, "anchor_index": idx}
-
-

@@ -90,7 +90,9 @@ class MDEConfig:
     @classmethod
     def from_dict(cls, d: dict) -> MDEConfig:
         d = dict(d)
-        d["encoder"] = PointNet2Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["encoder"].items()})
+        d["encoder"] = PointNet2Config(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in d["encoder"].items()}
+        )
         d["hidden"] = tuple(d["hidden"])
         return cls(**d)
 
@@ -127,7 +129,9 @@ class MDE(nn.Module):
         return xyz, torch.from_numpy(disp)
 
     @torch.no_grad()
-    def predict(self, cloud: SegmentedCloud, actions: list[tuple[int, np.ndarray]], seed: int = 0) -> np.ndarray:
+    def predict(
+        self, cloud: SegmentedCloud, actions: list[tuple[int, np.ndarray]], seed: int = 0
+    ) -> np.ndarray:
         """(B,) predicted (scaled) deviations, all actions in one forward pass."""
         self.eval()
         if not actions:

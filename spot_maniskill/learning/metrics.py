@@ -15,7 +15,12 @@ from spot_maniskill.learning.symmetry import symmetric_yaw_error
 
 @torch.no_grad()
 def placement_metrics(
-    model, transitions: Sequence[Transition], k: int = 10, seed: int = 0, cover_radius: float = 0.02, batch: int = 8
+    model,
+    transitions: Sequence[Transition],
+    k: int = 10,
+    seed: int = 0,
+    cover_radius: float = 0.02,
+    batch: int = 8,
 ) -> dict:
     """Winner-take-all of k samples: translation error of the goal centroid (to the demo goal), yaw error
     of that winner modulo the object's symmetry, mode coverage (share of valid goals with a sample within

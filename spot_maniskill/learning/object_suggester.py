@@ -30,7 +30,9 @@ class ObjectSuggesterConfig:
     @classmethod
     def from_dict(cls, d: dict) -> ObjectSuggesterConfig:
         d = dict(d)
-        d["encoder"] = PointNet2Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["encoder"].items()})
+        d["encoder"] = PointNet2Config(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in d["encoder"].items()}
+        )
         d["hidden"] = tuple(d["hidden"])
         return cls(**d)
 

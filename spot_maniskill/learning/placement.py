@@ -23,7 +23,12 @@ import torch
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.learning.data import Transition, fixed_size_indices
-from spot_maniskill.learning.ops import apply_transform, canonical_frame, farthest_point_sample, invert_transform
+from spot_maniskill.learning.ops import (
+    apply_transform,
+    canonical_frame,
+    farthest_point_sample,
+    invert_transform,
+)
 from spot_maniskill.learning.symmetry import symmetry_order
 
 
@@ -72,7 +77,9 @@ def build_batch(
         G = np.eye(4)
         if augment:
             c = a.mean(0)
-            start = se3.yaw_about(c, rng.uniform(-np.pi, np.pi), [*rng.uniform(-translation_aug, translation_aug, 2), 0])
+            start = se3.yaw_about(
+                c, rng.uniform(-np.pi, np.pi), [*rng.uniform(-translation_aug, translation_aug, 2), 0]
+            )
             a = se3.apply(start, a)
             G = se3.yaw_about(np.zeros(3), rng.uniform(-np.pi, np.pi), [*rng.uniform(-0.3, 0.3, 2), 0])
             a, b = se3.apply(G, a), se3.apply(G, b)

@@ -69,6 +69,15 @@ def snap_yaw(
     return se3.yaw_about(g, delta) @ T
 
 
+def fold_yaw(T: np.ndarray, centroid: np.ndarray, order: int) -> np.ndarray:
+    """Replace T's yaw by the symmetric equivalent in [-pi/order, pi/order) about the goal centroid."""
+    yaw = float(se3.yaw_of(T))
+    period = 2 * math.pi / order
+    folded = (yaw + period / 2) % period - period / 2
+    goal = se3.apply(T, centroid[None])[0]
+    return se3.yaw_about(goal, folded - yaw) @ T
+
+
 def clip_yaw(T: np.ndarray, centroid: np.ndarray, max_yaw: float) -> np.ndarray:
     """Clip the yaw of T expressed about the object's centroid to +-max_yaw (keeps the target centroid)."""
     yaw = float(se3.yaw_of(T))
@@ -82,7 +91,11 @@ def clip_yaw(T: np.ndarray, centroid: np.ndarray, max_yaw: float) -> np.ndarray:
 
 class LearnedPlacementSuggester:
     def __init__(self, model, snap: bool = True, max_yaw_deg: float | None = None):
-        self.model, self.snap, self.max_yaw = model, snap, None if max_yaw_deg is None else math.radians(max_yaw_deg)
+        self.model, self.snap, self.max_yaw = (
+            model,
+            snap,
+            None if max_yaw_deg is None else math.radians(max_yaw_deg),
+        )
 
     def suggest(
         self, cloud: SegmentedCloud, object_ids: list[int], k: int, rng: np.random.Generator
@@ -108,8 +121,11 @@ class LearnedPlacementSuggester:
                     c = cloud.object_points(oid).astype(np.float64).mean(0)
                     g = se3.apply(T, c[None])[0]
                     T = se3.make_transform(np.eye(3), g - c)
-                elif self.snap:
-                    T = snap_yaw(T, cloud, oid, order)
+                else:
+                    if self.snap:
+                        T = snap_yaw(T, cloud, oid, order)
+                    if order >= 2:  # fold to the smallest equivalent yaw (less wrist rotation)
+                        T = fold_yaw(T, cloud.object_points(oid).astype(np.float64).mean(0), order)
                 if self.max_yaw is not None:
                     T = clip_yaw(T, cloud.object_points(oid).astype(np.float64).mean(0), self.max_yaw)
                 Ts.append(T)
@@ -141,3 +157,34 @@ def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path |
 
     scaler = LabelScaler(**man["scaler"]) if man.get("scaler") else None
     return LearnedObjectSuggester(obj), LearnedPlacementSuggester(pl), LearnedDeviationEstimator(mde, scaler)
+
+
+def _loader(env_id: str, path: Path):
+    from spot_maniskill.learning.checkpoints import read_checkpoint
+
+    kind = read_checkpoint(path, None, env_id)["kind"]
+    model, manifest = load_checkpoint(path, kind, env_id)
+    if kind in ("taxposed", "dense_head"):
+        return LearnedPlacementSuggester(model)
+    if kind == "object_suggester":
+        return LearnedObjectSuggester(model)
+    from spot_maniskill.learning.mde import LabelScaler
+
+    return LearnedDeviationEstimator(
+        model, LabelScaler(**manifest["scaler"]) if manifest.get("scaler") else None
+    )
+
+
+def register_loaders() -> bool:
+    """Register the loaders with `planners.factories` (kinds "placement", "object", "deviation").
+    Idempotent; returns False if the planner package is not importable."""
+    try:
+        from spot_maniskill.planners.factories import register_learned_loader
+    except ImportError:
+        return False
+    for kind in ("placement", "object", "deviation"):
+        register_learned_loader(kind, _loader)
+    return True
+
+
+register_loaders()

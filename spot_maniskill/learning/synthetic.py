@@ -129,7 +129,11 @@ def bussing_scene(rng: np.random.Generator, n_obj: int = 128, n_table: int = 192
     local = {0: disc_points(n_obj, rng, 0.09, 0.02, False), 1: disc_points(n_obj, rng, 0.09, 0.02, False)}
     local[2] = disc_points(n_obj, rng, 0.06, 0.05, True)
     yaws = rng.uniform(-np.pi, np.pi, 3)
-    poses = {0: _pose([*xy[0], 0.01], yaws[0]), 1: _pose([*xy[1], 0.01], yaws[1]), 2: _pose([*xy[2], 0.025], yaws[2])}
+    poses = {
+        0: _pose([*xy[0], 0.01], yaws[0]),
+        1: _pose([*xy[1], 0.01], yaws[1]),
+        2: _pose([*xy[2], 0.025], yaws[2]),
+    }
     support = int(rng.integers(2))
     cands = np.array([poses[s][:3, 3] + [0, 0, 0.035] for s in (0, 1)])
     goal = _pose(cands[support] + [*rng.normal(0, 0.003, 2), 0], rng.uniform(-np.pi, np.pi))
@@ -164,7 +168,11 @@ def write_synthetic_demos(directory: str | Path, env: str, seeds, meta: dict | N
     out = []
     for s in seeds:
         t = make_transition(env, int(s))
-        out.append(write_episode(episode_path(directory, env, int(s)), [t], {"generator": "synthetic", **(meta or {})}))
+        out.append(
+            write_episode(
+                episode_path(directory, env, int(s)), [t], {"generator": "synthetic", **(meta or {})}
+            )
+        )
     return out
 
 
@@ -177,9 +185,11 @@ def make_deviation_sample(env: str, seed: int) -> DeviationSample:
     poses, local, table, moved, _, _, _ = stacking_scene(rng)
     objects = {i: (local[i], poses[i]) for i in poses}
     start = _cloud(objects, table, BLOCK_CLASSES, rng, 0.001)
+
     def free_top(i):
         return not any(
-            poses[j][2, 3] > poses[i][2, 3] + 0.01 and np.linalg.norm(poses[j][:2, 3] - poses[i][:2, 3]) < 0.03
+            poses[j][2, 3] > poses[i][2, 3] + 0.01
+            and np.linalg.norm(poses[j][:2, 3] - poses[i][:2, 3]) < 0.03
             for j in poses
         )
 

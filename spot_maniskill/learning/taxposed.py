@@ -44,8 +44,12 @@ class TAXPoseDConfig:
     n_action: int = 128
     n_anchor: int = 384
     decoder: DGCNNConfig = field(default_factory=lambda: DGCNNConfig(in_dim=4))
-    prior: DGCNNConfig = field(default_factory=lambda: DGCNNConfig(in_dim=3, widths=(32, 32, 64, 64), emb_dims=64))
-    posterior: DGCNNConfig = field(default_factory=lambda: DGCNNConfig(in_dim=4, widths=(32, 32, 64, 64), emb_dims=64))
+    prior: DGCNNConfig = field(
+        default_factory=lambda: DGCNNConfig(in_dim=3, widths=(32, 32, 64, 64), emb_dims=64)
+    )
+    posterior: DGCNNConfig = field(
+        default_factory=lambda: DGCNNConfig(in_dim=4, widths=(32, 32, 64, 64), emb_dims=64)
+    )
     heads: int = 4
     ff: int = 256
     pose_fit: str = "yaw"  # "yaw" (SE(2)+z) or "se3"
@@ -92,7 +96,13 @@ class CrossBlock(nn.Module):
 
 
 def _head(d: int, out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(d, d // 2), nn.LeakyReLU(0.2), nn.Linear(d // 2, d // 4), nn.LeakyReLU(0.2), nn.Linear(d // 4, out))
+    return nn.Sequential(
+        nn.Linear(d, d // 2),
+        nn.LeakyReLU(0.2),
+        nn.Linear(d // 2, d // 4),
+        nn.LeakyReLU(0.2),
+        nn.Linear(d // 4, out),
+    )
 
 
 def js_divergence(logits_p: torch.Tensor, logits_q: torch.Tensor) -> torch.Tensor:
@@ -180,9 +190,9 @@ class TAXPoseD(nn.Module):
             terr = (pred.mean(1) - tgt.mean(1)).norm(dim=-1).mean()
         stats = {
             "loss": float(total.detach()),
-            "displace": float(l_disp),
-            "flow": float(l_flow),
-            "prior_js": float(l_prior),
+            "displace": float(l_disp.detach()),
+            "flow": float(l_flow.detach()),
+            "prior_js": float(l_prior.detach()),
             "centre_err_posterior": float(terr),
         }
         return total, stats

@@ -87,7 +87,11 @@ def _demos(args: TrainArgs, batch: int, rng: np.random.Generator):
     """-> (training items or a SyntheticStream, validation transitions, data description)."""
     if args.data == "synthetic":
         val = [synthetic.make_transition(args.env, VAL_SEED_BASE + i) for i in range(args.n_val)]
-        return SyntheticStream(args.env, args.seed, batch), val, {"source": "synthetic-stream", "val_seeds": f"{VAL_SEED_BASE}+[0,{args.n_val})"}
+        return (
+            SyntheticStream(args.env, args.seed, batch),
+            val,
+            {"source": "synthetic-stream", "val_seeds": f"{VAL_SEED_BASE}+[0,{args.n_val})"},
+        )
     if args.data.startswith("synthetic:"):
         n = int(args.data.split(":", 1)[1])
         ts = [synthetic.make_transition(args.env, args.seed * 10_000_000 + i) for i in range(n)]
@@ -191,13 +195,19 @@ def run_training(args: TrainArgs) -> dict:
 
         if args.data.startswith("synthetic"):
             n = int(args.data.split(":", 1)[1]) if ":" in args.data else 512
-            samples = [synthetic.make_deviation_sample(args.env, args.seed * 10_000_000 + i) for i in range(n)]
+            samples = [
+                synthetic.make_deviation_sample(args.env, args.seed * 10_000_000 + i) for i in range(n)
+            ]
         else:
             samples = load_mde_samples(args.data, args.env)
         train_s, val_s = split_by_seed(samples, args.val_fraction, args.split_seed)
         lab = MDE_LABELS.get(args.env, MDE_LABELS["default"])
         scaler = LabelScaler(lab["clip_min"], lab["clip_max"]).fit([s.deviation for s in train_s])
-        source, val, desc = train_s, val_s, {"source": args.data, "n_train": len(train_s), "n_val": len(val_s), "labels": lab}
+        source, val, desc = (
+            train_s,
+            val_s,
+            {"source": args.data, "n_train": len(train_s), "n_val": len(val_s), "labels": lab},
+        )
     else:
         source, val, desc = _demos(args, batch, rng)
 
@@ -241,7 +251,7 @@ def run_training(args: TrainArgs) -> dict:
             "history": history[-50:],
             "scaler": asdict(scaler) if scaler is not None else None,
             "train_args": {k: v for k, v in asdict(args).items() if k != "extra"},
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),
         }
 
     def validate():
@@ -327,7 +337,9 @@ def run_training(args: TrainArgs) -> dict:
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m spot_maniskill.train", description="Train SPOT's learned models.")
+    p = argparse.ArgumentParser(
+        prog="python -m spot_maniskill.train", description="Train SPOT's learned models."
+    )
     p.add_argument("model", choices=["object-suggester", "placement", "mde"])
     p.add_argument("--env", required=True, help="env id, e.g. SpotBlockStacking-v1 (or SynthStacking)")
     p.add_argument("--data", required=True, help="demo directory, or synthetic / synthetic:N")

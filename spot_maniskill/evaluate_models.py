@@ -1,0 +1,147 @@
+"""Evaluate the learned models and write a metrics JSON.
+
+    python -m spot_maniskill.evaluate_models --env SpotBlockStacking-v1 --data DIR --out metrics.json
+    python -m spot_maniskill.evaluate_models --env SynthStacking --data synthetic \
+        --ckpt dense_head=/tmp/dense.pt --ckpt taxposed=/tmp/tax.pt --out /tmp/metrics.json
+
+Checkpoints default to ``assets/checkpoints/<env>/<kind>.pt`` for every kind that exists there
+(``--ckpt kind=path`` overrides / adds). Metrics:
+- object suggester: precision / recall / F1 on the held-out seeds (hit: the moved object gets >= 1/M);
+- placement (taxposed, dense_head): winner-take-all of k=10 samples translation (m) and yaw (deg, mod
+  symmetry) error, mode coverage (valid goals within 2 cm of a sample; share of scenes with all
+  covered), model latency per scene; and the same through the planner adapter (`adapter_world_frame`:
+  world frame, with the per-class yaw snap, latency per k-sample `suggest()` call);
+- MDE: train / val MSE on scaled labels and the Spearman rank correlation on val.
+``--data synthetic`` uses fresh synthetic scenes never seen in training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from spot_maniskill.learning import synthetic
+from spot_maniskill.learning.checkpoints import CheckpointError, default_path, load_checkpoint
+from spot_maniskill.learning.data import load_demos, load_mde_samples, split_by_seed
+
+KINDS = ("object_suggester", "taxposed", "dense_head", "mde")
+EVAL_SEED_BASE = 950_000_000
+
+
+def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius: float = 0.02) -> dict:
+    """The same WTA metrics through the planner adapter (world frame, after the per-class yaw
+    handling: geometric snap for 4-fold symmetric blocks), plus latency per `suggest()` call."""
+    from spot_maniskill import se3
+    from spot_maniskill.learning.suggesters import LearnedPlacementSuggester
+    from spot_maniskill.learning.symmetry import symmetric_yaw_error, symmetry_order
+
+    sugg = LearnedPlacementSuggester(model, snap=snap)
+    rng = np.random.default_rng(0)
+    terr, yerr, cov, allcov, times = [], [], [], [], []
+    for t in transitions:
+        t0 = time.perf_counter()
+        ((Ts, _),) = sugg.suggest(t.before, [t.moved_id], k, rng)
+        times.append(time.perf_counter() - t0)
+        c = t.before.object_points(t.moved_id).astype(np.float64).mean(0)
+        goal = se3.apply(t.transform, c[None])[0]
+        pred = np.einsum("kij,j->ki", Ts[:, :3, :3], c) + Ts[:, :3, 3]
+        d = np.linalg.norm(pred - goal, axis=1)
+        w = int(np.argmin(d))
+        terr.append(float(d[w]))
+        order = symmetry_order(t.before.classes.get(t.moved_id, ""))
+        if order != 0:
+            dyaw = float(se3.yaw_of(Ts[w]) - se3.yaw_of(t.transform))
+            yerr.append(float(np.degrees(symmetric_yaw_error(dyaw, order))))
+        if t.goal_candidates is not None and len(t.goal_candidates):
+            dd = np.linalg.norm(t.goal_candidates[:, None] - pred[None], axis=-1).min(1) < cover_radius
+            cov.append(float(dd.mean()))
+            allcov.append(float(dd.min()))
+    res = {
+        "snap": snap,
+        "wta_translation_m": float(np.mean(terr)),
+        "wta_yaw_deg": float(np.mean(yerr)) if yerr else None,
+        "latency_s_per_call": float(np.median(times)),
+    }
+    if cov:
+        res["mode_coverage"], res["all_modes_covered"] = float(np.mean(cov)), float(np.mean(allcov))
+    return res
+
+
+def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int = 10) -> dict:
+    from spot_maniskill.learning.metrics import object_suggester_metrics, placement_metrics
+    from spot_maniskill.learning.train import mde_eval
+
+    if data == "synthetic":
+        held = [synthetic.make_transition(env, EVAL_SEED_BASE + i) for i in range(n)]
+    else:
+        _, held = split_by_seed(load_demos(data, env))
+        held = held[:n]
+    out: dict = {"env": env, "data": data, "n_heldout": len(held), "k": k, "models": {}}
+    for kind, path in ckpts.items():
+        try:
+            model, manifest = load_checkpoint(path, kind, env)
+        except CheckpointError as e:
+            out["models"][kind] = {"error": str(e)}
+            continue
+        rec: dict = {
+            "checkpoint": str(path),
+            "train_steps": manifest.get("steps"),
+            "train_command": manifest.get("command"),
+        }
+        with torch.no_grad():
+            if kind == "object_suggester":
+                rec.update(object_suggester_metrics(model, held))
+            elif kind in ("taxposed", "dense_head"):
+                rec.update(placement_metrics(model, held, k=k))
+                rec["adapter_world_frame"] = adapter_metrics(model, held, k, snap=True)
+            else:
+                from spot_maniskill.learning.mde import LabelScaler
+
+                if data == "synthetic":
+                    samples = [synthetic.make_deviation_sample(env, EVAL_SEED_BASE + i) for i in range(n)]
+                    train_s, val_s = samples[: n // 2], samples[n // 2 :]
+                else:
+                    train_s, val_s = split_by_seed(load_mde_samples(data, env))
+                scaler = LabelScaler(**manifest["scaler"])
+                rec["train"] = mde_eval(model, train_s, scaler)
+                rec["val"] = mde_eval(model, val_s, scaler)
+        out["models"][kind] = rec
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m spot_maniskill.evaluate_models", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("--env", required=True)
+    p.add_argument("--data", required=True, help="demo directory (held-out seeds are used) or 'synthetic'")
+    p.add_argument("--ckpt", action="append", default=[], help="kind=path (kinds: " + ", ".join(KINDS) + ")")
+    p.add_argument("--n", type=int, default=100)
+    p.add_argument("--k", type=int, default=10)
+    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    ckpts = {kind: default_path(a.env, kind) for kind in KINDS if default_path(a.env, kind).is_file()}
+    for spec in a.ckpt:
+        kind, _, path = spec.partition("=")
+        if kind not in KINDS or not path:
+            p.error(f"--ckpt wants kind=path with kind in {KINDS}, got {spec!r}")
+        ckpts[kind] = Path(path)
+    if not ckpts:
+        p.error(f"no checkpoints under {default_path(a.env, 'x').parent} and none given with --ckpt")
+    res = evaluate(a.env, a.data, ckpts, a.n, a.k)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(res, indent=2, default=str) + "\n")
+    print(json.dumps(res, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

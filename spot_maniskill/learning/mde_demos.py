@@ -1,0 +1,103 @@
+"""Model-deviation samples from the simulator (the MDE's training data, `spot-maniskill-mde/1`).
+
+For each episode (env seed) and each of ``actions`` actions: reset to the seed's scene, observe the
+start cloud, draw a feasible single-object move (`sample_demo_move`) and, with probability
+``p_perturb``, shift its target horizontally by up to ``max_offset`` (so that some placements overhang
+and fall: the deviations the MDE must learn); the *predicted* next cloud is the start cloud with the
+intended transform applied to the object; the *executed* next cloud is observed after teleporting the
+object there and letting physics settle (`demos.teleport` / `demos.settle`). The raw label is
+`mde.deviation_label(predicted, executed, start, eps)` with the env's eps from `mde.MDE_LABELS`.
+
+    python -m spot_maniskill.learning.mde_demos --env SpotBlockStacking --episodes 100 --actions 5 \
+        --seed 0 --out data/mde/SpotBlockStacking-v1
+
+Teleport-and-settle measures the physics of the placement only; deviations of the motion-planned
+executor (grasp slip, collisions on the way) need the executor in the loop (SPOT's ``use_teleport
+False``), which this generator does not do yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from spot_maniskill import se3
+from spot_maniskill.learning.data import DeviationSample, episode_path, write_mde_episode
+from spot_maniskill.learning.mde import MDE_LABELS, deviation_label
+
+GENERATOR = "spot-maniskill mde teleport-and-settle v1"
+
+
+def generate_episode(env, seed: int, actions: int, rng, p_perturb: float, max_offset: float, eps: float):
+    from spot_maniskill.learning.demos import settle, teleport
+    from spot_maniskill.observation import observe
+
+    base = env.unwrapped
+    env_id = base.spec.id
+    out = []
+    for _ in range(actions):
+        env.reset(seed=seed)
+        start = observe(env)
+        oid, target = base.sample_demo_move(rng)
+        target = np.array(target, dtype=np.float64)
+        if rng.random() < p_perturb:
+            a = rng.uniform(-np.pi, np.pi)
+            target[:2] += rng.uniform(0, max_offset) * np.array([np.cos(a), np.sin(a)])
+        pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
+        T = se3.pose_to_matrix(target) @ se3.invert(pose0)
+        teleport(env, oid, target)
+        settle(env)
+        executed = observe(env)
+        predicted = start.transform_object(oid, T)
+        dev = deviation_label(predicted, executed, start, eps)
+        out.append(DeviationSample(start, executed, oid, T, dev, env_id, seed))
+    return out
+
+
+def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p_perturb: float = 0.5,
+             max_offset: float = 0.04, progress: bool = True) -> list[Path]:  # fmt: skip
+    from spot_maniskill.envs import make_env, resolve_env_id
+
+    env_id = resolve_env_id(env_name)
+    eps = MDE_LABELS.get(env_id, MDE_LABELS["default"])["eps"]
+    env = make_env(env_id)
+    paths = []
+    try:
+        for e in tqdm(range(episodes), desc=f"mde samples {env_id}", disable=not progress):
+            ep_seed = seed * 100_000 + e
+            rng = np.random.default_rng(ep_seed)
+            samples = generate_episode(env, ep_seed, actions, rng, p_perturb, max_offset, eps)
+            meta = {
+                "generator": GENERATOR,
+                "actions": actions,
+                "p_perturb": p_perturb,
+                "max_offset": max_offset,
+            }
+            paths.append(write_mde_episode(episode_path(out, env_id, ep_seed, "mde"), samples, meta))
+    finally:
+        env.close()
+    return paths
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(
+        prog="python -m spot_maniskill.learning.mde_demos", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("--env", required=True)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--actions", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--p-perturb", type=float, default=0.5)
+    p.add_argument("--max-offset", type=float, default=0.04)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args(argv)
+    paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset)
+    print(json.dumps({"episodes": len(paths), "samples": a.episodes * a.actions, "out": str(a.out)}))
+
+
+if __name__ == "__main__":
+    main()

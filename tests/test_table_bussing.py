@@ -1,0 +1,244 @@
+"""SpotTableBussing-v1: scenes, sampling, segmentation, physics at reset and the success test."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import spot_maniskill  # noqa: F401  (registers the environments)
+import spot_maniskill.assets
+from spot_maniskill.observation import observe
+from spot_maniskill.scene import Scene, SceneError, SceneObject
+from spot_maniskill.tasks import bussing_samplers, tableware
+from spot_maniskill.tasks.table_bussing import ENV_ID, VARIANTS
+
+SUITES = Path(spot_maniskill.assets.__file__).parent / "scenes" / "table_bussing"
+MIN_POINTS = 100
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make(ENV_ID, obs_mode="pointcloud", sim_backend="cpu", render_backend="cpu")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def env_state():
+    """No rendering: for tests that step the simulation (a pointcloud env renders 3 cameras per step)."""
+    e = gym.make(ENV_ID, obs_mode="state", sim_backend="cpu", render_backend="none")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def env_bowls():
+    e = gym.make(ENV_ID, variant="two_bowls", obs_mode="state", sim_backend="cpu", render_backend="none")
+    yield e
+    e.close()
+
+
+def scene_from_towers(env, towers, seed: int = 0) -> Scene:
+    base = env.unwrapped
+    classes = tuple(base.object_class_names[i] for i in range(len(base.objects)))
+    rng = np.random.default_rng(seed)
+    poses = base.layout_towers(list(towers), classes, rng)
+    objects = tuple(SceneObject(i, c, tableware.TABLEWARE[c].size, poses[i]) for i, c in enumerate(classes))
+    return Scene(ENV_ID, objects, {"type": "stack_on_reference", "reference": 0}, {})
+
+
+def with_object(scene: Scene, i: int, **changes) -> Scene:
+    objects = list(scene.objects)
+    objects[i] = dataclasses.replace(objects[i], **changes)
+    return dataclasses.replace(scene, objects=tuple(objects))
+
+
+def test_env_creates(env):
+    base = env.unwrapped
+    assert [base.object_class_names[i] for i in range(4)] == list(VARIANTS["two_plates"])
+    assert len(base.objects) == 4
+    assert base.episode_scene().meta["plan_length"] in (2, 3, 4, 5)
+
+
+def test_reset_is_deterministic_by_seed(env):
+    base = env.unwrapped
+    env.reset(seed=11)
+    a = base.episode_scene().to_dict()
+    pa = base.object_poses().clone()
+    env.reset(seed=11)
+    assert base.episode_scene().to_dict() == a
+    assert torch.allclose(base.object_poses(), pa)
+    env.reset(seed=12)
+    assert base.episode_scene().to_dict()["objects"] != a["objects"]
+
+
+@pytest.mark.parametrize("length", [2, 3, 4, 5])
+def test_objects_visible_and_segmented(env, length):
+    base = env.unwrapped
+    env.reset(seed=0, options={"scene": SUITES / "two_plates" / f"len{length}" / "000.json"})
+    cloud = observe(env)
+    poses = base.object_poses()[0].numpy()
+    for i, cls in base.object_class_names.items():
+        pts = cloud.points[cloud.object_ids == i]
+        assert len(pts) >= MIN_POINTS, f"{cls} {i} has {len(pts)} points"
+        spec = tableware.TABLEWARE[cls]
+        # every point lies inside the object's bounding cylinder: segmentation maps to the right actor
+        assert np.all(np.linalg.norm(pts[:, :2] - poses[i, :2], axis=1) < spec.outer_radius + 0.005)
+        assert np.all(np.abs(pts[:, 2] - poses[i, 2]) < spec.height / 2 + 0.005)
+
+
+def test_nested_cup_and_lidded_bowl_visible(env):
+    """The hardest occlusions: a cup in a bowl on a plate, and a bowl under a plate lying on it."""
+    for towers in ([(0, 1, 2, 3)], [(1, 2, 0), (3,)]):
+        env.reset(seed=0, options={"scene": scene_from_towers(env, towers)})
+        cloud = observe(env)
+        counts = [int((cloud.object_ids == i).sum()) for i in range(4)]
+        assert min(counts) >= MIN_POINTS, (towers, counts)
+
+
+@pytest.mark.parametrize("length", [2, 3, 4, 5])
+def test_settles_without_drift(env_state, length):
+    env, base = env_state, env_state.unwrapped
+    env.reset(seed=0, options={"scene": SUITES / "two_plates" / f"len{length}" / "000.json"})
+    p0 = base.object_poses().clone()
+    for _ in range(50):
+        env.step(None)
+    p1 = base.object_poses()
+    assert torch.max(torch.abs(p1[..., 2] - p0[..., 2])).item() < 0.005
+    assert torch.max(torch.linalg.norm(p1[..., :2] - p0[..., :2], axis=-1)).item() < 0.005
+
+
+def test_scene_round_trip(env_state, tmp_path):
+    env, base = env_state, env_state.unwrapped
+    env.reset(seed=5)
+    for _ in range(5):
+        env.step(None)
+    scene = base.current_scene()
+    path = scene.save(tmp_path / "scene.json")
+    env.reset(seed=99, options={"scene": path})
+    got = base.object_poses()[0].numpy()
+    want = np.array([o.pose for o in scene.objects])
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    assert base.episode_scene().meta == scene.meta
+
+
+def test_goal_scene_succeeds_and_others_fail(env_state):
+    env, base = env_state, env_state.unwrapped
+    env.reset(seed=0, options={"scene": scene_from_towers(env, [(0, 1, 2, 3)])})
+    for _ in range(10):
+        env.step(None)
+    info = base.evaluate()
+    assert bool(info["success"]) and int(info["objects_on_reference"]) == 3
+    # the other goal tower: the second plate lies on the bowl like a lid, the cup on it
+    env.reset(seed=0, options={"scene": scene_from_towers(env, [(0, 2, 1, 3)])})
+    assert bool(base.evaluate()["success"])
+    # the same tower on the other plate: everything is stacked, but not on the reference
+    env.reset(seed=0, options={"scene": scene_from_towers(env, [(1, 0, 2, 3)])})
+    assert not bool(base.evaluate()["success"])
+    env.reset(seed=0, options={"scene": SUITES / "two_plates" / "len2" / "000.json"})
+    assert not bool(base.evaluate()["success"])
+
+
+def test_bad_scenes_rejected(env):
+    base = env.unwrapped
+    good = scene_from_towers(env, [(0, 2, 3), (1,)])
+    base.validate_scene(good)  # a cup in a bowl on a plate is nested, not overlapping
+    cases = [
+        (with_object(good, 3, cls="saucer"), "unknown class"),
+        (dataclasses.replace(good, env_id="SpotBlockStacking-v1"), "is for"),
+        (with_object(good, 1, pose=good.objects[0].pose), "overlap"),
+        (
+            with_object(
+                good,
+                3,
+                pose=(*good.objects[3].pose[:2], good.objects[3].pose[2] - 0.01, *good.objects[3].pose[3:]),
+            ),
+            "overlap",
+        ),
+        (with_object(good, 1, cls="bowl", size=tableware.BOWL.size), "variant"),
+        (
+            with_object(
+                good,
+                3,
+                pose=(*good.objects[3].pose[:2], good.objects[3].pose[2] + 0.05, *good.objects[3].pose[3:]),
+            ),
+            "floats",
+        ),
+        (dataclasses.replace(good, goal={"type": "stack_on_reference", "reference": 2}), "reference"),
+        (with_object(good, 2, size=(0.1, 0.1, 0.05)), "size"),
+    ]
+    for scene, message in cases:
+        with pytest.raises(SceneError, match=message):
+            base.validate_scene(scene)
+    with pytest.raises(SceneError, match="overlap"):
+        env.reset(options={"scene": cases[2][0]})
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_plan_length_sampler(env, env_bowls, variant):
+    base = (env if variant == "two_plates" else env_bowls).unwrapped
+    classes = VARIANTS[variant]
+    for length in (2, 3, 4, 5):
+        for k in range(3):
+            scene = base.sample_scene(np.random.default_rng([k, length]), plan_length=length)
+            towers = frozenset(tuple(t) for t in scene.meta["towers"])
+            assert scene.meta["plan_length"] == length
+            assert bussing_samplers.plan_lengths(classes, 0)[towers] == length
+            base.validate_scene(scene)
+
+
+def test_symbolic_model():
+    for classes in VARIANTS.values():
+        dist = bussing_samplers.plan_lengths(classes, 0)
+        assert set(range(2, 6)) <= set(dist.values())
+        state = next(s for s, d in dist.items() if d == 5)
+        plan = bussing_samplers.optimal_plan(state, classes, 0)
+        assert len(plan) == 6 and bussing_samplers.is_goal(plan[-1], 0, len(classes))
+    # without the plate-on-bowl "lid" the two-bowl variant has no 5-step state
+    no_lid = bussing_samplers.plan_lengths(VARIANTS["two_bowls"], 0, bussing_samplers.ACCEPTS_NO_LID)
+    assert max(no_lid.values()) == 4
+
+
+def test_plan_length_env_kwarg():
+    e = gym.make(ENV_ID, sampler="plan_length", plan_length=3, obs_mode="state", render_backend="none")
+    try:
+        for seed in range(3):
+            e.reset(seed=seed)
+            assert e.unwrapped.episode_scene().meta["plan_length"] == 3
+    finally:
+        e.close()
+    with pytest.raises(ValueError, match="variant"):
+        gym.make(ENV_ID, variant="three_cups", obs_mode="state", render_backend="none")
+
+
+def test_two_bowls_variant(env_bowls):
+    base = env_bowls.unwrapped
+    assert [base.object_class_names[i] for i in range(4)] == list(VARIANTS["two_bowls"])
+    env_bowls.reset(seed=0, options={"scene": SUITES / "two_bowls" / "len5" / "000.json"})
+    p0 = base.object_poses().clone()
+    for _ in range(50):
+        env_bowls.step(None)
+    assert torch.max(torch.abs(base.object_poses()[..., 2] - p0[..., 2])).item() < 0.005
+    env_bowls.reset(seed=0, options={"scene": scene_from_towers(env_bowls, [(0, 1, 2, 3)])})
+    assert bool(base.evaluate()["success"])
+    with pytest.raises(SceneError, match="variant"):
+        env_bowls.reset(options={"scene": SUITES / "two_plates" / "len2" / "000.json"})
+
+
+def test_suites_complete():
+    for variant in VARIANTS:
+        for length in (2, 3, 4, 5):
+            files = sorted((SUITES / variant / f"len{length}").glob("*.json"))
+            assert len(files) == 5
+            assert all(Scene.load(f).meta["plan_length"] == length for f in files)
+
+
+def test_baked_meshes_match_specs():
+    for spec in tableware.TABLEWARE.values():
+        visual, pieces = tableware.mesh_files(spec)
+        assert visual.is_file() and len(pieces) == 1 + 2 * spec.n_wedges
