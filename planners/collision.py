@@ -2,7 +2,7 @@
 
 Semantics (same as the reference ``spot/collision.py``):
 
-- A ``resolution``³ grid (default 32³) over a ``size`` cube (default 0.4 m, voxel edge 0.0125 m).
+- A grid of 1.25 cm voxels (the reference's 32³ over a 0.4 m cube, widened in xy; `CollisionConfig`).
   The default box spans x, y ∈ centre ± 0.2 m and z ∈ [table_z − 0.125, table_z + 0.275]: the
   reference grid (z ∈ [0.5, 0.9] with its table top at 0.625) shifted to our table height, so that
   sweep lengths and hence ratio magnitudes (which the ×10 weight was tuned for) match the reference.
@@ -33,12 +33,14 @@ from spot_maniskill.cloud import SegmentedCloud
 
 @dataclass(frozen=True)
 class CollisionConfig:
-    """Voxel grid of the collision cost. The reference uses 32³ voxels of 1.25 cm over a 0.4 m cube; we
-    keep the voxel size and cover the whole workspace of our tasks: 40³ over 0.5 m centred at
-    (-0.05, 0), from 12.5 cm below the table top to 37.5 cm above it."""
+    """Voxel grid of the collision cost. The reference uses 32³ voxels of 1.25 cm over a 0.4 m cube. We
+    keep the voxel and the height (which sets the sweep length, hence the ratio's scale) and widen the
+    grid in xy to our tasks' workspace: 40 × 40 × 32 voxels over 0.5 × 0.5 × 0.4 m centred at
+    (-0.05, 0) in xy, from 12.5 cm below the table top to 27.5 cm above it."""
 
-    resolution: int = 40
-    size: float = 0.5
+    voxel_size: float = 0.0125
+    size_xy: float = 0.5
+    height: float = 0.4
     centre_xy: tuple[float, float] = (-0.05, 0.0)
     table_z: float = 0.0
     below_table: float = 0.125
@@ -52,16 +54,21 @@ class CollisionConfig:
 
     @property
     def voxel(self) -> float:
-        return self.size / self.resolution
+        return self.voxel_size
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        n_xy = int(round(self.size_xy / self.voxel_size))
+        return n_xy, n_xy, int(round(self.height / self.voxel_size))
 
     @property
     def lower(self) -> np.ndarray:
         cx, cy = self.centre_xy
-        return np.array([cx - self.size / 2, cy - self.size / 2, self.table_z - self.below_table])
+        return np.array([cx - self.size_xy / 2, cy - self.size_xy / 2, self.table_z - self.below_table])
 
     @property
     def z_upper(self) -> float:
-        return float(self.lower[2] + self.size)
+        return float(self.lower[2] + self.height)
 
 
 class VoxelCollision:
@@ -79,27 +86,27 @@ class VoxelCollision:
         self.config = config or CollisionConfig()
         self._lower = self.config.lower
         self._voxel = self.config.voxel
-        self._G = self.config.resolution
+        self._shape = self.config.shape
 
     def voxel_index(self, points: np.ndarray) -> np.ndarray:
         """Integer voxel coordinates (..., 3) of points (..., 3) (may be outside [0, G))."""
         return np.floor((np.asarray(points, dtype=np.float64) - self._lower) / self._voxel).astype(np.int64)
 
     def occupancy(self, points: np.ndarray) -> np.ndarray:
-        """Boolean occupancy (G, G, G) of points (N, 3); points outside the grid are dropped."""
-        G = self._G
-        occ = np.zeros((G, G, G), dtype=bool)
+        """Boolean occupancy (X, Y, Z) of points (N, 3); points outside the grid are dropped."""
+        occ = np.zeros(self._shape, dtype=bool)
         if len(points):
             idx = self.voxel_index(points)
-            ok = np.all((idx >= 0) & (idx < G), axis=1)
+            ok = np.all((idx >= 0) & (idx < np.array(self._shape)), axis=1)
             idx = idx[ok]
             occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
         return occ
 
     def anchor_grid(self, anchor_points: np.ndarray) -> np.ndarray:
-        """Cumulative anchor occupancy along z, (G, G, G + 1) int32, for `ratio`."""
+        """Cumulative anchor occupancy along z, (X, Y, Z + 1) int32, for `ratio`."""
         occ = self.occupancy(anchor_points)
-        cum = np.zeros((self._G, self._G, self._G + 1), dtype=np.int32)
+        X, Y, Z = self._shape
+        cum = np.zeros((X, Y, Z + 1), dtype=np.int32)
         np.cumsum(occ, axis=2, out=cum[:, :, 1:])
         return cum
 
@@ -113,15 +120,15 @@ class VoxelCollision:
             pts = pts + np.array([0.0, 0.0, self.config.lift], dtype=pts.dtype)
         if P == 0:
             return np.zeros(batch)
-        G = self._G
+        X, Y, Z = self._shape
         n = np.ceil((self.config.z_upper - pts[..., 2].max(axis=1)) / self._voxel).astype(np.int64) + 1
         n = np.maximum(n, 1)  # (B,)
         idx = self.voxel_index(pts)  # (B, P, 3)
         ix, iy, iz = idx[..., 0], idx[..., 1], idx[..., 2]
-        inside = (ix >= 0) & (ix < G) & (iy >= 0) & (iy < G)
-        ixc, iyc = np.clip(ix, 0, G - 1), np.clip(iy, 0, G - 1)
-        lo = np.clip(iz, 0, G)
-        hi = np.clip(iz + n[:, None], 0, G)
+        inside = (ix >= 0) & (ix < X) & (iy >= 0) & (iy < Y)
+        ixc, iyc = np.clip(ix, 0, X - 1), np.clip(iy, 0, Y - 1)
+        lo = np.clip(iz, 0, Z)
+        hi = np.clip(iz + n[:, None], 0, Z)
         hits = anchor_cum[ixc, iyc, hi] - anchor_cum[ixc, iyc, lo]
         hits = np.where(inside & (hi > lo), hits, 0).sum(axis=1)
         return (hits / (P * n)).reshape(batch)

@@ -362,6 +362,10 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
     SPOT's rule also requires already-placed blocks to stay undisturbed and P2P's stricter rule that no
     placement be blocked by an earlier one; both need the execution history: see `disturbed_objects` and
     `placements_blocked`.
+
+    Keyword arguments: ``sampler``; ``shelf_config`` / ``task_config`` (dicts of `ShelfConfig` /
+    `ConstrainedPackingConfig` fields); ``reconfiguration_freq`` (default 1 here: reconfiguring costs
+    ~0.2-0.5 s per reset; with 0, seeded resets keep the built sizes and draw new poses).
     """
 
     object_classes = (BLOCK_CLASS,)
@@ -370,19 +374,19 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         self,
         *args,
         sampler: str = "random",
-        shelf: dict | None = None,
-        packing: dict | None = None,
+        shelf_config: dict | None = None,
+        task_config: dict | None = None,
         reconfiguration_freq: int | None = None,
         **kwargs,
     ):
         if sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {sampler!r} (choose from {', '.join(SAMPLERS)})")
         self.sampler = sampler
-        self.shelf_cfg = ShelfConfig(**(shelf or {}))
-        packing = dict(packing or {})
-        if isinstance(packing.get("layout"), dict):
-            packing["layout"] = PackingLayoutConfig(**packing["layout"])
-        self.cfg = ConstrainedPackingConfig(**packing)
+        self.shelf_cfg = ShelfConfig(**(shelf_config or {}))
+        task_config = dict(task_config or {})
+        if isinstance(task_config.get("layout"), dict):
+            task_config["layout"] = PackingLayoutConfig(**task_config["layout"])
+        self.cfg = ConstrainedPackingConfig(**task_config)
         self.shelf: Actor | None = None
         if reconfiguration_freq is None:
             reconfiguration_freq = 1  # new block sizes on every seeded reset
@@ -485,5 +489,5 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         return self.spec.id if self.spec is not None else ENV_ID
 
     def config_dict(self) -> dict:
-        """The task's configuration (shelf and packing) as JSON-serialisable dicts."""
-        return {"shelf": asdict(self.shelf_cfg), "packing": asdict(self.cfg)}
+        """The env's ``shelf_config`` and ``task_config`` kwargs as JSON-serialisable dicts."""
+        return {"shelf_config": asdict(self.shelf_cfg), "task_config": asdict(self.cfg)}

@@ -198,6 +198,28 @@ def test_bad_scenes_rejected(env, edit, message):
     assert message in str(err.value)
 
 
+def test_no_reconfigure_keeps_sizes_and_config_kwargs():
+    e = gym.make(
+        ENV_ID,
+        obs_mode="state",
+        render_backend="none",
+        sim_backend="cpu",
+        reconfiguration_freq=0,
+        task_config={"size_z_range": [0.05, 0.06]},
+    )
+    try:
+        base = e.unwrapped
+        e.reset(seed=1)
+        a = base.current_scene()
+        e.reset(seed=2)
+        b = base.current_scene()
+        assert a.geometry_key() == b.geometry_key()
+        assert a.to_dict()["objects"] != b.to_dict()["objects"]
+        assert all(0.05 <= o.size[2] <= 0.06 for o in a.objects)
+    finally:
+        e.close()
+
+
 # --- geometry without a simulator --------------------------------------------------------------------
 def test_sampled_sizes_pack_and_poses_valid():
     cfg, shelf = ConstrainedPackingConfig(), ShelfConfig()

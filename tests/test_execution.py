@@ -105,13 +105,17 @@ def test_block_grasp_from_rendered_cloud_recovers_yaw_and_centre(env):
 
 def test_grasp_candidates_prefer_the_wrist_yaw_and_reject_wide_objects():
     rng = np.random.default_rng(1)
-    pts = np.column_stack([rng.uniform(-0.025, 0.025, 300), rng.uniform(-0.02, 0.02, 300), rng.uniform(0, 0.05, 300)])
+    pts = np.column_stack(
+        [rng.uniform(-0.025, 0.025, 300), rng.uniform(-0.02, 0.02, 300), rng.uniform(0, 0.05, 300)]
+    )
     tcp = se3.make_transform(se3.rot_z(0.0) @ np.diag([1.0, -1.0, -1.0]))  # closing yaw -90 deg
     grasps = grasp_candidates("red_block", pts, current_tcp=tcp)
     # the shorter side (4 cm, along y) first; of its twins the one nearest -90 deg
     assert abs(grasps[0].width - 0.04) < 3e-3
     assert abs(np.rad2deg(se3.wrap_angle(grasps[0].closing_yaw - closing_yaw(tcp)))) < 1.0
-    assert abs(np.rad2deg(se3.wrap_angle(grasps[1].closing_yaw - grasps[0].closing_yaw))) == pytest.approx(180, abs=1e-6)
+    assert abs(np.rad2deg(se3.wrap_angle(grasps[1].closing_yaw - grasps[0].closing_yaw))) == pytest.approx(
+        180, abs=1e-6
+    )
     wide = pts * [3.0, 3.0, 1.0]
     with pytest.raises(GraspError):
         grasp_candidates("red_block", wide)
@@ -143,7 +147,9 @@ def test_one_step_plan_executes_with_rotation(env, executor):
     cloud = render_cloud(env)
     T = stack_transform(cloud, extra_yaw=EXTRA_YAW)
     goal = T @ _pose(env, RED)
-    result = execute_plan(env, plan_from_actions(cloud, [(RED, T)]), closed_loop=False, cloud=cloud, executor=executor)
+    result = execute_plan(
+        env, plan_from_actions(cloud, [(RED, T)]), closed_loop=False, cloud=cloud, executor=executor
+    )
     assert result.reason == "done" and result.steps[0].ok, result.to_dict()
     assert result.success and result.evaluation["blocks_placed"] == 3
     final = _pose(env, RED)
@@ -184,7 +190,9 @@ def test_closed_loop_replans_after_a_nudge(env, executor):
             p = red.pose.sp
             red.set_pose(sapien.Pose(p.p + np.array([0.0, 0.04, 0.0]), p.q))
 
-    result = execute_plan(env, plan, planner_fn=planner_fn, closed_loop=True, executor=executor, after_step=nudge)
+    result = execute_plan(
+        env, plan, planner_fn=planner_fn, closed_loop=True, executor=executor, after_step=nudge
+    )
     assert result.n_replans == 1 and len(calls) == 1, result.to_dict()
     assert result.replans[0]["after_step"] == 0 and result.replans[0]["why"].startswith("deviation")
     assert result.steps[0].deviation[RED] > 0.02 and result.steps[0].deviation[GREEN] < 0.005

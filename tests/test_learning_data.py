@@ -67,7 +67,17 @@ def test_train_cli_writes_manifest_and_resumes(tmp_path, capsys):
     from spot_maniskill.learning.train import main
 
     out = tmp_path / "dense_head.pt"
-    common = ["placement", "--model", "dense", "--env", "SynthStacking", "--data", "synthetic:6", "--out", str(out)]
+    common = [
+        "placement",
+        "--model",
+        "dense",
+        "--env",
+        "SynthStacking",
+        "--data",
+        "synthetic:6",
+        "--out",
+        str(out),
+    ]
     common += ["--n-val", "2", "--eval-every", "2", "--save-every", "1", "--no-progress"]
     assert main([*common, "--steps", "2"]) == 0
     assert main([*common, "--steps", "3", "--resume"]) == 0

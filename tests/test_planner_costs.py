@@ -27,7 +27,7 @@ from spot_maniskill.planners.heuristics import (  # noqa: E402
 # --- collision ------------------------------------------------------------------------------------
 def brute_force_ratio(action: np.ndarray, anchor: np.ndarray, cfg: CollisionConfig) -> float:
     """Reference §3 literally: replicate the action upwards, voxelise both, count shared-voxel points."""
-    v, lo, G = cfg.voxel, cfg.lower, cfg.resolution
+    v, lo, G = cfg.voxel, cfg.lower, np.array(cfg.shape)
     n = max(int(np.ceil((cfg.z_upper - action[:, 2].max()) / v)) + 1, 1)
     swept = np.concatenate([action + np.array([0, 0, j * v]) for j in range(n)])
 
@@ -35,7 +35,7 @@ def brute_force_ratio(action: np.ndarray, anchor: np.ndarray, cfg: CollisionConf
         idx = np.floor((p - lo) / v + 1e-9).astype(int)
         return idx[np.all((idx >= 0) & (idx < G), axis=1)]
 
-    occ = np.zeros((G, G, G), dtype=bool)
+    occ = np.zeros(cfg.shape, dtype=bool)
     a = vox(anchor)
     occ[a[:, 0], a[:, 1], a[:, 2]] = True
     s = vox(swept)
