@@ -95,6 +95,8 @@ def make_planner(
         raise KeyError(f"unknown planner config {name!r}; known: {sorted(CONFIGS)}")
     config = CONFIGS[name].with_(**overrides) if overrides else CONFIGS[name]
     spec = make_task(task) if isinstance(task, str) else task
+    if spec.collision_grid and "collision" not in overrides:
+        config = config.with_(collision=replace(config.collision, **spec.collision_grid))
     env = spec.env_id
     if placement is None:
         placement = load_learned("placement", env, checkpoint_dir=checkpoint_dir)

@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
+from spot_maniskill.scene import Scene
 from spot_maniskill.shapes import object_boxes
 
 
@@ -95,12 +96,24 @@ def estimate_support_surface(
         elif not d and start is not None:
             layers.append((start, i))
             start = None
-    if which not in ("highest", "lowest"):
-        raise ValueError(f"which must be 'highest' or 'lowest', got {which!r}")
-    a, b = layers[-1] if which == "highest" else layers[0]
+    if which not in ("highest", "lowest", "largest"):
+        raise ValueError(f"which must be 'highest', 'lowest' or 'largest', got {which!r}")
+    if which == "largest":
+        # The layer covering the most 1 cm xy cells: a board, not the thin tops of its walls, even when
+        # objects on the board hide much of it.
+        def cells(layer):
+            sel = pts[(z >= edges[layer[0]]) & (z <= edges[layer[1]])]
+            return len(np.unique(np.floor(sel[:, :2] / 0.01).astype(np.int64), axis=0))
+
+        a, b = max(layers, key=cells)
+    else:
+        a, b = layers[-1] if which == "highest" else layers[0]
     sel = pts[(z >= edges[a]) & (z <= edges[b])]
+    if which == "largest":
+        sel = pts[z >= edges[a] - bin_size]  # extent from everything at or above the board: its front face
+        # and walls bound it even where objects hide the board itself
     lo, hi = np.percentile(sel[:, :2], 1, axis=0), np.percentile(sel[:, :2], 99, axis=0)
-    z_top = float(np.median(sel[:, 2]))
+    z_top = float(np.median(pts[(z >= edges[a]) & (z <= edges[b]), 2]))
     return SupportSurface(z_top, (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
 
 
@@ -111,6 +124,8 @@ class TaskSpec:
 
     env_id: ClassVar[str] = ""
     default_k: ClassVar[int] = 10
+    collision_grid: ClassVar[dict[str, Any]] = {}
+    """`CollisionConfig` fields that size the voxel grid to this task's workspace."""
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> Any:
         raise NotImplementedError
@@ -195,6 +210,7 @@ class TableBussingTask(TaskSpec):
 
     env_id: ClassVar[str] = "SpotTableBussing-v1"
     default_k: ClassVar[int] = 3
+    collision_grid: ClassVar[dict[str, Any]] = {"size_xy": 0.8}
     reference_id: int | None = None
     stack_tol: float = 0.06
     cup_tol: float = 0.09
@@ -244,11 +260,12 @@ class ConstrainedPackingTask(TaskSpec):
 
     env_id: ClassVar[str] = "SpotConstrainedPacking-v1"
     default_k: ClassVar[int] = 5
+    collision_grid: ClassVar[dict[str, Any]] = {"size_xy": 0.8}
     block_prefix: str = "block"
     shelf_z: float | None = None
     shelf_xy_min: tuple[float, float] | None = None
     shelf_xy_max: tuple[float, float] | None = None
-    surface: str = "highest"
+    surface: str = "largest"
     z_tol: float = 0.01
     footprint: bool = True
     """Require the whole bbox footprint inside the surface extent (± ``xy_tol``), as the env's
@@ -304,3 +321,15 @@ def make_task(env_id: str, **params: Any) -> TaskSpec:
     if env_id not in TASKS:
         raise KeyError(f"no task spec for {env_id!r}; known: {sorted(TASKS)}")
     return TASKS[env_id](**params)
+
+
+def task_for_scene(scene: Scene, **params: Any) -> TaskSpec:
+    """The task spec of a scene's env with the scene's goal (stack order, reference plate) applied."""
+    goal = scene.goal
+    if scene.env_id == BlockStackingTask.env_id and "order" in goal:
+        params.setdefault("order", list(goal["order"]))
+    if scene.env_id == TableBussingTask.env_id and "reference" in goal:
+        params.setdefault("reference_id", int(goal["reference"]))
+    if scene.env_id == ConstrainedPackingTask.env_id and "shelf_height" in goal:
+        params.setdefault("shelf_z", float(goal["shelf_height"]))
+    return make_task(scene.env_id, **params)

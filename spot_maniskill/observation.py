@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 
 
 @dataclass(frozen=True)
@@ -22,7 +22,8 @@ class CloudConfig:
 
     workspace_min: tuple[float, float, float] = (-0.35, -0.4, -0.02)
     workspace_max: tuple[float, float, float] = (0.45, 0.4, 0.6)
-    support_voxel: float = 0.02
+    table_voxel: float = 0.02
+    shelf_voxel: float = 0.01
     object_voxel: float | None = None
 
 
@@ -66,7 +67,8 @@ def cloud_from_observation(
         if oid < 0:
             inside = np.all((xyz[idx] >= lo) & (xyz[idx] <= hi), axis=1)
             idx = idx[inside]
-            idx = idx[voxel_subsample(xyz[idx], config.support_voxel)]
+            voxel = config.table_voxel if oid == TABLE_ID else config.shelf_voxel
+            idx = idx[voxel_subsample(xyz[idx], voxel)]
         elif config.object_voxel:
             idx = idx[voxel_subsample(xyz[idx], config.object_voxel)]
         keep.append(idx)

@@ -258,7 +258,10 @@ def sample_packing_scene(
         SceneObject(i, BLOCK_CLASS, tuple(s), tuple(p)) for i, (s, p) in enumerate(zip(sizes, poses))
     )
     meta = {"sampler": sampler, "packing": packing}
-    return Scene(env_id, objects, {"type": "shelve_all", "support": "shelf"}, meta)
+    # The board height is fixed furniture, known to the planner like the table height; the board's
+    # extent and everything else it reads come from the points.
+    goal = {"type": "shelve_all", "support": "shelf", "shelf_height": shelf.board_top}
+    return Scene(env_id, objects, goal, meta)
 
 
 def _flat_box(o: SceneObject, tall: float = 10.0) -> SceneObject:

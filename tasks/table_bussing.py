@@ -272,14 +272,15 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
 def write_suite(
     env, out_dir: str | Path, n: int, seed: int, lengths: tuple[int, ...] = PLAN_LENGTHS
 ) -> list[Path]:
-    """Write ``out_dir/len{L}/NNN.json``: ``n`` scenes per optimal plan length, each drawn from
-    ``default_rng([seed, L, k])`` (reproducible), validated against the env."""
+    """Write ``out_dir/len{L}/NNN.json``: ``n`` scenes per optimal plan length, scene k drawn from
+    ``default_rng([seed, variant index, L, k])`` (reproducible), validated against the env."""
     base = env.unwrapped
+    v = list(VARIANTS).index(base.variant)
     paths = []
     for length in lengths:
         for k in range(n):
-            scene = base.sample_scene(np.random.default_rng([seed, length, k]), plan_length=length)
-            scene.meta["seed"] = [seed, length, k]
+            scene = base.sample_scene(np.random.default_rng([seed, v, length, k]), plan_length=length)
+            scene.meta["seed"] = [seed, v, length, k]
             base.validate_scene(scene)
             paths.append(scene.save(Path(out_dir) / f"len{length}" / f"{k:03d}.json"))
     return paths

@@ -5,7 +5,7 @@ import pytest
 
 from spot_maniskill.envs import make_env
 from spot_maniskill.observation import observe
-from spot_maniskill.planners.heuristics import make_task
+from spot_maniskill.planners.heuristics import make_task, task_for_scene
 from spot_maniskill.suites import load_suite
 
 ORDER = ["red_block", "green_block", "blue_block"]
@@ -53,3 +53,33 @@ def test_block_goal_matches_evaluate_on_suite_scenes(blocks_env):
         assert not bool(blocks_env.unwrapped.evaluate()["success"][0])
         assert not task.goal(cloud)
         assert task.heuristic(cloud) >= 1
+
+
+@pytest.fixture(scope="module")
+def packing_env():
+    e = make_env("SpotConstrainedPacking")
+    yield e
+    e.close()
+
+
+def test_packing_goal_matches_evaluate(packing_env):
+    goals = load_suite("constrained_packing")
+    assert any(s.meta.get("sampler") == "goal" for s in goals)
+    for scene in goals:
+        obs, _ = packing_env.reset(options={"scene": scene})
+        cloud = observe(packing_env, obs)
+        sim = bool(packing_env.unwrapped.evaluate()["success"][0])
+        assert sim == (scene.meta.get("sampler") == "goal")
+        task = task_for_scene(scene)
+        assert task.goal(cloud) == sim, scene.meta
+        assert task.shelf_surface(cloud).z == pytest.approx(0.12)
+
+
+def test_packing_goal_false_with_one_block_left_on_table(packing_env):
+    scene = next(s for s in load_suite("constrained_packing") if s.meta.get("sampler") == "goal")
+    task = task_for_scene(scene)
+    goal = scene.to_dict()
+    goal["objects"][3]["pose"][:3] = [-0.15, 0.3, goal["objects"][3]["size"][2] / 2]
+    obs, _ = packing_env.reset(options={"scene": goal})
+    assert not bool(packing_env.unwrapped.evaluate()["success"][0])
+    assert not task.goal(observe(packing_env, obs))

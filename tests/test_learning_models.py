@@ -234,3 +234,13 @@ def test_mde_label_orders_good_and_bad_executions():
     bad = deviation_label(pred, fell, s.start, eps=1e-4)
     n_obj = len(s.start.movable_ids)
     assert good < n_obj and bad > good + 0.5
+
+
+def test_planner_factory_loads_learned_checkpoints(tmp_path):
+    factories = pytest.importorskip("spot_maniskill.planners.factories")
+    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
+
+    path = save_checkpoint(tmp_path / "SynthStacking" / "dense_head.pt", small_dense(), {"steps": 1})
+    sugg = factories.load_learned("placement", "SynthStacking", checkpoint_dir=tmp_path)
+    assert isinstance(sugg, LearnedPlacementSuggester)
+    assert path.is_file()

@@ -1,0 +1,71 @@
+"""Glue shared by the command-line tools: build a planner for a scene, write a plan's outputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from spot_maniskill.planners.configs import CONFIGS, make_planner
+from spot_maniskill.planners.heuristics import task_for_scene
+from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+from spot_maniskill.planners.oracles import GeometricPlacementOracle
+from spot_maniskill.planners.plan import Plan
+from spot_maniskill.planners.visualize import plot_plan_strip, render_graph
+from spot_maniskill.scene import Scene
+
+PLACEMENTS = ("learned", "oracle")
+OBJECT_SUGGESTERS = ("learned", "uniform")
+DEVIATIONS = ("learned", "none")
+"""``learned``: the shipped TAXPose-D / dense-head checkpoint (default); ``oracle``: the geometric
+upper-bound baseline (`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""
+
+
+class UnknownPlannerError(ValueError):
+    pass
+
+
+def build_planner(
+    scene: Scene,
+    planner: str = "spot",
+    placement: str = "learned",
+    object_suggester: str = "learned",
+    deviation: str = "learned",
+    checkpoint_dir=None,
+    **overrides,
+):
+    """A planner for the scene's task and goal. Learned suggesters load from the shipped checkpoints;
+    ``oracle`` / ``uniform`` / ``none`` substitute the baseline, the ablation, or no deviation cost."""
+    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the learned-model loaders)
+
+    if planner not in CONFIGS:
+        raise UnknownPlannerError(f"unknown planner {planner!r}; known: {', '.join(sorted(CONFIGS))}")
+    for value, allowed, what in (
+        (placement, PLACEMENTS, "placement suggester"),
+        (object_suggester, OBJECT_SUGGESTERS, "object suggester"),
+        (deviation, DEVIATIONS, "deviation estimator"),
+    ):
+        if value not in allowed:
+            raise UnknownPlannerError(f"unknown {what} {value!r}; known: {', '.join(allowed)}")
+    return make_planner(
+        planner,
+        task_for_scene(scene),
+        placement=GeometricPlacementOracle() if placement == "oracle" else None,
+        object_suggester=UniformObjectSuggester() if object_suggester == "uniform" else None,
+        deviation=ZeroDeviation() if deviation == "none" else None,
+        checkpoint_dir=checkpoint_dir,
+        **overrides,
+    )
+
+
+def write_plan_outputs(plan: Plan, out: Path, pictures: bool = True) -> dict[str, str]:
+    """plan.json (+ clouds npz), stats.json, and pictures: search graph, plan graph, predicted-cloud strip."""
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"plan": str(plan.to_json(out / "plan.json"))}
+    (out / "stats.json").write_text(json.dumps(plan.to_dict()["stats"], indent=1))
+    files["stats"] = str(out / "stats.json")
+    if pictures:
+        files["search_graph"] = str(render_graph(plan, out / "search_graph.png", which="search"))
+        files["plan_graph"] = str(render_graph(plan, out / "plan_graph.png", which="plan"))
+        if plan.found:
+            files["plan_strip"] = str(plot_plan_strip(plan, out / "plan_strip.png"))
+    return files
