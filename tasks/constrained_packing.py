@@ -442,6 +442,45 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                 if self._overlap(o, part.as_scene_object()):
                     raise SceneError(f"object {o.id} ({o.cls}) overlaps the shelf ({part.name})")
 
+    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+        """A block with nothing on it, onto a free spot of the board (yaw near 0° or 90°) or of the table
+        beside the shelf (random yaw); rejection-sampled against the other blocks."""
+        poses = self.object_poses()[env_index].cpu().numpy().astype(float)
+        objs = [SceneObject(o.id, o.cls, o.size, tuple(p)) for o, p in zip(self._geometry, poses)]
+
+        def carries(a: SceneObject) -> bool:
+            return any(
+                b.id != a.id and b.pose[2] > a.pose[2] + 0.01 and boxes_overlap(_flat_box(a), _flat_box(b))
+                for b in objs
+            )
+
+        free = [o for o in objs if not carries(o)]
+        moved = free[int(rng.integers(len(free)))]
+        others = [o for o in objs if o.id != moved.id]
+        sx, sy, sz = moved.size
+        lo, hi = self.shelf_cfg.board_min_xy, self.shelf_cfg.board_max_xy
+        drop = 0.003
+        for _ in range(500):
+            if rng.random() < 0.5:
+                yaw = rng.choice([0.0, np.pi / 2]) + rng.normal(0.0, np.deg2rad(4.0))
+                half = 0.5 * np.abs(se3.rot_z(yaw)[:2, :2]) @ np.array([sx, sy])
+                if np.any(hi - lo < 2 * half):
+                    continue
+                xy = rng.uniform(lo + half, hi - half)
+                z = self.shelf_cfg.board_top + sz / 2 + drop
+            else:
+                yaw = rng.uniform(0.0, 2.0 * np.pi)
+                side = 1.0 if rng.random() < 0.5 else -1.0
+                xy = np.array(
+                    [rng.uniform(*self.cfg.table_x_range), side * rng.uniform(*self.cfg.table_abs_y_range)]
+                )
+                z = sz / 2 + drop
+            pose = np.array([xy[0], xy[1], z, *se3.yaw_quat(yaw)])
+            candidate = SceneObject(moved.id, moved.cls, moved.size, tuple(pose))
+            if not any(boxes_overlap(_flat_box(candidate), _flat_box(o), slack=-0.004) for o in others):
+                return moved.id, pose
+        return moved.id, poses[moved.id]  # nowhere free: leave it where it is
+
     def _support_segmentation(self) -> dict[int, int]:
         return {int(self.shelf.per_scene_id[0]): SHELF_ID}
 
