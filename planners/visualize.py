@@ -12,8 +12,6 @@ import numpy as np
 
 from spot_maniskill.planners.plan import Plan
 
-COLOURS = {"red": "#ff5759", "green": "#59a14f", "blue": "#4e79a7", "table": "#bab0ac", "shelf": "#8c6d31"}
-
 
 def _label(plan: Plan, node) -> str:
     cls = plan.initial.classes if plan.initial is not None else {}
@@ -122,16 +120,12 @@ def _render_matplotlib(plan: Plan, path: Path, which: str) -> Path:
     return path
 
 
-def _colour(name: str) -> str:
-    return next((c for k, c in COLOURS.items() if k in name), "#555555")
-
-
 def plot_plan_strip(plan: Plan, path: str | Path, max_points: int = 4000, seed: int = 0) -> Path:
-    """One 3-D scatter panel per state (start, after step 1, ...) of the predicted cloud."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    """One 3-D panel per state (start, after step 1, ...) of the predicted cloud, drawn with the project's
+    cloud plot (`spot_maniskill.plotting.plot_cloud`)."""
     import matplotlib.pyplot as plt
+
+    from spot_maniskill.plotting import plot_cloud
 
     if plan.initial is None:
         raise ValueError("plan has no initial cloud to draw")
@@ -140,16 +134,13 @@ def plot_plan_strip(plan: Plan, path: str | Path, max_points: int = 4000, seed: 
     n = len(plan.steps) + 1
     fig = plt.figure(figsize=(3.2 * n, 3.4))
     rng = np.random.default_rng(seed)
-    ids = plan.initial.object_ids
-    sel = np.sort(rng.choice(len(ids), size=min(max_points, len(ids)), replace=False))
-    colours = np.array([_colour(plan.initial.classes.get(int(i), "")) for i in ids[sel]])
+    sel = np.sort(rng.choice(len(plan.initial), size=min(max_points, len(plan.initial)), replace=False))
     for s in range(n):
         ax = fig.add_subplot(1, n, s + 1, projection="3d")
-        pts = plan.cloud_after(s).points[sel]
-        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=colours, s=1.5, depthshade=False)
-        ax.set_title("start" if s == 0 else plan.describe_step(s - 1), fontsize=7)
-        ax.set_box_aspect((1, 1, 0.6))
+        title = "start" if s == 0 else plan.describe_step(s - 1)
+        plot_cloud(ax, plan.cloud_after(s).select(sel), title=title)
         ax.set_xticks([]), ax.set_yticks([]), ax.set_zticks([])
+        ax.set_xlabel(""), ax.set_ylabel(""), ax.set_zlabel("")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

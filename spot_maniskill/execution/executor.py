@@ -78,6 +78,8 @@ class ExecutorConfig:
     attach_held: bool = True
     """Model the held object as an attached box during the transit."""
     rrt_planning_time: float = 1.0
+    ik_restarts: int = 10
+    """Random restarts of the IK reachability check run before every pose plan."""
     verify: bool = True
     """Re-observe after the step and compare with T applied to the object's old points."""
     target_tolerance: float = 0.03
@@ -286,7 +288,10 @@ class StepExecutor:
         goal = _pose7(target)
         try:
             with self._quiet():
-                if method == "screw":
+                # mplib's screw loop never ends for some unreachable targets: check IK first
+                if not self._reachable(goal, qpos, obstacles, attach):
+                    res = None
+                elif method == "screw":
                     res = self.mp.plan_screw(goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach)
                 else:
                     res = self.mp.plan_qpos_to_pose(
@@ -299,6 +304,13 @@ class StepExecutor:
         if res is None or res.get("status") != "Success" or len(res["position"]) == 0:
             return None
         return res
+
+    def _reachable(self, goal7: np.ndarray, qpos: np.ndarray, obstacles: bool, attach: bool) -> bool:
+        world = self.mp.planning_world
+        world.set_use_point_cloud(obstacles)
+        world.set_use_attach(attach)
+        status, _ = self.mp.IK(self.mp.transform_goal_to_wrt_base(goal7), qpos, n_init_qpos=self.config.ik_restarts)
+        return status == "Success"
 
     def plan_qpos(self, goal: np.ndarray, qpos: np.ndarray, obstacles: bool):
         t0 = time.perf_counter()
