@@ -47,7 +47,7 @@ def load_suite(folder: str | Path) -> list[Scene]:
     return [Scene.load(f) for f in files]
 
 
-def _parse_kwarg(text: str) -> tuple[str, object]:
+def parse_kwarg(text: str) -> tuple[str, object]:
     key, _, value = text.partition("=")
     try:
         return key, json.loads(value)
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
     args = p.parse_args(argv)
-    paths = write_suite(args.env, args.out, args.n, args.seed, **dict(map(_parse_kwarg, args.kwarg)))
+    paths = write_suite(args.env, args.out, args.n, args.seed, **dict(map(parse_kwarg, args.kwarg)))
     print(f"wrote {len(paths)} scenes to {args.out}")
 
 

@@ -59,7 +59,9 @@ class TableBussingConfig:
     """Tilt below which the column model is used for overlaps and support checks."""
     float_tolerance: float = 0.01
     """A scene object whose foot is this far above its support is rejected as floating."""
-    static_lin_thresh: float = 1e-2
+    static_lin_thresh: float = 5e-2
+    """m/s. A plate resting on a bowl's rim with something on it holds its pose to 0.07 mm but its speed
+    oscillates up to 38 mm/s, so the blocks' 1 cm/s would make success flicker."""
     static_ang_thresh: float = 0.5
     park_spacing: float = 0.25
     """Build-time (pre-reset) positions: a row at y = park_y spaced this far apart."""
@@ -223,6 +225,51 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         """Centre of the dish's foot (world frame)."""
         T = se3.pose_to_matrix(np.array(o.pose))
         return T[:3, 3] - T[:3, 2] * o.size[2] / 2
+
+    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+        """A dish with nothing on or in it, onto/into another free dish that accepts it (centred within a
+        few mm) or onto a free table spot; random yaw, placed 2 mm above its rest height."""
+        cfg = self.cfg
+        pos = self.object_poses()[env_index, :, :3].cpu().numpy().astype(float)
+        specs = [TABLEWARE[o.cls] for o in self._geometry]
+        feet = pos[:, 2] - np.array([sp.height / 2 for sp in specs])
+        n = len(pos)
+
+        def carries(i: int) -> bool:
+            return any(
+                j != i
+                and feet[j] > feet[i] + 1e-3
+                and np.linalg.norm(pos[j, :2] - pos[i, :2]) < specs[i].outer_radius
+                for j in range(n)
+            )
+
+        free = [i for i in range(n) if not carries(i)]
+        oid = int(rng.choice(free))
+        spec = specs[oid]
+        hosts = [
+            j
+            for j in free
+            if j != oid and (self._geometry[j].cls, self._geometry[oid].cls) in bussing_samplers.ACCEPTS
+        ]
+        yaw, gap = rng.uniform(0, 2 * np.pi), 0.002
+        if hosts and rng.random() < 0.6:
+            j = int(rng.choice(hosts))
+            xy = pos[j, :2] + rng.normal(0.0, 0.004, size=2)
+            foot = feet[j] + rest_offset(spec, specs[j], xy - pos[j, :2]) + gap
+        else:
+            others = [j for j in range(n) if j != oid]
+            for _ in range(2000):
+                xy = np.array([rng.uniform(*cfg.spawn_x), rng.uniform(*cfg.spawn_y)])
+                if all(
+                    np.linalg.norm(xy - pos[j, :2])
+                    >= spec.outer_radius + specs[j].outer_radius + cfg.spawn_clearance
+                    for j in others
+                ):
+                    break
+            else:
+                return oid, self.object_poses()[env_index, oid].cpu().numpy()  # no room: stay
+            foot = gap
+        return oid, np.array([xy[0], xy[1], foot + spec.height / 2, *se3.yaw_quat(yaw)])
 
     def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
         if not hasattr(self, "_ref_idx") or len(self._ref_idx) != self.num_envs:

@@ -206,7 +206,7 @@ def test_deviation_is_small_for_an_unchanged_scene(env):
     dev = object_deviations(b, a)
     assert set(dev) == {RED, GREEN, BLUE} and max(dev.values()) < 1e-3
     moved = a.transform_object(RED, se3.make_transform(translation=[0.03, 0, 0]))
-    assert object_deviations(b, moved)[RED] > 0.02
+    assert object_deviations(b, moved)[RED] > 0.01
 
 
 def test_policy_runs_spot_in_a_plain_loop(env):

@@ -25,6 +25,7 @@ from spot_maniskill import se3
 from spot_maniskill.envs import make_env, resolve_env_id
 from spot_maniskill.learning.data import Transition, episode_path, write_episode
 from spot_maniskill.observation import observe
+from spot_maniskill.suites import parse_kwarg
 
 GENERATOR = "spot-maniskill teleport-and-settle v1"
 
@@ -68,17 +69,19 @@ def generate_episode(env, seed: int, moves: int, rng: np.random.Generator) -> li
     return out
 
 
-def generate(env_name: str, out: Path, episodes: int, moves: int, seed: int, progress: bool = True) -> list[Path]:
+def generate(
+    env_name: str, out: Path, episodes: int, moves: int, seed: int, progress: bool = True, **env_kwargs
+) -> list[Path]:
     """Write ``episodes`` episode files of ``moves`` transitions each; deterministic by ``seed``."""
     env_id = resolve_env_id(env_name)
-    env = make_env(env_id)
+    env = make_env(env_id, **env_kwargs)
     paths = []
     try:
         for e in tqdm(range(episodes), desc=f"demos {env_id}", disable=not progress):
             ep_seed = seed * 100_000 + e
             rng = np.random.default_rng(ep_seed)
             transitions = generate_episode(env, ep_seed, moves, rng)
-            meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed}
+            meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed, "env_kwargs": env_kwargs}
             paths.append(write_episode(episode_path(out, env_id, ep_seed), transitions, meta))
     finally:
         env.close()
@@ -92,8 +95,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--moves", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
     args = p.parse_args(argv)
-    paths = generate(args.env, args.out, args.episodes, args.moves, args.seed)
+    env_kwargs = dict(map(parse_kwarg, args.kwarg))
+    paths = generate(args.env, args.out, args.episodes, args.moves, args.seed, **env_kwargs)
     n = args.episodes * args.moves
     print(json.dumps({"episodes": len(paths), "transitions": n, "out": str(args.out)}))
 
