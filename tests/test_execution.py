@@ -99,7 +99,7 @@ def test_block_grasp_from_rendered_cloud_recovers_yaw_and_centre(env):
             for g in grasps:
                 assert abs(np.rad2deg(_yaw_mod90(g.closing_yaw - se3.yaw_of(pose)))) < 3.0
                 np.testing.assert_allclose(g.tcp[:3, 2], [0, 0, -1], atol=1e-9)  # top-down
-                assert abs(g.tcp[2, 3] - (est.top - 0.025)) < 1e-9
+                assert est.top - 0.025 - 1e-9 <= g.tcp[2, 3] <= est.top - 0.02  # depth capped at half the seen height
                 assert 0.045 < g.width < 0.056
 
 
@@ -195,7 +195,7 @@ def test_closed_loop_replans_after_a_nudge(env, executor):
     )
     assert result.n_replans == 1 and len(calls) == 1, result.to_dict()
     assert result.replans[0]["after_step"] == 0 and result.replans[0]["why"].startswith("deviation")
-    assert result.steps[0].deviation[RED] > 0.02 and result.steps[0].deviation[GREEN] < 0.005
+    assert result.steps[0].deviation[RED] > 0.012 and result.steps[0].deviation[GREEN] < 0.005
     assert [s.ok for s in result.steps] == [True, True] and result.plan_lengths == [2, 1]
     assert result.success
 

@@ -83,3 +83,46 @@ def test_packing_goal_false_with_one_block_left_on_table(packing_env):
     obs, _ = packing_env.reset(options={"scene": goal})
     assert not bool(packing_env.unwrapped.evaluate()["success"][0])
     assert not task.goal(observe(packing_env, obs))
+
+
+@pytest.fixture(scope="module")
+def bussing_env():
+    e = make_env("SpotTableBussing")
+    yield e
+    e.close()
+
+
+def _bussing_goal_scene(env, towers_index: int, seed: int):
+    from spot_maniskill.scene import Scene, SceneObject
+    from spot_maniskill.tasks import bussing_samplers
+    from spot_maniskill.tasks.table_bussing import GOAL_TYPE, VARIANTS
+    from spot_maniskill.tasks.tableware import TABLEWARE
+
+    base = env.unwrapped
+    classes = VARIANTS[base.variant]
+    ref = classes.index("plate")
+    towers = bussing_samplers.goal_states(classes, ref)[towers_index]
+    poses = base.layout_towers(sorted(towers), classes, np.random.default_rng(seed))
+    objects = tuple(SceneObject(i, c, TABLEWARE[c].size, poses[i]) for i, c in enumerate(classes))
+    return Scene(base.spec.id, objects, {"type": GOAL_TYPE, "reference": ref}, {})
+
+
+def test_bussing_goal_matches_evaluate(bussing_env):
+    from spot_maniskill.tasks.bussing_samplers import goal_states
+    from spot_maniskill.tasks.table_bussing import VARIANTS
+
+    classes = VARIANTS[bussing_env.unwrapped.variant]
+    n_goals = len(goal_states(classes, classes.index("plate")))
+    scenes = [_bussing_goal_scene(bussing_env, i, seed=i) for i in range(n_goals)]
+    scenes += (
+        load_suite("table_bussing/two_plates/len2")[:3] + load_suite("table_bussing/two_plates/len4")[:2]
+    )
+    outcomes = []
+    for scene in scenes:
+        obs, _ = bussing_env.reset(options={"scene": scene})
+        for _ in range(3):
+            obs, *_ = bussing_env.step(None)
+        sim = bool(bussing_env.unwrapped.evaluate()["success"][0])
+        assert task_for_scene(scene).goal(observe(bussing_env, obs)) == sim, scene.meta
+        outcomes.append(sim)
+    assert outcomes[:n_goals] == [True] * n_goals and not any(outcomes[n_goals:])
