@@ -1,8 +1,14 @@
-"""`python -m spot_maniskill.run`: the main job on a default scene.
+"""`python -m spot_maniskill.run`: observe, plan with SPOT, execute with the Panda, record a video.
 
-For each requested environment: create it, reset to a seeded default scene, render one segmented point
-cloud, save a picture of it (plus the cloud and the scene file) under ``--out``, and print a summary
-with timings.
+    python -m spot_maniskill.run --env SpotBlockStacking --seed 0
+    python -m spot_maniskill.run --env SpotTableBussing --scene assets/scenes/table_bussing/two_plates/len2/000.json
+
+Creates the env (CPU simulation and rendering), resets it to a seeded default scene or a scene file,
+renders the segmented point cloud, plans on it (shipped learned models by default), executes the plan
+with ManiSkill's Panda motion planner — closed loop by default: re-observe after every step and replan
+when the observation deviates from the prediction or a step fails — and writes to ``--out``: plan.json
+(+ npz), stats.json, search_graph.png, plan_graph.png, plan_strip.png, cloud.png, execution.json,
+video/*.mp4 and summary.json. Exit status 0 on success, 1 on a failed or unplanned episode, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -13,78 +19,163 @@ import sys
 import time
 from pathlib import Path
 
-from spot_maniskill.envs import ENV_IDS, UnknownEnvError, make_env, resolve_env_id
-from spot_maniskill.observation import observe, time_observation
+import numpy as np
+
+from spot_maniskill.envs import UnknownEnvError, make_env, resolve_env_id
+from spot_maniskill.observation import observe
+from spot_maniskill.pipeline import (
+    DEVIATIONS,
+    OBJECT_SUGGESTERS,
+    PLACEMENTS,
+    UnknownPlannerError,
+    build_planner,
+    write_plan_outputs,
+)
+from spot_maniskill.planners.configs import CONFIGS
+from spot_maniskill.planners.factories import MissingCheckpointError
 from spot_maniskill.plotting import save_cloud_picture
+from spot_maniskill.scene import Scene, SceneError
+
+VIDEO_SIZE = 256
+VIDEO_EVERY = 3
+"""Record every third control step (20 Hz control -> ~6.7 frames per simulated second, played at 10 fps)."""
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m spot_maniskill.run", description=__doc__.splitlines()[0])
-    p.add_argument("--env", action="append", help="environment id or short name (repeatable; default: all)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scene", type=Path, help="scene JSON file to reset to (one --env only)")
+    p.add_argument("--env", default="SpotBlockStacking", help="environment id or short name")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (ignored with --scene)")
+    p.add_argument("--scene", type=Path, help="scene JSON file")
+    p.add_argument("--planner", default="spot", help=f"one of {', '.join(sorted(CONFIGS))}")
+    p.add_argument("--placement", default="learned", choices=PLACEMENTS)
+    p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
+    p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
+    p.add_argument("--open-loop", action="store_true", help="execute the first plan without replanning")
+    p.add_argument("--max-replans", type=int, default=3)
+    p.add_argument("--no-video", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out/run"))
     return p.parse_args(argv)
 
 
-def run_env(env_id: str, seed: int, scene: Path | None, out: Path) -> dict:
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def run(args: argparse.Namespace) -> dict:
+    """One episode; returns the summary dict (also written to ``summary.json``)."""
+    from spot_maniskill.execution.closed_loop import execute_plan
+
+    env_id = resolve_env_id(args.env)
+    scene = Scene.load(args.scene) if args.scene else None
+    if scene is not None and scene.env_id != env_id:
+        raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    _log(f"creating {env_id} (CPU simulation and rendering)")
     t0 = time.perf_counter()
-    env = make_env(env_id)
-    t_make = time.perf_counter() - t0
+    video = not args.no_video
+    env = make_env(
+        env_id,
+        control_mode="pd_joint_pos",
+        render_mode="rgb_array" if video else None,
+        human_render_camera_configs=dict(width=VIDEO_SIZE, height=VIDEO_SIZE),
+    )
+    if video:
+        from mani_skill.utils.wrappers.record import RecordEpisode
+
+        env = RecordEpisode(
+            env,
+            output_dir=str(args.out / "video"),
+            save_trajectory=False,
+            save_video=True,
+            video_fps=10,
+            save_video_trigger=lambda n: n % VIDEO_EVERY == 0,
+        )
+    times = {"make_env": time.perf_counter() - t0}
     try:
+        obs, _ = env.reset(seed=None if scene else args.seed, options={"scene": scene} if scene else None)
+        episode_scene = env.unwrapped.episode_scene()
         t0 = time.perf_counter()
-        options = {"scene": scene} if scene is not None else None
-        obs, _ = env.reset(seed=seed, options=options)
-        t_reset = time.perf_counter() - t0
         cloud = observe(env, obs)
-        t_obs = time_observation(env, repeats=3)
-        info = env.unwrapped.evaluate()
-        folder = out / env_id
-        folder.mkdir(parents=True, exist_ok=True)
-        picture = save_cloud_picture(cloud, folder / "cloud.png", title=f"{env_id} seed {seed}")
-        cloud.to_npz(folder / "cloud.npz")
-        env.unwrapped.episode_scene().save(folder / "scene.json")
-        missing = cloud.missing_objects()
-        return {
-            "env_id": env_id,
-            "seed": seed,
-            "make_s": round(t_make, 3),
-            "reset_s": round(t_reset, 3),
-            "observe_s": round(t_obs, 3),
-            "cloud": cloud.summary(),
-            "missing_objects": missing,
-            "success": bool(info["success"][0]),
-            "picture": str(picture),
-        }
+        times["observe"] = time.perf_counter() - t0
+        save_cloud_picture(cloud, args.out / "cloud.png", title=f"{env_id}: observed cloud")
+        _log(f"observed {cloud.summary()}")
+        planner = build_planner(
+            episode_scene, args.planner, args.placement, args.object_suggester, args.deviation
+        )
+        rng = np.random.default_rng(args.seed)
+        t0 = time.perf_counter()
+        plan = planner.plan(cloud, rng)
+        times["planning"] = time.perf_counter() - t0
+        write_plan_outputs(plan, args.out)
+        s = plan.stats
+        _log(
+            f"{'plan found' if plan.found else 'no plan'} ({s.reason}) in {times['planning']:.2f} s: "
+            f"{len(plan.steps)} steps, {s.generated} generated / {s.expanded} expanded nodes"
+        )
+        for line in plan.describe().splitlines():
+            _log(f"  {line}")
+
+        def replan(new_cloud):
+            _log("replanning from the new observation")
+            return planner.plan(new_cloud, rng)
+
+        def after_step(_env, step) -> None:
+            state = "ok" if step.ok else f"FAILED ({step.reason})"
+            _log(f"  executed step {step.step_index + 1} ({step.object_class}#{step.object_id}): {state}")
+
+        _log(f"executing ({'open' if args.open_loop else 'closed'} loop)")
+        result = execute_plan(
+            env,
+            plan if plan.found else None,
+            planner_fn=replan,
+            closed_loop=not args.open_loop,
+            max_replans=args.max_replans,
+            cloud=cloud,
+            after_step=after_step,
+        )
+        result.to_json(args.out / "execution.json")
+        times["execution"] = result.timings.get("total", 0.0)
     finally:
+        if video:
+            # RecordEpisode.close() consults the frame trigger before flushing, so it may skip the video.
+            env.flush_video(name="episode")
         env.close()
+    videos = sorted(str(p) for p in (args.out / "video").glob("*.mp4")) if video else []
+    summary = {
+        "env_id": env_id,
+        "seed": None if scene else args.seed,
+        "scene": str(args.scene) if args.scene else None,
+        "planner": args.planner,
+        "placement": args.placement,
+        "closed_loop": not args.open_loop,
+        "plan_found": plan.found,
+        "plan": plan.describe().splitlines(),
+        "planning": {"generated": s.generated, "expanded": s.expanded, "timing": s.timing},
+        "success": result.success,
+        "execution_reason": result.reason,
+        "replans": result.n_replans,
+        "env_steps": result.env_steps,
+        "times_s": {k: round(v, 3) for k, v in times.items()},
+        "videos": videos,
+    }
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
-        env_ids = [resolve_env_id(e) for e in args.env] if args.env else list(ENV_IDS)
-    except UnknownEnvError as e:
+        summary = run(args)
+    except (UnknownEnvError, UnknownPlannerError, SceneError, MissingCheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.scene is not None and len(env_ids) != 1:
-        print("error: --scene needs exactly one --env", file=sys.stderr)
-        return 2
-    results = []
-    for env_id in env_ids:
-        print(f"[{env_id}] creating, resetting (seed {args.seed}) and observing ...", flush=True)
-        r = run_env(env_id, args.seed, args.scene, args.out)
-        results.append(r)
-        print(
-            f"[{env_id}] make {r['make_s']:.1f} s, reset {r['reset_s']:.2f} s, observe {r['observe_s']:.3f} s; "
-            f"{r['cloud']}; success={r['success']}; picture {r['picture']}"
-        )
-        if r["missing_objects"]:
-            print(f"[{env_id}] warning: no points for {r['missing_objects']} (occluded)")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.json").write_text(json.dumps(results, indent=1))
-    print(f"summary written to {args.out / 'summary.json'}")
-    return 0
+    t = summary["times_s"]
+    print(
+        f"\n{summary['env_id']}: {'SUCCESS' if summary['success'] else 'FAILED'} "
+        f"({summary['execution_reason']}, {summary['replans']} replans); planning {t.get('planning', 0):.2f} s, "
+        f"execution {t.get('execution', 0):.1f} s, {summary['env_steps']} env steps; outputs in {args.out}"
+    )
+    return 0 if summary["success"] else 1
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """Plan execution: point-cloud grasps, one pick-and-place step with the motion planner, failure reports,
 closed-loop replanning, SPOT as a step-by-step policy. Simulator poses are read only to judge."""
 
+import itertools
+
 import numpy as np
 import pytest
 import sapien
@@ -99,7 +101,8 @@ def test_block_grasp_from_rendered_cloud_recovers_yaw_and_centre(env):
             for g in grasps:
                 assert abs(np.rad2deg(_yaw_mod90(g.closing_yaw - se3.yaw_of(pose)))) < 3.0
                 np.testing.assert_allclose(g.tcp[:3, 2], [0, 0, -1], atol=1e-9)  # top-down
-                assert est.top - 0.025 - 1e-9 <= g.tcp[2, 3] <= est.top - 0.02  # depth capped at half the seen height
+                # 2.5 cm below the top, capped at half the visible height
+                assert est.top - 0.025 - 1e-9 <= g.tcp[2, 3] <= est.top - 0.02
                 assert 0.045 < g.width < 0.056
 
 
@@ -226,3 +229,46 @@ def test_policy_runs_spot_in_a_plain_loop(env):
     assert successes[-1] and any(successes)  # ManiSkill's success_at_end / success_once
     assert policy.result.env_steps == policy.n_actions
     assert policy.result.env_steps == len(successes) - 1  # the last call held still
+
+
+def test_rim_pick_and_place_of_a_bowl_on_the_bussing_table():
+    from spot_maniskill.execution import ExecutorConfig
+    from spot_maniskill.execution.grasps import estimate_dish
+
+    env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
+    try:
+        base = env.unwrapped
+        with cheap_steps(env):  # find a scene with a free-standing bowl without rendering
+            for seed in range(60):
+                env.reset(seed=seed)
+                towers = base.episode_scene().meta["towers"]
+                free = [t[0] for t in towers if len(t) == 1 and base.object_class_names[t[0]] == "bowl"]
+                if free:
+                    break
+            else:
+                pytest.skip("no free-standing bowl in the first 60 scenes")
+        oid = free[0]
+        cloud = render_cloud(env)
+        est = estimate_dish(cloud.object_points(oid))
+        others = [estimate_dish(cloud.object_points(o)) for o in cloud.movable_ids if o != oid]
+        target = None
+        for d, a in itertools.product((0.15, 0.2, 0.25), np.linspace(0, 2 * np.pi, 24, endpoint=False)):
+            p = est.centre[:2] + d * np.array([np.cos(a), np.sin(a)])
+            reachable = np.linalg.norm(p - [-0.615, 0.0]) < 0.62 and p[0] > -0.25 and abs(p[1]) < 0.3
+            if reachable and all(
+                np.linalg.norm(p - o.centre[:2]) > o.rim_radius + est.rim_radius + 0.03 for o in others
+            ):
+                target = p
+                break
+        assert target is not None
+        T = se3.yaw_about(est.centre, np.deg2rad(20.0), [*(target - est.centre[:2]), 0.0])
+        goal = T @ _pose(env, oid)
+        executor = StepExecutor(env, ExecutorConfig(joint_vel_limits=0.5, joint_acc_limits=0.5))
+        r = execute_step(env, cloud, oid, T, executor=executor)
+        assert r.ok, r.to_dict()
+        assert r.grasp["kind"] == "rim" and r.gripper_width > 0.002
+        final = _pose(env, oid)
+        assert np.linalg.norm(final[:3, 3] - goal[:3, 3]) < 0.015
+        assert np.rad2deg(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0  # upright
+    finally:
+        env.close()

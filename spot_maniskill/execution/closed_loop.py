@@ -175,8 +175,13 @@ def plan_actions(
         t_replan += dt
         found = new_plan is not None and new_plan.found
         out.replans.append(
-            {"after_step": index - 1, "why": why, "found": found, "length": len(new_plan) if found else None,
-             "seconds": dt}
+            {
+                "after_step": index - 1,
+                "why": why,
+                "found": found,
+                "length": len(new_plan) if found else None,
+                "seconds": dt,
+            }
         )
         if not found:
             out.reason = "replan_failed"
@@ -225,7 +230,9 @@ def execute_plan(
         t1 = time.perf_counter()
         plan = planner_fn(cloud)
         t_plan = time.perf_counter() - t1
-    gen = plan_actions(executor, plan, cloud, planner_fn, closed_loop, max_replans, deviation_threshold, after_step)
+    gen = plan_actions(
+        executor, plan, cloud, planner_fn, closed_loop, max_replans, deviation_threshold, after_step
+    )
     result, n, t_env = drive(env, gen)
     result.env_steps = n
     result.timings["motion"] = t_env

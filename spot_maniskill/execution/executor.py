@@ -8,8 +8,10 @@ One step, with T the world-frame 4x4 applied to the object's points:
 1. grasps from the object's points (`grasps.grasp_candidates`), nearest the wrist's yaw first;
 2. for each candidate, the whole motion is planned dry (mplib, chained from the current joints) and the
    first candidate whose every segment plans is kept: pre-grasp above -> descend -> (close) -> lift straight
-   up to a transit height clearing every other object -> transit to above the place pose -> descend to the
-   place pose (+ a few mm) -> (open) -> retreat up -> back to the observation pose (`OBSERVE_QPOS`);
+   up -> transit (screw, else RRT-Connect) to above the place pose, high enough to clear the objects near
+   the pick -> place corridor -> descend to the place pose (+ a few mm) -> (open) -> retreat up -> back to
+   the observation pose (`OBSERVE_QPOS`); every pose target is checked with IK first (mplib's screw loop
+   does not terminate for some unreachable targets);
 3. the place pose is ``T @ grasp`` (the object is assumed rigidly held at its pre-grasp estimate, so the
    object ends at T applied to its pose, rotation included);
 4. other objects are obstacles for mplib from their observed points (voxel subsampled); the held object
@@ -57,9 +59,12 @@ class ExecutorConfig:
     pregrasp_height: float = 0.06
     """Pre-grasp (and post-place retreat) TCP offset straight up from the grasp (m)."""
     min_lift: float = 0.08
-    """The held object is lifted at least this far above where it was picked."""
+    """The held object is first lifted this far straight up."""
     transit_clearance: float = 0.04
-    """The held object's bottom clears the highest other object by this during the transit."""
+    """At the end of the transit the held object's bottom clears the highest other object near the
+    pick -> place corridor by this (mplib checks the path against all obstacle points)."""
+    corridor_margin: float = 0.05
+    """Obstacle points within the held object's radius plus this of the pick -> place line count."""
     release_height: float = 0.006
     """The object is released this far above its target pose."""
     joint_vel_limits: float = 0.9
@@ -75,6 +80,8 @@ class ExecutorConfig:
     obstacle_voxel: float = 0.01
     obstacle_radius: float = 0.004
     """Voxel size for the obstacle points handed to mplib and their collision radius (m)."""
+    finger_reach: float = 0.02
+    """How far (m) the fingers reach below the TCP (for the held-object box of a rim pinch)."""
     attach_held: bool = True
     """Model the held object as an attached box during the transit."""
     rrt_planning_time: float = 1.0
@@ -177,6 +184,13 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(0.5 * (dab.sqrt().mean() + dba.sqrt().mean()))
 
 
+def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of 2-D points from the segment a-b."""
+    d = b - a
+    t = np.clip(((xy - a) @ d) / max(float(d @ d), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(xy - (a + t[:, None] * d), axis=1)
+
+
 def _pose7(T: np.ndarray) -> np.ndarray:
     return se3.matrix_to_pose(T)
 
@@ -239,6 +253,7 @@ class StepExecutor:
             joint_acc_limits=config.joint_acc_limits,
         )
         self.mp = self.solver.planner
+        self._attached = False
         self.gripper = OPEN
         self.planning_time = 0.0
         self.observe_time = 0.0
@@ -273,10 +288,24 @@ class StepExecutor:
         self.mp.update_point_cloud(pts, radius=self.config.obstacle_radius)
         return True
 
-    def attach_box(self, grasp: Grasp) -> None:
-        obj = grasp.object_in_tcp()
-        size = np.maximum(grasp.object_extents - 0.004, 0.005)
+    def attach_box(self, grasp: Grasp) -> bool:
+        """Model the held object as a box on the TCP for mplib (shrunk 2 mm a side so it clears the
+        fingers); for a rim pinch only the part below the fingertips. Returns whether a box is attached."""
+        cfg = self.config
+        lo, centre = grasp.bottom, np.array(grasp.object_centre, dtype=np.float64)
+        size = np.maximum(np.asarray(grasp.object_extents, dtype=np.float64) - 0.004, 0.0)
+        if grasp.kind == "rim":
+            hi = grasp.tcp[2, 3] - cfg.finger_reach
+            size[2] = hi - lo
+            centre[2] = 0.5 * (lo + hi)
+        if np.min(size) < 0.005:
+            self.mp.planning_world.remove_attach()
+            self._attached = False
+            return False
+        obj = se3.invert(grasp.tcp) @ se3.make_transform(grasp.tcp[:3, :3], centre)
         self.mp.update_attached_box(size.tolist(), _pose7(obj).tolist())
+        self._attached = True
+        return True
 
     def _quiet(self):
         return contextlib.redirect_stdout(io.StringIO())
@@ -286,17 +315,25 @@ class StepExecutor:
         t0 = time.perf_counter()
         dt = self.base.control_timestep
         goal = _pose7(target)
+        attach = attach and self._attached
         try:
             with self._quiet():
                 # mplib's screw loop never ends for some unreachable targets: check IK first
                 if not self._reachable(goal, qpos, obstacles, attach):
                     res = None
                 elif method == "screw":
-                    res = self.mp.plan_screw(goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach)
+                    res = self.mp.plan_screw(
+                        goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach
+                    )
                 else:
                     res = self.mp.plan_qpos_to_pose(
-                        goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach,
-                        planning_time=self.config.rrt_planning_time, wrt_world=True,
+                        goal,
+                        qpos,
+                        time_step=dt,
+                        use_point_cloud=obstacles,
+                        use_attach=attach,
+                        planning_time=self.config.rrt_planning_time,
+                        wrt_world=True,
                     )
         except Exception:  # mplib raises on some degenerate inputs; a failed plan either way
             res = None
@@ -309,7 +346,9 @@ class StepExecutor:
         world = self.mp.planning_world
         world.set_use_point_cloud(obstacles)
         world.set_use_attach(attach)
-        status, _ = self.mp.IK(self.mp.transform_goal_to_wrt_base(goal7), qpos, n_init_qpos=self.config.ik_restarts)
+        status, _ = self.mp.IK(
+            self.mp.transform_goal_to_wrt_base(goal7), qpos, n_init_qpos=self.config.ik_restarts
+        )
         return status == "Success"
 
     def plan_qpos(self, goal: np.ndarray, qpos: np.ndarray, obstacles: bool):
@@ -317,8 +356,11 @@ class StepExecutor:
         try:
             with self._quiet():
                 res = self.mp.plan_qpos_to_qpos(
-                    [np.asarray(goal, dtype=np.float64)], qpos, time_step=self.base.control_timestep,
-                    use_point_cloud=obstacles, planning_time=self.config.rrt_planning_time,
+                    [np.asarray(goal, dtype=np.float64)],
+                    qpos,
+                    time_step=self.base.control_timestep,
+                    use_point_cloud=obstacles,
+                    planning_time=self.config.rrt_planning_time,
                 )
         except Exception:
             res = None
@@ -494,19 +536,20 @@ class StepExecutor:
         cfg = self.config
         place = T @ g.tcp
         hang = g.tcp[2, 3] - float(pts[:, 2].min())  # how far the held object reaches below the TCP
-        top = float(others[:, 2].max()) if len(others) else 0.0
-        transit_z = max(
-            g.tcp[2, 3] + cfg.min_lift,
-            place[2, 3] + cfg.pregrasp_height,
-            top + cfg.transit_clearance + hang,
-        )
-        lift = _raise(g.tcp, transit_z - g.tcp[2, 3])
-        above_place = _raise(place, transit_z - place[2, 3])
+        # obstacles near the straight pick -> place corridor set the transit height
+        a, b = bbox_centre(pts)[:2], bbox_centre(placed)[:2]
+        radius = 0.5 * float(np.max(pts[:, :2].max(0) - pts[:, :2].min(0))) + cfg.corridor_margin
+        near = others[_segment_distance(others[:, :2], a, b) < radius] if len(others) else others
+        top = float(near[:, 2].max()) if len(near) else 0.0
+        lift_z = g.tcp[2, 3] + cfg.min_lift
+        transit_z = max(place[2, 3] + cfg.pregrasp_height, top + cfg.transit_clearance + hang, lift_z)
         segs = [
             _Segment("pregrasp", _raise(g.tcp, cfg.pregrasp_height), methods=("screw", "rrt")),
             _Segment("approach", g.tcp, gripper_after=CLOSED),
-            _Segment("lift", lift),
-            _Segment("transit", above_place, methods=("screw", "rrt"), attach=cfg.attach_held),
+            _Segment("lift", _raise(g.tcp, cfg.min_lift)),
+            _Segment(
+                "transit", _raise(place, transit_z - place[2, 3]), methods=("screw", "rrt"), attach=True
+            ),
             _Segment("place", _raise(place, cfg.release_height), gripper_after=self.release_command()),
             _Segment("retreat", _raise(place, cfg.release_height + cfg.pregrasp_height)),
         ]

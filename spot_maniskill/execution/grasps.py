@@ -14,8 +14,9 @@ ManiSkill's ``Panda.build_grasp_pose`` convention), here always top-down (approa
   so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim.
 
 Every grasp of a parallel gripper has a twin rotated 180 deg about the approach axis. `grasp_candidates`
-returns both (and the fallbacks), ordered by how far the TCP would have to turn from its current yaw; the
-executor takes the first one the arm can reach at both the pick and the place.
+returns both (and the fallbacks), ordered by the family's rank (``info["rank"]``: shorter side / far side
+first), then by how far the TCP would have to turn from its current yaw; the executor takes the first one
+whose whole pick-and-place motion plans (dry run), so joint-7 limits at the place pose are respected.
 
 New object families: write ``fn(points, config, robot_xy) -> list[Grasp]`` and `register_grasp` it.
 """
@@ -149,7 +150,11 @@ def estimate_block(points: np.ndarray, config: GraspConfig = GraspConfig()) -> B
     bottom = float(points[:, 2].min())
     yaw, centre, sides = min_area_rectangle(points[:, :2], config.yaw_step_deg)
     return BlockEstimate(
-        np.array([centre[0], centre[1], (top + bottom) / 2]), yaw, np.array([sides[0], sides[1], top - bottom]), top, bottom
+        np.array([centre[0], centre[1], (top + bottom) / 2]),
+        yaw,
+        np.array([sides[0], sides[1], top - bottom]),
+        top,
+        bottom,
     )
 
 
@@ -231,8 +236,16 @@ def block_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) 
         rank = 0 if width <= narrow + config.square_tolerance else 1
         tcp = top_down_tcp(position, yaw)
         out.append(
-            Grasp(tcp, "top_down", float(width), est.centre, np.array([other, width, est.extents[2]]), est.top,
-                  est.bottom, {"rank": rank, "block_yaw": est.yaw, "sides": est.extents[:2].tolist()})
+            Grasp(
+                tcp,
+                "top_down",
+                float(width),
+                est.centre,
+                np.array([other, width, est.extents[2]]),
+                est.top,
+                est.bottom,
+                {"rank": rank, "block_yaw": est.yaw, "sides": est.extents[:2].tolist()},
+            )
         )
     if not out:
         raise GraspError(f"block footprint {np.round(est.extents[:2], 3).tolist()} is wider than the gripper")
@@ -253,8 +266,16 @@ def rim_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) ->
         tcp = top_down_tcp(position, a)
         d = 2 * est.rim_radius
         out.append(
-            Grasp(tcp, "rim", config.rim_wall, est.centre, np.array([d, d, est.top - est.bottom]), est.top, est.bottom,
-                  {"rank": len(out), "rim_radius": est.rim_radius, "rim_angle": a})
+            Grasp(
+                tcp,
+                "rim",
+                config.rim_wall,
+                est.centre,
+                np.array([d, d, est.top - est.bottom]),
+                est.top,
+                est.bottom,
+                {"rank": len(out), "rim_radius": est.rim_radius, "rim_angle": a},
+            )
         )
     return out
 
@@ -292,6 +313,4 @@ def grasp_candidates(
     base = grasp_family(object_class)(np.asarray(points), config, np.asarray(robot_xy, dtype=np.float64))
     ref = closing_yaw(current_tcp) if current_tcp is not None else 0.0
     out = [t for g in base for t in (g, g.flipped())]
-    return sorted(
-        out, key=lambda t: (t.info.get("rank", 0), abs(float(se3.wrap_angle(t.closing_yaw - ref))))
-    )
+    return sorted(out, key=lambda t: (t.info.get("rank", 0), abs(float(se3.wrap_angle(t.closing_yaw - ref)))))

@@ -75,15 +75,21 @@ class SpotPolicy:
     def _cloud(self, obs: Any):
         base = self.env.unwrapped
         if isinstance(obs, dict) and "pointcloud" in obs:
-            return cloud_from_observation(obs, base.segmentation_map(), base.object_class_names,
-                                          self.executor.config.cloud)
+            return cloud_from_observation(
+                obs, base.segmentation_map(), base.object_class_names, self.executor.config.cloud
+            )
         return render_cloud(self.env, self.executor.config.cloud)
 
     def _start(self, obs: Any) -> None:
         cloud = self._cloud(obs)
         self.plan = self.fixed_plan if self.fixed_plan is not None else self.planner_fn(cloud)
         self._gen = plan_actions(
-            self.executor, self.plan, cloud, self.planner_fn, self.closed_loop, self.max_replans,
+            self.executor,
+            self.plan,
+            cloud,
+            self.planner_fn,
+            self.closed_loop,
+            self.max_replans,
             self.deviation_threshold,
         )
 

@@ -22,7 +22,6 @@ import torch
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.learning.checkpoints import default_path, load_checkpoint
-from spot_maniskill.learning.ops import symmetric_yaw
 from spot_maniskill.learning.placement import build_batch, to_world
 from spot_maniskill.learning.symmetry import symmetry_order
 
@@ -38,8 +37,11 @@ class LearnedObjectSuggester:
 
 
 def _orientation(points: np.ndarray, order: int) -> float:
-    xy = torch.as_tensor(points[:, :2] - points[:, :2].mean(0), dtype=torch.float64)[None]
-    return float(symmetric_yaw(xy, order)[0])
+    """numpy twin of `ops.symmetric_yaw` for one point set (orientation mod 2*pi/order)."""
+    xy = points[:, :2] - points[:, :2].mean(0)
+    phi = np.arctan2(xy[:, 1], xy[:, 0])
+    r2 = (xy**2).sum(1)
+    return float(np.arctan2((r2 * np.sin(order * phi)).sum(), (r2 * np.cos(order * phi)).sum()) / order)
 
 
 def snap_yaw(
