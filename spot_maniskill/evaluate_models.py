@@ -128,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
+    torch.set_flush_denormal(True)  # subnormal softmax masses are very slow on CPU
     ckpts = {kind: default_path(a.env, kind) for kind in KINDS if default_path(a.env, kind).is_file()}
     for spec in a.ckpt:
         kind, _, path = spec.partition("=")

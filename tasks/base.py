@@ -158,9 +158,12 @@ class SpotRearrangementEnv(BaseEnv):
         """Draw an initial scene; with ``geometry`` given, keep those classes and sizes."""
         raise NotImplementedError
 
-    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
         """A random, physically feasible single-object move for task-agnostic demonstrations:
-        (object id, target 7-D pose slightly above its resting pose). Uses simulator state: labelling only."""
+        (object id, target 7-D pose slightly above its resting pose). With ``any_object`` the moved object
+        may carry others (their load stays behind: deviation data). Simulator state: labelling only."""
         raise NotImplementedError
 
     def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:

@@ -125,7 +125,9 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
 
-    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
         """Move a clear block (nothing on top) onto the table or onto another clear block, random yaw."""
         s = self.cfg.block_size
         pos = self.object_poses()[env_index, :, :3].cpu().numpy()
@@ -138,7 +140,7 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
             )
 
         clear = [i for i in range(n) if not covered(i)]
-        oid = int(rng.choice(clear))
+        oid = int(rng.integers(n)) if any_object else int(rng.choice(clear))
         targets = [j for j in clear if j != oid]
         yaw = rng.uniform(0, 2 * np.pi)
         drop = 0.003

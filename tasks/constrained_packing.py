@@ -442,7 +442,9 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                 if self._overlap(o, part.as_scene_object()):
                     raise SceneError(f"object {o.id} ({o.cls}) overlaps the shelf ({part.name})")
 
-    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
         """A block with nothing on it, onto a free spot of the board (yaw near 0° or 90°) or of the table
         beside the shelf (random yaw); rejection-sampled against the other blocks."""
         poses = self.object_poses()[env_index].cpu().numpy().astype(float)
@@ -454,7 +456,7 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                 for b in objs
             )
 
-        free = [o for o in objs if not carries(o)]
+        free = objs if any_object else [o for o in objs if not carries(o)]
         moved = free[int(rng.integers(len(free)))]
         others = [o for o in objs if o.id != moved.id]
         sx, sy, sz = moved.size

@@ -226,7 +226,9 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         T = se3.pose_to_matrix(np.array(o.pose))
         return T[:3, 3] - T[:3, 2] * o.size[2] / 2
 
-    def sample_demo_move(self, rng: np.random.Generator, env_index: int = 0) -> tuple[int, np.ndarray]:
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
         """A dish with nothing on or in it, onto/into another free dish that accepts it (centred within a
         few mm) or onto a free table spot; random yaw, placed 2 mm above its rest height."""
         cfg = self.cfg
@@ -244,7 +246,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
             )
 
         free = [i for i in range(n) if not carries(i)]
-        oid = int(rng.choice(free))
+        oid = int(rng.integers(n)) if any_object else int(rng.choice(free))
         spec = specs[oid]
         hosts = [
             j

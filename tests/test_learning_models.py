@@ -25,6 +25,7 @@ from spot_maniskill.learning.synthetic import make_deviation_sample, make_transi
 from spot_maniskill.learning.taxposed import TAXPoseD, TAXPoseDConfig, select_latents
 
 torch.set_num_threads(2)
+torch.set_flush_denormal(True)  # subnormals make tiny CPU trainings ~40x slower
 SMALL = DGCNNConfig(in_dim=4, widths=(16, 16, 32, 32), emb_dims=32, k=8)
 
 
@@ -227,13 +228,19 @@ def test_yaw_snap_aligns_cube_with_its_support():
 def test_mde_label_orders_good_and_bad_executions():
     s = make_deviation_sample("SynthStacking", 0)
     pred = s.predicted
-    good = deviation_label(pred, pred, s.start, eps=1e-4)
-    fell = s.start.transform_object(
-        s.moved_id, se3.make_transform(translation=[0.08, 0.0, -0.05]) @ s.transform
-    )
-    bad = deviation_label(pred, fell, s.start, eps=1e-4)
     n_obj = len(s.start.movable_ids)
-    assert good < n_obj and bad > good + 0.5
+    # perfect execution: unmoved objects give 1 each, the moved one eps / (CD(pred, start) + eps) < 1
+    good = deviation_label(pred, pred, s.start, eps=1e-4)
+    assert n_obj - 1 < good < n_obj
+    # synthetic samples whose cube fell off score higher than those that stayed where predicted
+    stable, fell = [], []
+    for seed in range(16):
+        d = make_deviation_sample("SynthStacking", seed)
+        miss = np.linalg.norm(
+            d.predicted.object_points(d.moved_id).mean(0) - d.executed.object_points(d.moved_id).mean(0)
+        )
+        (fell if miss > 0.02 else stable).append(d.deviation)
+    assert stable and fell and min(fell) > max(stable)
 
 
 def test_planner_factory_loads_learned_checkpoints(tmp_path):

@@ -4,7 +4,7 @@ For each episode (env seed) and each of ``actions`` actions: reset to the seed's
 start cloud, draw a feasible single-object move (`sample_demo_move`) and, with probability
 ``p_perturb``, shift its target horizontally by up to ``max_offset`` (so that some placements overhang
 and fall: the deviations the MDE must learn); the *predicted* next cloud is the start cloud with the
-intended transform applied to the object; the *executed* next cloud is observed after teleporting the
+intended transform applied to the object; with probability ``p_any`` the moved object may be one that carries others. The *executed* next cloud is observed after teleporting the
 object there and letting physics settle (`demos.teleport` / `demos.settle`). The raw label is
 `mde.deviation_label(predicted, executed, start, eps)` with the env's eps from `mde.MDE_LABELS`.
 
@@ -32,7 +32,9 @@ from spot_maniskill.learning.mde import MDE_LABELS, deviation_label
 GENERATOR = "spot-maniskill mde teleport-and-settle v1"
 
 
-def generate_episode(env, seed: int, actions: int, rng, p_perturb: float, max_offset: float, eps: float):
+def generate_episode(
+    env, seed: int, actions: int, rng, p_perturb: float, max_offset: float, eps: float, p_any: float = 0.3
+):
     from spot_maniskill.learning.demos import settle, teleport
     from spot_maniskill.observation import observe
 
@@ -42,7 +44,9 @@ def generate_episode(env, seed: int, actions: int, rng, p_perturb: float, max_of
     for _ in range(actions):
         env.reset(seed=seed)
         start = observe(env)
-        oid, target = base.sample_demo_move(rng)
+        # with probability p_any the moved object may carry others (a plate with a cup on it): their
+        # load stays where the prediction keeps it only if nothing falls, so these deviations are large
+        oid, target = base.sample_demo_move(rng, any_object=bool(rng.random() < p_any))
         target = np.array(target, dtype=np.float64)
         if rng.random() < p_perturb:
             a = rng.uniform(-np.pi, np.pi)

@@ -26,9 +26,15 @@ from spot_maniskill.learning.placement import build_batch, to_world
 from spot_maniskill.learning.symmetry import symmetry_order
 
 
+def _fast_cpu() -> None:
+    """Flush subnormal floats to zero: tiny softmax masses otherwise make CPU inference much slower."""
+    torch.set_flush_denormal(True)
+
+
 class LearnedObjectSuggester:
     def __init__(self, model, seed: int = 0):
         self.model, self.seed = model, seed
+        _fast_cpu()
 
     def object_probabilities(self, cloud: SegmentedCloud) -> dict[int, float]:
         if not cloud.movable_ids:
@@ -98,6 +104,7 @@ class LearnedPlacementSuggester:
             snap,
             None if max_yaw_deg is None else math.radians(max_yaw_deg),
         )
+        _fast_cpu()
 
     def suggest(
         self, cloud: SegmentedCloud, object_ids: list[int], k: int, rng: np.random.Generator
@@ -139,6 +146,7 @@ class LearnedPlacementSuggester:
 class LearnedDeviationEstimator:
     def __init__(self, model, scaler=None, seed: int = 0):
         self.model, self.scaler, self.seed = model, scaler, seed
+        _fast_cpu()
 
     def deviations(self, cloud: SegmentedCloud, actions) -> np.ndarray:
         if not actions:
