@@ -19,11 +19,12 @@ KINDS = {"placement": "placement", "object": "object-suggester", "deviation": "m
 """Model kind -> sub-command of ``python -m spot_maniskill.train``."""
 
 CHECKPOINT_FILES = {
-    "placement": ("taxposed", "dense_head"),
+    "placement": ("dense_head", "taxposed"),
     "object": ("object_suggester",),
     "deviation": ("mde",),
 }
-"""Model kind -> checkpoint file stems, in order of preference."""
+"""Model kind -> checkpoint file stems, in order of preference (the dense head measured as accurate as
+TAXPose-D-lite at our training budgets and 5-15x faster per call, so it is the default)."""
 
 _LOADERS: dict[str, Callable[[str, Path], Any]] = {}
 
@@ -58,16 +59,21 @@ def load_learned(
     paths = (
         [Path(checkpoint)] if checkpoint is not None else checkpoint_candidates(kind, env_id, checkpoint_dir)
     )
+    data = "data/mde" if kind == "deviation" else "data/demos"
+    demos = "spot_maniskill.learning.mde_demos" if kind == "deviation" else "spot_maniskill.learning.demos"
     hint = (
-        f"train one with `python -m spot_maniskill.train {KINDS[kind]} --env {env_id}`, or pass a "
-        f"{kind} suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the geometric "
-        "upper-bound baseline, for placement)"
+        f"train one with `python -m {demos} --env {env_id} --out {data}/{env_id}` and then "
+        f"`python -m spot_maniskill.train {KINDS[kind]} --env {env_id} --data {data}/{env_id} --out {paths[0]}`, "
+        f"or pass a {kind} suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the "
+        "geometric upper-bound baseline, for placement)"
     )
     found = [p for p in paths if p.exists()]
     if not found:
         raise MissingCheckpointError(
             f"no {kind} checkpoint for {env_id} (looked for {', '.join(map(str, paths))}): {hint}"
         )
+    if kind not in _LOADERS:
+        import spot_maniskill.learning.suggesters  # noqa: F401  (registers the learned-model loaders)
     if kind not in _LOADERS:
         raise MissingCheckpointError(
             f"found {found[0]} but no loader is registered for {kind!r} models "

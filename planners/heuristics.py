@@ -215,6 +215,11 @@ class TableBussingTask(TaskSpec):
     stack_tol: float = 0.06
     cup_tol: float = 0.09
     kinds: tuple[str, ...] = ("plate", "bowl", "cup")
+    table_z: float = 0.0
+    table_tol: float = 0.015
+    """The reference counts as on the table when its lowest point is within this of the table top."""
+    min_rise: float = 0.003
+    """An object counts as on the reference when its lowest point is at least this above the reference's."""
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
         why = "the table-bussing goal needs it"
@@ -243,7 +248,13 @@ class TableBussingTask(TaskSpec):
         c = box_centres(boxes)[..., :2]
         d = np.linalg.norm(c[:, cols] - c[:, rcol : rcol + 1], axis=2)  # (B, n)
         h = d.sum(axis=1)
-        return TaskValues(h, np.all(d < tols, axis=1), -h)
+        # On it, not merely over it: every other object's bottom above the reference's, and the
+        # reference on the table (else sliding the reference under a tower would count as bussing).
+        bottoms = boxes[..., 0, 2]
+        ref_bottom = bottoms[:, rcol]
+        above = np.all(bottoms[:, cols] >= ref_bottom[:, None] + self.min_rise, axis=1)
+        ref_on_table = ref_bottom <= self.table_z + self.table_tol
+        return TaskValues(h, np.all(d < tols, axis=1) & above & ref_on_table, -h)
 
 
 @dataclass

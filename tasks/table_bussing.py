@@ -174,11 +174,13 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
                 )
         super().validate_scene(scene)
         classes = [o.cls for o in scene.objects]
-        want = VARIANTS[self.variant]
-        if Counter(classes) != Counter(want):
+        matching = [v for v, want in VARIANTS.items() if Counter(classes) == Counter(want)]
+        if not matching:
             have = ", ".join(f"{n} {c}" for c, n in sorted(Counter(classes).items()))
-            need = ", ".join(f"{n} {c}" for c, n in sorted(Counter(want).items()))
-            raise SceneError(f"variant {self.variant!r} needs {need}; the scene has {have}")
+            need = "; ".join(
+                f"{v}: " + ", ".join(f"{n} {c}" for c, n in sorted(Counter(w).items())) for v, w in VARIANTS.items()
+            )
+            raise SceneError(f"the scene has {have}, which matches no variant ({need})")
         goal_type = scene.goal.get("type", GOAL_TYPE)
         if goal_type != GOAL_TYPE:
             raise SceneError(f"goal.type must be {GOAL_TYPE!r}, got {goal_type!r}")
@@ -186,6 +188,9 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         if not isinstance(ref, int) or not 0 <= ref < len(classes) or classes[ref] != "plate":
             raise SceneError(f"goal.reference must be the id of a plate, got {ref!r}")
         self._check_supported(scene)
+        # A scene of the other variant is other geometry: the base reconfigures, and later seeded resets
+        # keep sampling this variant.
+        self.variant = matching[0]
 
     def _check_supported(self, scene: Scene) -> None:
         """Reject upright objects floating above whatever is below them (table or another dish)."""

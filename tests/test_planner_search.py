@@ -303,7 +303,8 @@ def test_registered_loader_is_used_when_a_checkpoint_exists(tmp_path):
 
     (tmp_path / STACK).mkdir()
     (tmp_path / STACK / "taxposed.pt").write_bytes(b"")
-    with pytest.raises(MissingCheckpointError, match="no loader is registered"):
+    # the learned loaders register themselves on first use; a corrupt file names its training command
+    with pytest.raises(Exception, match="corrupt or unreadable.*python -m spot_maniskill.train"):
         factories.load_learned("placement", STACK, checkpoint_dir=tmp_path)
     saved = dict(factories._LOADERS)
     try:

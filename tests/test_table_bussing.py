@@ -226,8 +226,15 @@ def test_two_bowls_variant(env_bowls):
     assert torch.max(torch.abs(base.object_poses()[..., 2] - p0[..., 2])).item() < 0.005
     env_bowls.reset(seed=0, options={"scene": scene_from_towers(env_bowls, [(0, 1, 2, 3)])})
     assert bool(base.evaluate()["success"])
-    with pytest.raises(SceneError, match="variant"):
-        env_bowls.reset(options={"scene": SUITES / "two_plates" / "len2" / "000.json"})
+    # a scene of the other variant is other geometry: the env reconfigures and adopts that variant
+    env_bowls.reset(options={"scene": SUITES / "two_plates" / "len2" / "000.json"})
+    assert base.variant == "two_plates"
+    assert sorted(base.object_class_names.values()) == sorted(VARIANTS["two_plates"])
+    bad = Scene.load(SUITES / "two_plates" / "len2" / "000.json").to_dict()
+    bad["objects"][2]["class"] = "cup"
+    bad["objects"][2]["size"] = list(bad["objects"][3]["size"])
+    with pytest.raises(SceneError, match="matches no variant"):
+        env_bowls.reset(options={"scene": bad})
 
 
 def test_suites_complete():

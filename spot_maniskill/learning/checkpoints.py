@@ -114,7 +114,10 @@ def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
             blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001
         raise _fail(
-            path, kind, env, f"is corrupt or unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]})"
+            path,
+            kind,
+            env,
+            f"is corrupt or unreadable ({type(e).__name__}: {(str(e).splitlines() or [''])[0][:120]})",
         ) from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob:
         raise _fail(path, kind, env, "is not a spot-maniskill checkpoint")
@@ -135,7 +138,7 @@ def load_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
             Path(path),
             blob["kind"],
             env,
-            f"does not match its model ({type(e).__name__}: {str(e).splitlines()[0][:120]})",
+            f"does not match its model ({type(e).__name__}: {(str(e).splitlines() or [''])[0][:120]})",
         ) from e
     model.eval()
     return model, blob["manifest"]
