@@ -107,6 +107,6 @@ def make_planner(
             else UniformObjectSuggester()
         )
     if deviation is None:
-        use = config.use_deviation
+        use = config.use_deviation and spec.uses_deviation
         deviation = load_learned("deviation", env, checkpoint_dir=checkpoint_dir) if use else ZeroDeviation()
     return Planner(spec, config, placement, object_suggester, deviation, name=name)

@@ -126,6 +126,8 @@ class TaskSpec:
     default_k: ClassVar[int] = 10
     collision_grid: ClassVar[dict[str, Any]] = {}
     """`CollisionConfig` fields that size the voxel grid to this task's workspace."""
+    uses_deviation: ClassVar[bool] = True
+    """Whether SPOT's default config loads a learned deviation estimator for this task."""
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> Any:
         raise NotImplementedError
@@ -272,6 +274,7 @@ class ConstrainedPackingTask(TaskSpec):
     env_id: ClassVar[str] = "SpotConstrainedPacking-v1"
     default_k: ClassVar[int] = 5
     collision_grid: ClassVar[dict[str, Any]] = {"size_xy": 0.8}
+    uses_deviation: ClassVar[bool] = False  # the paper plans packing without an MDE
     block_prefix: str = "block"
     shelf_z: float | None = None
     shelf_xy_min: tuple[float, float] | None = None

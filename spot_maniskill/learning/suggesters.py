@@ -24,6 +24,7 @@ from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.learning.checkpoints import default_path, load_checkpoint
 from spot_maniskill.learning.placement import build_batch, to_world
 from spot_maniskill.learning.symmetry import symmetry_order
+from spot_maniskill.shapes import object_corners
 
 
 def _fast_cpu() -> None:
@@ -97,6 +98,44 @@ def clip_yaw(T: np.ndarray, centroid: np.ndarray, max_yaw: float) -> np.ndarray:
     return new
 
 
+def snap_to_support(
+    T: np.ndarray,
+    cloud: SegmentedCloud,
+    oid: int,
+    corners: dict[int, np.ndarray],
+    order: int,
+    z_window: float = 0.03,
+) -> np.ndarray:
+    """Geometric refinement of a learned placement (the network's translations are good to ~1-3 cm,
+    stacking needs < 1.5 cm): if the placed object's centre lands over another object's footprint with
+    its bottom near that object's top, centre it there in xy and rest it on that top; else, if its bottom
+    is near the support points (table, shelf) under it, rest it on them. Dishes (``order`` 0) nest, so
+    they are only centred in xy on the dish they land over. ``corners``: oriented-box corners per id."""
+    placed = se3.apply(T, corners[oid])
+    bottom, centre = placed[:, 2].min(), placed[:, :2].mean(axis=0)
+    shift = np.zeros(3)
+    for other, oc in corners.items():
+        if other == oid:
+            continue
+        ext = oc[:, :2].max(axis=0) - oc[:, :2].min(axis=0)
+        oxy = oc[:, :2].mean(axis=0)
+        if np.linalg.norm(centre - oxy) < 0.35 * float(ext.min()) and (
+            order == 0 or abs(bottom - oc[:, 2].max()) < z_window
+        ):
+            shift[:2] = oxy - centre
+            if order != 0:
+                shift[2] = oc[:, 2].max() - bottom
+            return se3.make_transform(np.eye(3), shift) @ T
+    if order != 0:
+        support = cloud.points[cloud.object_ids < 0]
+        half = 0.5 * float((placed[:, :2].max(axis=0) - placed[:, :2].min(axis=0)).min())
+        under = support[np.linalg.norm(support[:, :2] - centre, axis=1) < half]
+        under = under[np.abs(under[:, 2] - bottom) < z_window]
+        if len(under):
+            shift[2] = float(np.median(under[:, 2])) - bottom
+    return se3.make_transform(np.eye(3), shift) @ T
+
+
 class LearnedPlacementSuggester:
     def __init__(self, model, snap: bool = True, max_yaw_deg: float | None = None):
         self.model, self.snap, self.max_yaw = (
@@ -120,6 +159,7 @@ class LearnedPlacementSuggester:
             out = self.model.sample(b, k)
         Tw = to_world(out["T"], b.frame)  # (B, k, 4, 4)
         probs = out["prob"].double().numpy()
+        corners = dict(zip(cloud.movable_ids, object_corners(cloud, cloud.movable_ids))) if self.snap else {}
         result = []
         for i, oid in enumerate(object_ids):
             order = symmetry_order(cloud.classes.get(int(oid), ""))
@@ -137,6 +177,8 @@ class LearnedPlacementSuggester:
                         T = fold_yaw(T, cloud.object_points(oid).astype(np.float64).mean(0), order)
                 if self.max_yaw is not None:
                     T = clip_yaw(T, cloud.object_points(oid).astype(np.float64).mean(0), self.max_yaw)
+                if self.snap:
+                    T = snap_to_support(T, cloud, int(oid), corners, order)
                 Ts.append(T)
             p = probs[i] / max(probs[i].sum(), 1e-12)
             result.append((np.stack(Ts), p))
