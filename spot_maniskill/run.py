@@ -66,6 +66,8 @@ def run(args: argparse.Namespace) -> dict:
     from spot_maniskill.execution.closed_loop import execute_plan
 
     env_id = resolve_env_id(args.env)
+    if args.planner not in CONFIGS:
+        raise UnknownPlannerError(f"unknown planner {args.planner!r}; known: {', '.join(sorted(CONFIGS))}")
     scene = Scene.load(args.scene) if args.scene else None
     if scene is not None and scene.env_id != env_id:
         raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")

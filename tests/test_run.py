@@ -1,0 +1,47 @@
+"""The main command end to end: shipped learned models plan a short block-stacking scene, the Panda
+executes it in closed loop, the video and plan files are written; bad input exits with status 2."""
+
+import json
+
+import pytest
+
+from spot_maniskill import run
+from spot_maniskill.suites import SCENES_DIR
+
+SCENE = SCENES_DIR / "block_stacking" / "len1" / "000.json"
+
+
+def test_run_plans_and_executes_with_shipped_models(tmp_path):
+    out = tmp_path / "run"
+    code = run.main(["--env", "SpotBlockStacking", "--scene", str(SCENE), "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["plan_found"] and summary["success"], summary
+    assert code == 0
+    assert summary["placement"] == "learned"
+    for name in ("plan.json", "plan.npz", "stats.json", "execution.json", "plan_strip.png", "search_graph.png"):
+        assert (out / name).is_file(), name
+    video = out / "video" / "episode.mp4"
+    assert video.is_file() and video.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "SpotNoSuchTask"], "unknown environment 'SpotNoSuchTask'"),
+        (["--env", "SpotBlockStacking", "--planner", "dijkstra"], "unknown planner 'dijkstra'"),
+        (
+            ["--env", "SpotTableBussing", "--scene", str(SCENE)],
+            "scene is for 'SpotBlockStacking-v1', not 'SpotTableBussing-v1'",
+        ),
+    ],
+)
+def test_run_rejects_bad_input(argv, message, tmp_path, capsys):
+    assert run.main([*argv, "--no-video", "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_run_rejects_bad_flag(capsys):
+    with pytest.raises(SystemExit) as e:
+        run.main(["--env", "SpotBlockStacking", "--placement", "psychic"])
+    assert e.value.code == 2
+    assert "invalid choice: 'psychic'" in capsys.readouterr().err
