@@ -145,6 +145,8 @@ class SpotRearrangementEnv(BaseEnv):
     # --- task interface --------------------------------------------------------------------------
     object_classes: tuple[str, ...] = ()
     """Class names this task can build."""
+    default_env_id: str = ""
+    """The registered id, for scenes written by an env made without gym.make."""
 
     def _build_fixtures(self) -> None:
         """Static scene parts besides the table (e.g. a shelf)."""
@@ -232,6 +234,21 @@ class SpotRearrangementEnv(BaseEnv):
     def episode_scene(self, env_index: int = 0) -> Scene:
         """The scene this episode was reset to (sampled or given)."""
         return self._scenes[env_index]
+
+    def objects_static(self, lin_thresh: float = 1e-2, ang_thresh: float = 0.5) -> torch.Tensor:
+        """(num_envs,) True where every object is at rest."""
+        flags = [a.is_static(lin_thresh=lin_thresh, ang_thresh=ang_thresh) for a in self.objects]
+        return torch.stack(flags, 1).all(1)
+
+    def any_grasped(self) -> torch.Tensor:
+        """(num_envs,) True where the robot holds any object."""
+        return torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
+
+    def _get_obs_extra(self, info: dict):
+        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+
+    def _env_id(self) -> str:
+        return self.spec.id if self.spec is not None else self.default_env_id
 
     def object_poses(self) -> torch.Tensor:
         """(num_envs, M, 7) simulator poses: for evaluation and labelling only, never for planning."""

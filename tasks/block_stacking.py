@@ -59,6 +59,7 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
     """
 
     object_classes = tuple(BLOCK_COLORS)
+    default_env_id = "SpotBlockStacking-v1"
 
     def __init__(self, *args, sampler="piles", plan_length=None, stack_order=None, **kwargs):
         if sampler not in SAMPLERS:
@@ -180,15 +181,9 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
 
         mid_on_bottom = on(mid, bottom)
         top_on_mid = on(top, mid)
-        static = torch.stack([a.is_static(lin_thresh=1e-2, ang_thresh=0.5) for a in self.objects], 1).all(1)
-        grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
+        static = self.objects_static()
+        grasped = self.any_grasped()
         n_placed = bottom_on_table.int() + (bottom_on_table & mid_on_bottom).int()
         n_placed = n_placed + (bottom_on_table & mid_on_bottom & top_on_mid).int()
         success = (n_placed == 3) & static & ~grasped
         return {"success": success, "blocks_placed": n_placed, "is_static": static, "is_grasped": grasped}
-
-    def _get_obs_extra(self, info: dict):
-        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
-
-    def _env_id(self) -> str:
-        return self.spec.id if self.spec is not None else "SpotBlockStacking-v1"

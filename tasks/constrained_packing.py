@@ -372,6 +372,7 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
     """
 
     object_classes = (BLOCK_CLASS,)
+    default_env_id = ENV_ID
 
     def __init__(
         self,
@@ -507,14 +508,8 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         eye = torch.eye(pose.shape[1], dtype=torch.bool, device=pose.device)
         rests_on = touching & overlap.all(-1) & ~eye
         any_stacked = rests_on.any(-1).any(-1)
-        static = torch.stack(
-            [
-                a.is_static(lin_thresh=cfg.static_lin_thresh, ang_thresh=cfg.static_ang_thresh)
-                for a in self.objects
-            ],
-            1,
-        ).all(1)
-        grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
+        static = self.objects_static(cfg.static_lin_thresh, cfg.static_ang_thresh)
+        grasped = self.any_grasped()
         n_on_shelf = on_shelf.sum(1)
         success = (n_on_shelf == len(self.objects)) & ~any_stacked & static & ~grasped
         return {
@@ -525,12 +520,6 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
             "is_static": static,
             "is_grasped": grasped,
         }
-
-    def _get_obs_extra(self, info: dict):
-        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
-
-    def _env_id(self) -> str:
-        return self.spec.id if self.spec is not None else ENV_ID
 
     def config_dict(self) -> dict:
         """The env's ``shelf_config`` and ``task_config`` kwargs as JSON-serialisable dicts."""

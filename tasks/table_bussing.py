@@ -95,6 +95,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
     """
 
     object_classes = tuple(TABLEWARE)
+    default_env_id = ENV_ID
     cameras = DEFAULT_CAMERAS + (LOW_CAMERA,)
 
     def __init__(self, *args, variant="two_plates", sampler="random", plan_length=None, **kwargs):
@@ -178,7 +179,8 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         if not matching:
             have = ", ".join(f"{n} {c}" for c, n in sorted(Counter(classes).items()))
             need = "; ".join(
-                f"{v}: " + ", ".join(f"{n} {c}" for c, n in sorted(Counter(w).items())) for v, w in VARIANTS.items()
+                f"{v}: " + ", ".join(f"{n} {c}" for c, n in sorted(Counter(w).items()))
+                for v, w in VARIANTS.items()
             )
             raise SceneError(f"the scene has {have}, which matches no variant ({need})")
         goal_type = scene.goal.get("type", GOAL_TYPE)
@@ -298,14 +300,8 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         is_ref = torch.arange(m, device=self.device)[None] == ref[:, None]
         on_ref = (dxy < self._xy_tol[None]) & (feet >= ref_floor[:, None] - cfg.z_tolerance) & ~is_ref
         ref_on_table = torch.abs(ref_foot) < cfg.table_tolerance
-        static = torch.stack(
-            [
-                a.is_static(lin_thresh=cfg.static_lin_thresh, ang_thresh=cfg.static_ang_thresh)
-                for a in self.objects
-            ],
-            1,
-        ).all(1)
-        grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
+        static = self.objects_static(cfg.static_lin_thresh, cfg.static_ang_thresh)
+        grasped = self.any_grasped()
         n_on_ref = on_ref.sum(1)
         success = ref_on_table & (n_on_ref == m - 1) & static & ~grasped
         return {
@@ -315,12 +311,6 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
             "is_static": static,
             "is_grasped": grasped,
         }
-
-    def _get_obs_extra(self, info: dict):
-        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
-
-    def _env_id(self) -> str:
-        return self.spec.id if self.spec is not None else ENV_ID
 
 
 def write_suite(
