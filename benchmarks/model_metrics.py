@@ -1,0 +1,71 @@
+"""Collect the held-out metrics of the shipped checkpoints (their manifests) into one file per repo.
+
+    .venv/bin/python benchmarks/model_metrics.py --out benchmarks/results/model_metrics
+
+Writes ``metrics.json`` and ``metrics.md`` with the paper's numbers beside ours. The metrics are the
+validation metrics each training run computed on its held-out seeds at its best checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
+PAPER = {
+    "object_suggester": "P 0.927 / R 0.926 / F1 0.925 (blocks)",
+    "dense_head": "WTA@10 0.062 m / 14° (TAXPose-D, blocks)",
+    "taxposed": "WTA@10 0.062 m / 14° (blocks)",
+    "mde": "—",
+}
+
+
+def summarise(kind: str, m: dict) -> str:
+    if kind == "object_suggester":
+        return f"P {m['precision']:.3f} / R {m['recall']:.3f} / F1 {m['f1']:.3f}; {m['latency_s_per_call']:.3f} s/call"
+    if kind in ("dense_head", "taxposed"):
+        return (
+            f"WTA@{m['k']} {m['wta_translation_m']:.3f} m (median {m['wta_translation_median_m']:.3f}) / "
+            f"{m['wta_yaw_deg']:.1f}° raw yaw; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"
+        )
+    if kind == "mde":
+        return f"val MSE {m['mse']:.4f}, train loss {m['train_loss_ema']:.4f}, Spearman {m['spearman']:.3f}"
+    return json.dumps(m)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results/model_metrics"))
+    args = p.parse_args()
+    rows = []
+    for manifest in sorted(CHECKPOINTS.glob("*/*.manifest.json")):
+        m = json.loads(manifest.read_text())
+        rows.append(
+            {
+                "env": m["env"],
+                "kind": m["kind"],
+                "steps": m["steps"],
+                "minutes": m["metrics"].get("minutes"),
+                "data": m["data"],
+                "metrics": m["metrics"],
+                "command": m["command"],
+            }
+        )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "metrics.json").write_text(json.dumps(rows, indent=1))
+    lines = [
+        "| env | model | train steps (min) | held-out metrics | paper |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['env']} | {r['kind']} | {r['steps']} ({r['minutes'] or 0:.0f}) | "
+            f"{summarise(r['kind'], r['metrics'])} (n={r['metrics'].get('n')}) | {PAPER.get(r['kind'], '—')} |"
+        )
+    (args.out / "metrics.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
