@@ -48,7 +48,9 @@ def run_one(job: dict) -> dict:
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.scene import Scene
 
-    row = {k: job[k] for k in ("scene", "planner", "seed", "placement")}
+    row = {k: job[k] for k in ("planner", "seed", "placement")}
+    path = Path(job["scene"])
+    row["scene"] = str(path.relative_to(SCENES_DIR)) if path.is_relative_to(SCENES_DIR) else str(path)
     try:
         scene = Scene.load(job["scene"])
         row["plan_length_optimal"] = scene.meta.get("plan_length")

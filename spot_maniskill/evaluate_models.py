@@ -2,7 +2,7 @@
 
     python -m spot_maniskill.evaluate_models --env SpotBlockStacking-v1 --data DIR --out metrics.json
     python -m spot_maniskill.evaluate_models --env SynthStacking --data synthetic \
-        --ckpt dense_head=/tmp/dense.pt --ckpt taxposed=/tmp/tax.pt --out /tmp/metrics.json
+        --ckpt dense_head=out/dense.pt --ckpt taxposed=out/tax.pt --out out/metrics.json
 
 Checkpoints default to ``assets/checkpoints/<env>/<kind>.pt`` for every kind that exists there
 (``--ckpt kind=path`` overrides / adds). Metrics:
