@@ -18,7 +18,14 @@ def test_run_plans_and_executes_with_shipped_models(tmp_path):
     assert summary["plan_found"] and summary["success"], summary
     assert code == 0
     assert summary["placement"] == "learned"
-    for name in ("plan.json", "plan.npz", "stats.json", "execution.json", "plan_strip.png", "search_graph.png"):
+    for name in (
+        "plan.json",
+        "plan.npz",
+        "stats.json",
+        "execution.json",
+        "plan_strip.png",
+        "search_graph.png",
+    ):
         assert (out / name).is_file(), name
     video = out / "video" / "episode.mp4"
     assert video.is_file() and video.stat().st_size > 10_000

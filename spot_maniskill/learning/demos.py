@@ -89,7 +89,9 @@ def generate(
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m spot_maniskill.learning.demos", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m spot_maniskill.learning.demos", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--env", required=True)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--moves", type=int, default=4)
