@@ -25,9 +25,10 @@ def summarise(kind: str, m: dict) -> str:
     if kind == "object_suggester":
         return f"P {m['precision']:.3f} / R {m['recall']:.3f} / F1 {m['f1']:.3f}; {m['latency_s_per_call']:.3f} s/call"
     if kind in ("dense_head", "taxposed"):
+        yaw = "yaw ignored (round)" if m["wta_yaw_deg"] is None else f"{m['wta_yaw_deg']:.1f}° raw yaw"
         return (
             f"WTA@{m['k']} {m['wta_translation_m']:.3f} m (median {m['wta_translation_median_m']:.3f}) / "
-            f"{m['wta_yaw_deg']:.1f}° raw yaw; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"
+            f"{yaw}; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"
         )
     if kind == "mde":
         return f"val MSE {m['mse']:.4f}, train loss {m['train_loss_ema']:.4f}, Spearman {m['spearman']:.3f}"
