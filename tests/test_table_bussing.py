@@ -160,7 +160,7 @@ def test_bad_scenes_rejected(env):
             ),
             "overlap",
         ),
-        (with_object(good, 1, cls="bowl", size=tableware.BOWL.size), "variant"),
+        (with_object(good, 1, cls="cup", size=tableware.CUP.size), "matches no variant"),
         (
             with_object(
                 good,
