@@ -8,7 +8,7 @@ renders the segmented point cloud, plans on it (shipped learned models by defaul
 with ManiSkill's Panda motion planner — closed loop by default: re-observe after every step and replan
 when the observation deviates from the prediction or a step fails — and writes to ``--out``: plan.json
 (+ npz), stats.json, search_graph.png, plan_graph.png, plan_strip.png, cloud.png, execution.json,
-video/*.mp4 and summary.json. Exit status 0 on success, 1 on a failed or unplanned episode, 2 on bad input.
+video/episode.mp4, video/trajectory.{h5,json} (ManiSkill's trajectory format) and summary.json. Exit status 0 on success, 1 on a failed or unplanned episode, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill.envs import UnknownEnvError, make_env, resolve_env_id
-from spot_maniskill.observation import observe
 from spot_maniskill.pipeline import (
     DEVIATIONS,
     OBJECT_SUGGESTERS,
@@ -63,7 +62,10 @@ def _log(msg: str) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     """One episode; returns the summary dict (also written to ``summary.json``)."""
+    from mani_skill.utils.wrappers.record import RecordEpisode
+
     from spot_maniskill.execution.closed_loop import execute_plan
+    from spot_maniskill.execution.executor import cheap_steps, render_cloud
 
     env_id = resolve_env_id(args.env)
     if args.planner not in CONFIGS:
@@ -81,23 +83,28 @@ def run(args: argparse.Namespace) -> dict:
         render_mode="rgb_array" if video else None,
         human_render_camera_configs=dict(width=VIDEO_SIZE, height=VIDEO_SIZE),
     )
-    if video:
-        from mani_skill.utils.wrappers.record import RecordEpisode
-
-        env = RecordEpisode(
-            env,
-            output_dir=str(args.out / "video"),
-            save_trajectory=False,
-            save_video=True,
-            video_fps=10,
-            save_video_trigger=lambda n: n % VIDEO_EVERY == 0,
-        )
+    # The episode is recorded in ManiSkill's trajectory format (trajectory.h5 + .json, replayable with
+    # `python -m spot_maniskill.replay`) and, unless --no-video, as an mp4. Recorded observations must
+    # share one layout, so steps return cheap state_dict observations and clouds are rendered on demand.
+    env = RecordEpisode(
+        env,
+        output_dir=str(args.out / "video"),
+        save_trajectory=True,
+        trajectory_name="trajectory",
+        save_video=video,
+        video_fps=10,
+        save_video_trigger=(lambda n: n % VIDEO_EVERY == 0) if video else None,
+    )
     times = {"make_env": time.perf_counter() - t0}
+    cheap = cheap_steps(env)
+    cheap.__enter__()
     try:
-        obs, _ = env.reset(seed=None if scene else args.seed, options={"scene": scene} if scene else None)
+        env.reset(
+            seed=None if scene else args.seed, options={"scene": str(args.scene.resolve())} if scene else None
+        )
         episode_scene = env.unwrapped.episode_scene()
         t0 = time.perf_counter()
-        cloud = observe(env, obs)
+        cloud = render_cloud(env)
         times["observe"] = time.perf_counter() - t0
         save_cloud_picture(cloud, args.out / "cloud.png", title=f"{env_id}: observed cloud")
         _log(f"observed {cloud.summary()}")
@@ -138,6 +145,7 @@ def run(args: argparse.Namespace) -> dict:
         result.to_json(args.out / "execution.json")
         times["execution"] = result.timings.get("total", 0.0)
     finally:
+        cheap.__exit__(None, None, None)
         if video:
             # RecordEpisode.close() consults the frame trigger before flushing, so it may skip the video.
             env.flush_video(name="episode")
@@ -159,6 +167,7 @@ def run(args: argparse.Namespace) -> dict:
         "env_steps": result.env_steps,
         "times_s": {k: round(v, 3) for k, v in times.items()},
         "videos": videos,
+        "trajectory": str(args.out / "video" / "trajectory.h5"),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
