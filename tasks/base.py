@@ -18,6 +18,7 @@ from mani_skill.agents.robots import Panda
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
+from mani_skill.utils.building import actors
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
@@ -153,6 +154,16 @@ class SpotRearrangementEnv(BaseEnv):
 
     def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
         raise NotImplementedError
+
+    def _build_box(self, o: SceneObject, color, name: str) -> Actor:
+        """A dynamic box of the object's size, parked off the workspace until the episode places it."""
+        return actors.build_box(
+            self.scene,
+            half_sizes=[s / 2 for s in o.size],
+            color=color,
+            name=name,
+            initial_pose=sapien.Pose(p=[0.3 * o.id, 1.0, o.size[2] / 2]),
+        )
 
     def sample_scene(
         self, rng: np.random.Generator, geometry: tuple[SceneObject, ...] | None = None

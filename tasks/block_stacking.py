@@ -3,9 +3,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import sapien
 import torch
-from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.actor import Actor
 
@@ -75,18 +73,7 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         super().__init__(*args, **kwargs)
 
     def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
-        blocks = []
-        for o in geometry:
-            blocks.append(
-                actors.build_box(
-                    self.scene,
-                    half_sizes=[s / 2 for s in o.size],
-                    color=BLOCK_COLORS[o.cls],
-                    name=o.cls,
-                    initial_pose=sapien.Pose(p=[0.3 * o.id, 1.0, o.size[2] / 2]),
-                )
-            )
-        return blocks
+        return [self._build_box(o, BLOCK_COLORS[o.cls], o.cls) for o in geometry]
 
     def sample_scene(self, rng: np.random.Generator, geometry=None) -> Scene:
         cfg = self.cfg

@@ -16,9 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import sapien
 import torch
-from mani_skill.utils.building import actors
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.actor import Actor
@@ -400,17 +398,9 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         self.shelf = build_shelf(self.scene, self.shelf_cfg)
 
     def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
-        blocks = []
-        for o in geometry:
-            blocks.append(
-                actors.build_box(
-                    self.scene,
-                    half_sizes=[s / 2 for s in o.size],
-                    color=BLOCK_COLORS[o.id % len(BLOCK_COLORS)],
-                    name=f"block_{o.id}",
-                    initial_pose=sapien.Pose(p=[0.3 * o.id, 1.0, o.size[2] / 2]),
-                )
-            )
+        blocks = [
+            self._build_box(o, BLOCK_COLORS[o.id % len(BLOCK_COLORS)], f"block_{o.id}") for o in geometry
+        ]
         signs = torch.tensor(list(itertools.product((-0.5, 0.5), repeat=3)), dtype=torch.float32)
         sizes = torch.tensor([o.size for o in geometry], dtype=torch.float32)
         self._corner_offsets = (sizes[:, None, :] * signs[None]).to(self.device)  # (M, 8, 3)
