@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> dict:
     """One episode; returns the summary dict (also written to ``summary.json``)."""
     from mani_skill.utils.wrappers.record import RecordEpisode
 
-    from spot_maniskill.execution.closed_loop import execute_plan
+    from spot_maniskill.execution.closed_loop import ExecutionResult, execute_plan
     from spot_maniskill.execution.executor import cheap_steps, render_cloud
 
     env_id = resolve_env_id(args.env)
@@ -132,16 +132,19 @@ def run(args: argparse.Namespace) -> dict:
             state = "ok" if step.ok else f"FAILED ({step.reason})"
             _log(f"  executed step {step.step_index + 1} ({step.object_class}#{step.object_id}): {state}")
 
-        _log(f"executing ({'open' if args.open_loop else 'closed'} loop)")
-        result = execute_plan(
-            env,
-            plan if plan.found else None,
-            planner_fn=replan,
-            closed_loop=not args.open_loop,
-            max_replans=args.max_replans,
-            cloud=cloud,
-            after_step=after_step,
-        )
+        if plan.found:
+            _log(f"executing ({'open' if args.open_loop else 'closed'} loop)")
+            result = execute_plan(
+                env,
+                plan,
+                planner_fn=replan,
+                closed_loop=not args.open_loop,
+                max_replans=args.max_replans,
+                cloud=cloud,
+                after_step=after_step,
+            )
+        else:  # nothing to execute: report the search statistics, don't plan the same cloud again
+            result = ExecutionResult(success=False, reason="no_plan", closed_loop=not args.open_loop)
         result.to_json(args.out / "execution.json")
         times["execution"] = result.timings.get("total", 0.0)
     finally:
