@@ -4,7 +4,7 @@
 
 | name | what changes |
 |---|---|
-| spot | A*, f = g + h, all four cost terms, duplicate detection |
+| spot | weighted A*, f = g + 1.5 h, all four cost terms, lazy MDE scoring, duplicate detection, objects the suggester rules out (p < 0.2 / M) not expanded |
 | beam | beam width 1: follow the child with the best heuristic (paper's "Beam Search") |
 | greedy | beam width 1 ranked by f = g + h (the reference code's GreedyRollout) |
 | random_rollouts | child uniform among all candidates, roll out to the depth limit, repeat until the budget |
@@ -13,6 +13,11 @@
 | no_deviation | deviation term off (no MDE) |
 | no_probability | probability term off (w_p = 0) |
 | no_duplicate_detection | revisited arrangements are not pruned |
+| no_object_pruning | every object but the last-moved one is expanded, whatever its probability (reference) |
+| unweighted | plain A*, f = g + h (reference) |
+
+The baselines inherit everything else from ``spot`` (random rollouts draw among the candidates of the
+objects that survive pruning).
 """
 
 from __future__ import annotations
@@ -35,6 +40,16 @@ class PlannerConfig:
     """Suggestions per object; None = the task's default (10 stacking, 5 packing, 3 bussing)."""
     max_expansions: int = 200
     max_depth: int = 6
+    heuristic_weight: float = 1.0
+    """f = g + heuristic_weight * h. The task heuristics count moves, while a move of SPOT's cost costs
+    about 1-1.5 (mostly the probability term); > 1 is weighted A* (fewer nodes, plans may be longer)."""
+    lazy_deviation: bool = True
+    """A* only: push children with their cost without the (non-negative) deviation term and run the MDE
+    when a child first reaches the front of the open list; re-queue it if its f grew. Same search order
+    as eager scoring, up to ties; most generated children are never scored."""
+    object_prune_ratio: float = 0.0
+    """Objects whose suggested probability is below ``object_prune_ratio / M`` get no placement calls
+    (the object suggester says they cannot move now); the most probable object is always kept."""
     max_goals: int = 1
     """Goals to collect before stopping (paper: m = 1 in simulation); the best by the task score wins."""
     action_cost: float = 0.01
@@ -56,7 +71,7 @@ class PlannerConfig:
         return replace(self, **changes)
 
 
-SPOT = PlannerConfig()
+SPOT = PlannerConfig(heuristic_weight=1.5, object_prune_ratio=0.2)
 CONFIGS: dict[str, PlannerConfig] = {
     "spot": SPOT,
     "beam": SPOT.with_(strategy="beam", beam_key="h"),
@@ -67,6 +82,8 @@ CONFIGS: dict[str, PlannerConfig] = {
     "no_deviation": SPOT.with_(use_deviation=False),
     "no_probability": SPOT.with_(w_probability=0.0),
     "no_duplicate_detection": SPOT.with_(duplicate_detection=False),
+    "no_object_pruning": SPOT.with_(object_prune_ratio=0.0),
+    "unweighted": SPOT.with_(heuristic_weight=1.0),
 }
 
 

@@ -43,6 +43,10 @@ class SearchStats:
     """Seconds spent in: suggester, object_suggester, deviation, collision, heuristic, overhead."""
     suggester_calls: int = 0
     deviation_calls: int = 0
+    objects_pruned: int = 0
+    """Objects skipped at an expansion because the object suggester gave them too little probability."""
+    deviations_scored: int = 0
+    """Children whose deviation the MDE predicted (lazy scoring leaves most generated children unscored)."""
     rollouts: int = 0
 
 

@@ -6,10 +6,14 @@ re-observes: every node's cloud is the initial cloud with its objects moved.
 
 Per expansion: one object-suggester call (all objects), one batched placement call for every object
 except the last-moved one, one anchor grid and pick ratio per object, batched drop ratios per object,
-one batched deviation call for all children, and one batched heuristic/goal evaluation over the
+one batched deviation call for all children (or, lazily, one per popped child), and one batched heuristic/goal evaluation over the
 children's bounding boxes. Edge cost (reference §1.2):
 
     g_step = action_cost + w_c (pick + drop) + w_d deviation + w_p (1 - p_obj p_T)
+
+A* variants (`PlannerConfig`): ``lazy_deviation`` (default) pushes children without the deviation term
+and scores a child with the MDE only when it first reaches the front of the open list, re-queueing it if
+its f grew; ``heuristic_weight`` > 1 is weighted A* (f = g + w h).
 
 Baselines: ``beam`` keeps only the best child of each expansion (by h, or by f for ``greedy``) and
 stops at the first goal or a dead end; ``random_rollouts`` picks one child uniformly among all the
@@ -59,13 +63,17 @@ class Node:
     score: float
     costs: dict[str, float] = field(default_factory=dict)
     key: tuple | None = None
+    pending_deviation: bool = False
+    """Lazy A*: g does not include the deviation cost yet (scored when first popped)."""
     expanded: bool = False
     in_plan: bool = False
     children: list[int] = field(default_factory=list)
 
+    h_weight: float = 1.0
+
     @property
     def f(self) -> float:
-        return self.g + self.h
+        return self.g + self.h_weight * self.h
 
 
 @dataclass
@@ -124,6 +132,7 @@ class Planner:
         self.stats = SearchStats()
         self.nodes: list[Node] = []
         self.best_g: dict[tuple, float] = {}
+        self._lazy = self.config.lazy_deviation and self.config.strategy == "astar"
 
     def _keys(self, cols: np.ndarray, cum: np.ndarray) -> np.ndarray:
         """Quantised pose (B, 5) of objects ``cols`` (B,) under cumulative transforms (B, 4, 4)."""
@@ -154,6 +163,7 @@ class Planner:
             bool(v.goal[0]),
             float(v.score[0]),
             key=key,
+            h_weight=self.config.heuristic_weight,
         )
         self.nodes.append(root)
         self.best_g[key] = 0.0
@@ -186,6 +196,12 @@ class Planner:
         else:
             probs = {i: 1.0 / self.M for i in self.ids}
         tm["object_suggester"] += time.perf_counter() - t
+        if cfg.object_prune_ratio > 0 and cfg.use_object_suggester:
+            p = np.array([probs.get(self.ids[j], 0.0) for j in cols])
+            keep = [j for j, v in zip(cols, p, strict=True) if v >= cfg.object_prune_ratio / self.M]
+            keep = keep or [cols[int(p.argmax())]]
+            self.stats.objects_pruned += len(cols) - len(keep)
+            cols = keep
         t = time.perf_counter()
         sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], self.k, rng)
         tm["suggester"] += time.perf_counter() - t
@@ -232,14 +248,14 @@ class Planner:
             return None
         cat = {k: np.concatenate(v) for k, v in out.items()}
         B = len(cat["cols"])
-        t = time.perf_counter()
-        if cfg.use_deviation:
-            actions = [(self.ids[j], T) for j, T in zip(cat["cols"], cat["T"], strict=True)]
-            dev = np.asarray(self.deviation.deviations(cloud, actions), dtype=np.float64).reshape(B)
-            self.stats.deviation_calls += 1
+        if cfg.use_deviation and self._lazy:
+            dev = np.full(B, np.nan)  # scored on first pop (`_score_deviation`)
+        elif cfg.use_deviation:
+            dev = self._deviations(
+                cloud, [(self.ids[j], T) for j, T in zip(cat["cols"], cat["T"], strict=True)]
+            )
         else:
             dev = np.zeros(B)
-        tm["deviation"] += time.perf_counter() - t
         ch = _Children(
             cat["cols"],
             cat["T"],
@@ -260,10 +276,31 @@ class Planner:
         ch.g_step = (
             cfg.action_cost
             + w_c * (ch.pick + ch.drop)
-            + w_d * dev
+            + w_d * np.nan_to_num(dev, nan=0.0)
             + cfg.w_probability * (1 - ch.p_obj * ch.p_T)
         )
         return ch
+
+    def _deviations(self, cloud: SegmentedCloud, actions: list[tuple[int, np.ndarray]]) -> np.ndarray:
+        t = time.perf_counter()
+        dev = np.asarray(self.deviation.deviations(cloud, actions), dtype=np.float64).reshape(len(actions))
+        self.stats.deviation_calls += 1
+        self.stats.deviations_scored += len(actions)
+        self.timing["deviation"] += time.perf_counter() - t
+        return dev
+
+    def _score_deviation(self, node: Node) -> None:
+        """Lazy A*: add the MDE's deviation cost of the action that produced ``node`` to its g."""
+        parent = self.nodes[node.parent]
+        dev = float(self._deviations(self.node_cloud(parent), [(int(node.moved), node.T)])[0])
+        add = self.config.w_deviation * dev
+        if node.key is not None and self.best_g.get(node.key) == node.g:
+            self.best_g[node.key] = node.g + add
+        node.g += add
+        node.pending_deviation = False
+        node.costs["deviation"] = dev
+        node.costs["deviation_cost"] = add
+        node.costs["g_step"] += add
 
     def expand(self, node: Node, rng: np.random.Generator, choose_one: bool = False) -> list[Node]:
         """Create (and register) the children of ``node``; duplicates are dropped when enabled."""
@@ -317,6 +354,8 @@ class Planner:
                 float(ch.score[b]),
                 costs,
                 key,
+                pending_deviation=bool(np.isnan(ch.deviation[b])),
+                h_weight=cfg.heuristic_weight,
             )
             self.nodes.append(kid)
             node.children.append(kid.id)
@@ -341,6 +380,11 @@ class Planner:
             if node.key is not None and cfg.duplicate_detection and node.g > self.best_g[node.key] + 1e-12:
                 st.stale_skipped += 1
                 continue
+            if node.pending_deviation:
+                self._score_deviation(node)
+                if open_list and node.f > open_list[0][0] + 1e-12:
+                    heapq.heappush(open_list, (node.f, node.h, node.id))
+                    continue
             st.expanded += 1
             if node.goal:  # goal test at pop; a popped goal counts as an expansion (reference)
                 node.expanded = True
@@ -393,9 +437,11 @@ class Planner:
 
     # --- entry point ---------------------------------------------------------------------------------
     def expand_root(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> list[Node]:
-        """The root's children with their cost terms (one expansion, no search): for inspection/tests."""
+        """The root's children with all their cost terms (one expansion, no search, deviations scored
+        eagerly): for inspection and tests."""
         rng = rng if rng is not None else np.random.default_rng(self.config.seed)
         self._setup(cloud)
+        self._lazy = False
         return self.expand(self._root(), rng)
 
     def plan(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> Plan:

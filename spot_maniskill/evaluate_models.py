@@ -6,7 +6,8 @@
 
 Checkpoints default to ``assets/checkpoints/<env>/<kind>.pt`` for every kind that exists there
 (``--ckpt kind=path`` overrides / adds). Metrics:
-- object suggester: precision / recall / F1 on the held-out seeds (hit: the moved object gets >= 1/M);
+- object suggester: precision / recall / F1 on the held-out seeds (hit: the moved object gets >= 1/M),
+  and against the free-object labels when the demos carry them;
 - placement (taxposed, dense_head): winner-take-all of k=10 samples translation (m) and yaw (deg, mod
   symmetry) error, mode coverage (valid goals within 2 cm of a sample; share of scenes with all
   covered), model latency per scene; and the same through the planner adapter (`adapter_world_frame`:

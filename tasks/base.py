@@ -179,6 +179,11 @@ class SpotRearrangementEnv(BaseEnv):
         may carry others (their load stays behind: deviation data). Simulator state: labelling only."""
         raise NotImplementedError
 
+    def free_object_ids(self, env_index: int = 0) -> list[int]:
+        """Objects with nothing resting on or in them (free to be picked), from simulator poses: for
+        demonstration labels only, never for planning."""
+        raise NotImplementedError
+
     def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
         """Store per-episode goal data (batched tensors) from the scenes."""
 

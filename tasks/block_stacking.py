@@ -113,10 +113,7 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
 
-    def sample_demo_move(
-        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
-    ) -> tuple[int, np.ndarray]:
-        """Move a clear block (nothing on top) onto the table or onto another clear block, random yaw."""
+    def free_object_ids(self, env_index: int = 0) -> list[int]:
         s = self.cfg.block_size
         pos = self.object_poses()[env_index, :, :3].cpu().numpy()
         n = len(pos)
@@ -127,7 +124,16 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
                 for j in range(n)
             )
 
-        clear = [i for i in range(n) if not covered(i)]
+        return [i for i in range(n) if not covered(i)]
+
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
+        """Move a clear block (nothing on top) onto the table or onto another clear block, random yaw."""
+        s = self.cfg.block_size
+        pos = self.object_poses()[env_index, :, :3].cpu().numpy()
+        n = len(pos)
+        clear = self.free_object_ids(env_index)
         oid = int(rng.integers(n)) if any_object else int(rng.choice(clear))
         targets = [j for j in clear if j != oid]
         yaw = rng.uniform(0, 2 * np.pi)

@@ -433,13 +433,12 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                 if self._overlap(o, part.as_scene_object()):
                     raise SceneError(f"object {o.id} ({o.cls}) overlaps the shelf ({part.name})")
 
-    def sample_demo_move(
-        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
-    ) -> tuple[int, np.ndarray]:
-        """A block with nothing on it, onto a free spot of the board (yaw near 0° or 90°) or of the table
-        beside the shelf (random yaw); rejection-sampled against the other blocks."""
+    def _object_states(self, env_index: int) -> list[SceneObject]:
         poses = self.object_poses()[env_index].cpu().numpy().astype(float)
-        objs = [SceneObject(o.id, o.cls, o.size, tuple(p)) for o, p in zip(self._geometry, poses)]
+        return [SceneObject(o.id, o.cls, o.size, tuple(p)) for o, p in zip(self._geometry, poses)]
+
+    def free_object_ids(self, env_index: int = 0) -> list[int]:
+        objs = self._object_states(env_index)
 
         def carries(a: SceneObject) -> bool:
             return any(
@@ -447,7 +446,17 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                 for b in objs
             )
 
-        free = objs if any_object else [o for o in objs if not carries(o)]
+        return [o.id for o in objs if not carries(o)]
+
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
+        """A block with nothing on it, onto a free spot of the board (yaw near 0° or 90°) or of the table
+        beside the shelf (random yaw); rejection-sampled against the other blocks."""
+        poses = self.object_poses()[env_index].cpu().numpy().astype(float)
+        objs = self._object_states(env_index)
+        free_ids = set(self.free_object_ids(env_index))
+        free = objs if any_object else [o for o in objs if o.id in free_ids]
         moved = free[int(rng.integers(len(free)))]
         others = [o for o in objs if o.id != moved.id]
         sx, sy, sz = moved.size

@@ -233,12 +233,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         T = se3.pose_to_matrix(np.array(o.pose))
         return T[:3, 3] - T[:3, 2] * o.size[2] / 2
 
-    def sample_demo_move(
-        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
-    ) -> tuple[int, np.ndarray]:
-        """A dish with nothing on or in it, onto/into another free dish that accepts it (centred within a
-        few mm) or onto a free table spot; random yaw, placed 2 mm above its rest height."""
-        cfg = self.cfg
+    def free_object_ids(self, env_index: int = 0) -> list[int]:
         pos = self.object_poses()[env_index, :, :3].cpu().numpy().astype(float)
         specs = [TABLEWARE[o.cls] for o in self._geometry]
         feet = pos[:, 2] - np.array([sp.height / 2 for sp in specs])
@@ -252,7 +247,19 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
                 for j in range(n)
             )
 
-        free = [i for i in range(n) if not carries(i)]
+        return [i for i in range(n) if not carries(i)]
+
+    def sample_demo_move(
+        self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
+    ) -> tuple[int, np.ndarray]:
+        """A dish with nothing on or in it, onto/into another free dish that accepts it (centred within a
+        few mm) or onto a free table spot; random yaw, placed 2 mm above its rest height."""
+        cfg = self.cfg
+        pos = self.object_poses()[env_index, :, :3].cpu().numpy().astype(float)
+        specs = [TABLEWARE[o.cls] for o in self._geometry]
+        feet = pos[:, 2] - np.array([sp.height / 2 for sp in specs])
+        n = len(pos)
+        free = self.free_object_ids(env_index)
         oid = int(rng.integers(n)) if any_object else int(rng.choice(free))
         spec = specs[oid]
         hosts = [

@@ -317,3 +317,48 @@ def test_registered_loader_is_used_when_a_checkpoint_exists(tmp_path):
     finally:
         factories._LOADERS.clear()
         factories._LOADERS.update(saved)
+
+
+@pytest.mark.parametrize("length", [2, 4])
+def test_lazy_deviation_scoring_matches_eager_and_scores_fewer_children(length):
+    cloud = scene_of_length(length)
+    kw = dict(obj=SkewedObjectSuggester(), dev=HeightDeviation())
+    eager = planner(lazy_deviation=False, **kw).plan(cloud)
+    lazy = planner(lazy_deviation=True, **kw).plan(cloud)
+    assert eager.found and lazy.found
+    assert lazy.cost == pytest.approx(eager.cost) and lazy.stats.path_length == eager.stats.path_length
+    # every plan step carries its scored deviation, and g is the sum of the full step costs
+    assert all(np.isfinite(s.costs["deviation"]) for s in lazy.steps)
+    assert lazy.cost == pytest.approx(sum(s.costs["g_step"] for s in lazy.steps))
+    st = eager.stats  # eager scoring runs before duplicates are dropped
+    assert st.deviations_scored == st.generated - 1 + st.duplicates_pruned
+    assert lazy.stats.deviations_scored < eager.stats.deviations_scored
+    unscored = [n for n in lazy.search_graph if n.pending_deviation]
+    assert unscored and all(not n.expanded for n in unscored)
+
+
+def test_heuristic_weight_is_weighted_astar():
+    cloud = scene_of_length(4)
+    kw = dict(obj=SkewedObjectSuggester(), dev=HeightDeviation())
+    plain = planner(**kw).plan(cloud)
+    weighted = planner(heuristic_weight=3.0, **kw).plan(cloud)
+    assert plain.found and weighted.found
+    assert weighted.stats.expanded < plain.stats.expanded
+    assert weighted.cost >= plain.cost - 1e-9  # plain A* is optimal for this fixture
+    assert all(n.f == pytest.approx(n.g + 3.0 * n.h) for n in weighted.search_graph)
+
+
+def test_objects_the_suggester_rules_out_are_not_expanded():
+    class RulesOutRed:  # p(red) ~ 0: red is never proposed while any other object may move
+        def object_probabilities(self, cloud):
+            ids = cloud.movable_ids
+            w = np.array([1e-4 if cloud.classes[i] == "red_block" else 1.0 for i in ids])
+            return dict(zip(ids, w / w.sum(), strict=True))
+
+    cloud = scene_of_length(2)
+    red = next(i for i, c in cloud.classes.items() if c == "red_block")
+    pruned = planner(obj=RulesOutRed(), object_prune_ratio=0.2, max_expansions=30).plan(cloud)
+    assert pruned.stats.objects_pruned > 0
+    assert all(n.moved != red for n in pruned.search_graph)
+    full = planner(obj=RulesOutRed(), object_prune_ratio=0.0, max_expansions=30).plan(cloud)
+    assert full.stats.objects_pruned == 0 and any(n.moved == red for n in full.search_graph)

@@ -23,6 +23,8 @@ origin). Ragged clouds are concatenated with offsets::
     transform       float64 (T, 4, 4) world-frame transform applied to the moved object
     goal_candidates float32 (T, G, 3) optional: every valid goal centroid of the moved object (NaN
                                       padded); synthetic data only, used for mode coverage
+    free_mask       bool (T, N)       optional: object i (ids 0..N-1) had nothing on or in it before
+                                      the move (simulator label; the object suggester's target)
     meta            str  optional JSON (generator name/version, settings)
 
 Model-deviation samples (schema ``spot-maniskill-mde/1``), ``<env_id>__mde_seed<seed>.npz``: S
@@ -67,6 +69,7 @@ class Transition:
     seed: int
     index: int = 0  # position in its episode
     goal_candidates: np.ndarray | None = None  # (G, 3)
+    free_ids: tuple[int, ...] | None = None  # objects free to move before the move (labels)
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,14 @@ def write_episode(path: str | Path, transitions: Sequence[Transition], meta: dic
             if t.goal_candidates is not None:
                 gc[i, : len(t.goal_candidates)] = t.goal_candidates
         arrays["goal_candidates"] = gc
+    if any(t.free_ids is not None for t in transitions):
+        if any(t.free_ids is None for t in transitions):
+            raise DataError("free_ids must be given for all transitions of an episode or for none")
+        n = 1 + max(i for i in cid.tolist() if i >= 0)
+        mask = np.zeros((len(transitions), n), dtype=bool)
+        for i, t in enumerate(transitions):
+            mask[i, list(t.free_ids)] = True
+        arrays["free_mask"] = mask
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **arrays)
@@ -161,13 +172,17 @@ def load_episode(path: str | Path) -> list[Transition]:
     before = _unragged(d["before_points"], d["before_ids"], d["before_offsets"], classes)
     after = _unragged(d["after_points"], d["after_ids"], d["after_offsets"], classes)
     gc = d.get("goal_candidates")
+    free = d.get("free_mask")
     out = []
     for i, (b, a) in enumerate(zip(before, after)):
         g = None
         if gc is not None:
             g = gc[i][~np.isnan(gc[i]).any(-1)]
+        f = tuple(int(j) for j in np.flatnonzero(free[i])) if free is not None else None
         out.append(
-            Transition(b, a, int(d["moved_id"][i]), d["transform"][i], str(d["env_id"]), int(d["seed"]), i, g)
+            Transition(
+                b, a, int(d["moved_id"][i]), d["transform"][i], str(d["env_id"]), int(d["seed"]), i, g, f
+            )
         )
     return out
 

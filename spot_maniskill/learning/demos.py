@@ -27,7 +27,7 @@ from spot_maniskill.learning.data import Transition, episode_path, write_episode
 from spot_maniskill.observation import observe
 from spot_maniskill.suites import parse_kwarg
 
-GENERATOR = "spot-maniskill teleport-and-settle v1"
+GENERATOR = "spot-maniskill teleport-and-settle v2 (free-object labels)"
 
 
 def settle(env, max_sim_steps: int = 300, tol: float = 2e-3, check_every: int = 10) -> int:
@@ -58,13 +58,16 @@ def generate_episode(env, seed: int, moves: int, rng: np.random.Generator) -> li
     before = observe(env)
     out = []
     for t in range(moves):
+        free = tuple(base.free_object_ids())
         oid, target = base.sample_demo_move(rng)
         pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
         teleport(env, oid, target)
         settle(env)
         pose1 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
         after = observe(env)
-        out.append(Transition(before, after, oid, pose1 @ se3.invert(pose0), env_id, seed, index=t))
+        out.append(
+            Transition(before, after, oid, pose1 @ se3.invert(pose0), env_id, seed, index=t, free_ids=free)
+        )
         before = after
     return out
 

@@ -70,9 +70,16 @@ def placement_metrics(
 
 
 def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int = 0) -> dict:
-    """Precision / recall / F1 where an object counts as suggested when p >= 1/M (uniform)."""
+    """Precision / recall / F1 where an object counts as suggested when p >= 1/M (uniform).
+
+    Top level: the paper's convention, positive = the object moved in the demo. With task-agnostic
+    demos several objects are usually free and any of them may be the one moved, so even a perfect
+    model is capped: ``moved_precision_ceiling`` is the precision of suggesting exactly the free objects.
+    ``free``: positive = every object free to move (the demos' ``free_mask``), when labelled."""
     tp = fp = fn = 0
+    free = {"tp": 0, "fp": 0, "fn": 0, "n_free": 0}
     lat = []
+    labelled = all(t.free_ids is not None for t in transitions) and bool(transitions)
     for t in transitions:
         t0 = time.perf_counter()
         p = model.probabilities(t.before, seed=seed)
@@ -85,15 +92,28 @@ def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int
                 fn += not hit
             else:
                 fp += hit
-    prec = tp / max(tp + fp, 1)
-    rec = tp / max(tp + fn, 1)
-    return {
+            if labelled:
+                is_free = oid in t.free_ids
+                free["tp"] += hit and is_free
+                free["fp"] += hit and not is_free
+                free["fn"] += is_free and not hit
+        if labelled:
+            free["n_free"] += len([i for i in t.free_ids if i in p])
+    out = {
         "n": len(transitions),
-        "precision": prec,
-        "recall": rec,
-        "f1": 2 * prec * rec / max(prec + rec, 1e-12),
+        **_prf(tp, fp, fn),
         "latency_s_per_call": float(np.median(lat)) if lat else None,
     }
+    if labelled:
+        out["moved_precision_ceiling"] = len(transitions) / max(free["n_free"], 1)
+        out["free"] = _prf(free["tp"], free["fp"], free["fn"])
+    return out
+
+
+def _prf(tp: int, fp: int, fn: int) -> dict:
+    prec = tp / max(tp + fp, 1)
+    rec = tp / max(tp + fn, 1)
+    return {"precision": prec, "recall": rec, "f1": 2 * prec * rec / max(prec + rec, 1e-12)}
 
 
 def spearman(a, b) -> float:

@@ -2,7 +2,9 @@
 
 PointNet++ over the movable-object points (fixed count, mean-centred), one binary query-mask channel;
 one sigmoid score per object; p_i = s_i / sum_j s_j. All objects of a cloud are one batch (same
-points, different masks). Trained with BCE, label 1 iff the object was moved in the demo.
+points, different masks). Trained with BCE; label 1 iff the object was free to move before the demo's
+move (nothing on or in it: the demos' ``free_mask``), or, for data without that label, iff it was the
+moved object (the paper's label, which is ambiguous whenever several objects are free).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from spot_maniskill.learning.pointnet2 import PointNet2, PointNet2Config
 
 @dataclass
 class ObjectSuggesterConfig:
-    n_points: int = 1024
+    n_points: int = 512
+    """Points of the movable-object cloud (the paper: 1024; 512 halves the cost per call)."""
     encoder: PointNet2Config = field(default_factory=lambda: PointNet2Config(in_dim=1))
     hidden: tuple[int, ...] = (128, 64)
 

@@ -128,7 +128,8 @@ def _object_suggester_step(model, ts, rng, gen):
         xyz, mask, ids = model.encode_inputs(cloud, rng)
         xs.append(xyz + torch.randn(xyz.shape, generator=gen) * 0.001)
         ms.append(mask)
-        ys.append(torch.tensor([float(i == t.moved_id) for i in ids]))
+        positive = set(t.free_ids) if t.free_ids is not None else {t.moved_id}
+        ys.append(torch.tensor([float(i in positive) for i in ids]))
     logits = model(torch.cat(xs), torch.cat(ms))
     y = torch.cat(ys)
     loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y)
@@ -267,7 +268,7 @@ def run_training(args: TrainArgs) -> dict:
             from spot_maniskill.learning.metrics import object_suggester_metrics
 
             m = object_suggester_metrics(model, val)
-            score = 1 - m["f1"]
+            score = 1 - m.get("free", m)["f1"]
         else:
             m = mde_eval(model, val, scaler)
             score = m["mse"]
