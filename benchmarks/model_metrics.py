@@ -23,7 +23,14 @@ PAPER = {
 
 def summarise(kind: str, m: dict) -> str:
     if kind == "object_suggester":
-        return f"P {m['precision']:.3f} / R {m['recall']:.3f} / F1 {m['f1']:.3f}; {m['latency_s_per_call']:.3f} s/call"
+        text = f"moved object: P {m['precision']:.3f} / R {m['recall']:.3f} / F1 {m['f1']:.3f}"
+        if "free" in m:
+            f = m["free"]
+            text += (
+                f" (precision ceiling {m['moved_precision_ceiling']:.3f}); free objects: "
+                f"P {f['precision']:.3f} / R {f['recall']:.3f} / F1 {f['f1']:.3f}"
+            )
+        return f"{text}; {m['latency_s_per_call']:.3f} s/call"
     if kind in ("dense_head", "taxposed"):
         yaw = "yaw ignored (round)" if m["wta_yaw_deg"] is None else f"{m['wta_yaw_deg']:.1f}° raw yaw"
         return (
