@@ -33,9 +33,16 @@ def summarise(kind: str, m: dict) -> str:
         return f"{text}; {m['latency_s_per_call']:.3f} s/call"
     if kind in ("dense_head", "taxposed"):
         yaw = "yaw ignored (round)" if m["wta_yaw_deg"] is None else f"{m['wta_yaw_deg']:.1f}° raw yaw"
+        split = ""
+        if m.get("wta_translation_elevated_m") is not None:
+            split = (
+                f"; goals on an object/shelf (n={m['n_elevated']}) {m['wta_translation_elevated_m']:.3f} m"
+            )
+        if m.get("wta_translation_table_m") is not None:
+            split += f", random table spots {m['wta_translation_table_m']:.3f} m"
         return (
             f"WTA@{m['k']} {m['wta_translation_m']:.3f} m (median {m['wta_translation_median_m']:.3f}) / "
-            f"{yaw}; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"
+            f"{yaw}{split}; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"
         )
     if kind == "mde":
         return f"val MSE {m['mse']:.4f}, train loss {m['train_loss_ema']:.4f}, Spearman {m['spearman']:.3f}"

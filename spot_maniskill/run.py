@@ -43,7 +43,12 @@ VIDEO_EVERY = 3
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m spot_maniskill.run", description=__doc__.splitlines()[0])
     p.add_argument("--env", default="SpotBlockStacking", help="environment id or short name")
-    p.add_argument("--seed", type=int, default=0, help="reset seed (ignored with --scene)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="reset seed: the sampled scene (without --scene) and the robot's start",
+    )
     p.add_argument("--scene", type=Path, help="scene JSON file")
     p.add_argument("--planner", default="spot", help=f"one of {', '.join(sorted(CONFIGS))}")
     p.add_argument("--placement", default="learned", choices=PLACEMENTS)
@@ -99,9 +104,11 @@ def run(args: argparse.Namespace) -> dict:
     cheap = cheap_steps(env)
     cheap.__enter__()
     try:
-        env.reset(
-            seed=None if scene else args.seed, options={"scene": str(args.scene.resolve())} if scene else None
-        )
+        # Replayable: RecordEpisode stores seed and options as the trajectory's reset_kwargs. Always seeded,
+        # since ManiSkill seeds the episode's torch RNG (the robot's initial joint noise) only on a seeded
+        # reset (an unseeded one records an episode_seed that does not reproduce it), and the scene itself
+        # as JSON text rather than its path (self-contained; a dict's lists would be turned into arrays).
+        env.reset(seed=args.seed, options={"scene": json.dumps(scene.to_dict())} if scene else None)
         episode_scene = env.unwrapped.episode_scene()
         t0 = time.perf_counter()
         cloud = render_cloud(env)
@@ -156,7 +163,7 @@ def run(args: argparse.Namespace) -> dict:
     videos = sorted(str(p) for p in (args.out / "video").glob("*.mp4")) if video else []
     summary = {
         "env_id": env_id,
-        "seed": None if scene else args.seed,
+        "seed": args.seed,
         "scene": str(args.scene) if args.scene else None,
         "planner": args.planner,
         "placement": args.placement,

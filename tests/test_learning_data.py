@@ -84,3 +84,19 @@ def test_train_cli_writes_manifest_and_resumes(tmp_path, capsys):
     model, manifest = load_checkpoint(out, "dense_head")
     assert manifest["steps"] == 3 and "wta_translation_m" in manifest["metrics"]
     assert json.loads((tmp_path / "dense_head.manifest.json").read_text())["kind"] == "dense_head"
+
+
+def test_free_object_labels_round_trip_and_are_all_or_nothing(tmp_path):
+    from dataclasses import replace
+
+    from spot_maniskill.learning.data import episode_path, load_episode, write_episode
+
+    ts = [replace(make_transition("SynthStacking", 7), index=i) for i in range(2)]
+    labelled = [replace(ts[0], free_ids=(0, 2)), replace(ts[1], free_ids=(1,))]
+    path = write_episode(episode_path(tmp_path, "SynthStacking", 7), labelled)
+    back = load_episode(path)
+    assert [t.free_ids for t in back] == [(0, 2), (1,)]
+    unlabelled = load_episode(write_episode(tmp_path / "plain.npz", ts))
+    assert all(t.free_ids is None for t in unlabelled)
+    with pytest.raises(DataError, match="free_ids"):
+        write_episode(tmp_path / "mixed.npz", [labelled[0], ts[1]])

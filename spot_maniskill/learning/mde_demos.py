@@ -11,6 +11,10 @@ object there and letting physics settle (`demos.teleport` / `demos.settle`). The
     python -m spot_maniskill.learning.mde_demos --env SpotBlockStacking --episodes 100 --actions 5 \
         --seed 0 --out data/mde/SpotBlockStacking-v1
 
+With ``--proposals learned`` the actions are instead the trained placement suggester's own proposals
+(SPOT's labelling): per episode, for every visible object, the k (default 5) transforms the shipped
+placement checkpoint suggests on the start cloud, each executed from a fresh reset (one-step rollouts).
+
 Teleport-and-settle measures the physics of the placement only; deviations of the motion-planned
 executor (grasp slip, collisions on the way) need the executor in the loop (SPOT's ``use_teleport
 False``), which this generator does not do yet.
@@ -62,22 +66,67 @@ def generate_episode(
     return out
 
 
+PROPOSAL_LIFT = 0.003
+"""Proposals are executed this far above the suggested pose (as the demos drop from 3 mm), so a
+suggestion resting exactly on its support does not start in penetration."""
+
+
+def generate_proposal_episode(env, seed: int, k: int, rng, proposer, eps: float) -> list[DeviationSample]:
+    """One-step rollouts of the placement suggester's k proposals for every visible object."""
+    from spot_maniskill.learning.demos import settle, teleport
+    from spot_maniskill.observation import observe
+
+    base = env.unwrapped
+    env_id = base.spec.id
+    env.reset(seed=seed)
+    start = observe(env)
+    out = []
+    for oid in start.movable_ids:
+        Ts, _ = proposer.suggest(start, [oid], k, rng)[0]
+        for T in Ts:
+            env.reset(seed=seed)
+            pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
+            target = np.asarray(T, dtype=np.float64) @ pose0
+            target[2, 3] += PROPOSAL_LIFT
+            teleport(env, oid, se3.matrix_to_pose(target))
+            settle(env)
+            executed = observe(env)
+            predicted = start.transform_object(oid, T)
+            dev = deviation_label(predicted, executed, start, eps)
+            out.append(DeviationSample(start, executed, int(oid), np.asarray(T), dev, env_id, seed))
+    return out
+
+
 def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p_perturb: float = 0.5,
-             max_offset: float = 0.04, progress: bool = True) -> list[Path]:  # fmt: skip
+             max_offset: float = 0.04, progress: bool = True, proposals: str = "random",
+             k: int = 5) -> list[Path]:  # fmt: skip
     from spot_maniskill.envs import make_env, resolve_env_id
 
     env_id = resolve_env_id(env_name)
     eps = MDE_LABELS.get(env_id, MDE_LABELS["default"])["eps"]
+    proposer = None
+    if proposals == "learned":
+        import spot_maniskill.learning.suggesters  # noqa: F401  (registers the learned-model loaders)
+        from spot_maniskill.planners.factories import load_learned
+
+        proposer = load_learned("placement", env_id)
+    elif proposals != "random":
+        raise ValueError(f"proposals must be 'random' or 'learned', got {proposals!r}")
     env = make_env(env_id)
     paths = []
     try:
         for e in tqdm(range(episodes), desc=f"mde samples {env_id}", disable=not progress):
             ep_seed = seed * 100_000 + e
             rng = np.random.default_rng(ep_seed)
-            samples = generate_episode(env, ep_seed, actions, rng, p_perturb, max_offset, eps)
+            if proposer is None:
+                samples = generate_episode(env, ep_seed, actions, rng, p_perturb, max_offset, eps)
+            else:
+                samples = generate_proposal_episode(env, ep_seed, k, rng, proposer, eps)
             meta = {
                 "generator": GENERATOR,
-                "actions": actions,
+                "proposals": proposals,
+                "actions": actions if proposer is None else None,
+                "k": k if proposer is not None else None,
                 "p_perturb": p_perturb,
                 "max_offset": max_offset,
             }
@@ -97,10 +146,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--p-perturb", type=float, default=0.5)
     p.add_argument("--max-offset", type=float, default=0.04)
+    p.add_argument("--proposals", choices=["random", "learned"], default="random",
+                   help="random feasible moves, or the shipped placement suggester's k proposals")  # fmt: skip
+    p.add_argument("--k", type=int, default=5, help="proposals per object with --proposals learned")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
-    paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset)
-    print(json.dumps({"episodes": len(paths), "samples": a.episodes * a.actions, "out": str(a.out)}))
+    paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset,
+                     proposals=a.proposals, k=a.k)  # fmt: skip
+    print(json.dumps({"episodes": len(paths), "out": str(a.out)}))
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from spot_maniskill import se3
+from spot_maniskill.cloud import TABLE_ID
 from spot_maniskill.learning.data import Transition
 from spot_maniskill.learning.placement import build_batch, transitions_to_items
 from spot_maniskill.learning.symmetry import symmetric_yaw_error
@@ -29,6 +31,7 @@ def placement_metrics(
     rng, gen = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
     terr, rerr, cov, allcov, lat, top1 = [], [], [], [], [], []
     items = transitions_to_items(transitions)
+    elevated = [_elevated_goal(t) for t in transitions]
     for i in range(0, len(items), batch):
         b = build_batch(items[i : i + batch], model.cfg.n_action, model.cfg.n_anchor, rng, gen, augment=False)
         t0 = time.perf_counter()
@@ -54,10 +57,15 @@ def placement_metrics(
                 covered = (dd < cover_radius).float()
                 cov.append(float(covered.mean()))
                 allcov.append(float(covered.min()))
+    up = np.array(elevated[: len(terr)], dtype=bool)
     res = {
         "n": len(terr),
         "k": k,
         "wta_translation_m": float(np.mean(terr)),
+        # a random free table spot cannot be predicted; a goal on another object (or the shelf) can
+        "n_elevated": int(up.sum()),
+        "wta_translation_elevated_m": float(np.mean(np.array(terr)[up])) if up.any() else None,
+        "wta_translation_table_m": float(np.mean(np.array(terr)[~up])) if (~up).any() else None,
         "wta_translation_median_m": float(np.median(terr)),
         "top1_translation_m": float(np.mean(top1)),
         "wta_yaw_deg": float(np.mean(rerr)) if rerr else None,
@@ -69,21 +77,32 @@ def placement_metrics(
     return res
 
 
+def _elevated_goal(t: Transition, margin: float = 0.01) -> bool:
+    """True when the moved object's goal rests above the table (on another object or on the shelf)."""
+    goal = se3.apply(np.asarray(t.transform, dtype=np.float64), t.before.object_points(t.moved_id))
+    table = t.before.points[t.before.object_ids == TABLE_ID]
+    top = float(np.median(table[:, 2])) if len(table) else 0.0
+    return bool(goal[:, 2].min() > top + margin)
+
+
 def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int = 0) -> dict:
     """Precision / recall / F1 where an object counts as suggested when p >= 1/M (uniform).
 
     Top level: the paper's convention, positive = the object moved in the demo. With task-agnostic
     demos several objects are usually free and any of them may be the one moved, so even a perfect
     model is capped: ``moved_precision_ceiling`` is the precision of suggesting exactly the free objects.
-    ``free``: positive = every object free to move (the demos' ``free_mask``), when labelled."""
+    ``free``: positive = every object free to move (the demos' ``free_mask``), when labelled; predicted
+    free = sigmoid score > 0.5 (with p >= 1/M, objects that are all free split 1/M by noise)."""
     tp = fp = fn = 0
     free = {"tp": 0, "fp": 0, "fn": 0, "n_free": 0}
     lat = []
     labelled = all(t.free_ids is not None for t in transitions) and bool(transitions)
     for t in transitions:
         t0 = time.perf_counter()
-        p = model.probabilities(t.before, seed=seed)
+        scores = model.scores(t.before, seed=seed)
         lat.append(time.perf_counter() - t0)
+        total = sum(scores.values())
+        p = {i: (v / total if total > 0 else 1.0 / len(scores)) for i, v in scores.items()}
         u = 1.0 / len(p)
         for oid, v in p.items():
             hit = v >= u - 1e-9
@@ -93,10 +112,10 @@ def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int
             else:
                 fp += hit
             if labelled:
-                is_free = oid in t.free_ids
-                free["tp"] += hit and is_free
-                free["fp"] += hit and not is_free
-                free["fn"] += is_free and not hit
+                is_free, says_free = oid in t.free_ids, scores[oid] > 0.5
+                free["tp"] += says_free and is_free
+                free["fp"] += says_free and not is_free
+                free["fn"] += is_free and not says_free
         if labelled:
             free["n_free"] += len([i for i in t.free_ids if i in p])
     out = {

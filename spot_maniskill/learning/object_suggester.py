@@ -67,10 +67,15 @@ class ObjectSuggester(nn.Module):
         return xyz.unsqueeze(0).expand(len(ids), -1, -1), mask, ids
 
     @torch.no_grad()
-    def probabilities(self, cloud: SegmentedCloud, seed: int = 0) -> dict[int, float]:
-        """{object id: probability} over visible movable objects (sigmoid scores normalised to sum 1)."""
+    def scores(self, cloud: SegmentedCloud, seed: int = 0) -> dict[int, float]:
+        """{object id: sigmoid score} over visible movable objects (> 0.5: free to move)."""
         self.eval()
         xyz, mask, ids = self.encode_inputs(cloud, np.random.default_rng(seed))
         s = torch.sigmoid(self(xyz, mask)).double()
-        p = s / s.sum() if float(s.sum()) > 0 else torch.full_like(s, 1.0 / len(s))
-        return {int(i): float(v) for i, v in zip(ids, p)}
+        return {int(i): float(v) for i, v in zip(ids, s)}
+
+    def probabilities(self, cloud: SegmentedCloud, seed: int = 0) -> dict[int, float]:
+        """{object id: probability} over visible movable objects (sigmoid scores normalised to sum 1)."""
+        s = self.scores(cloud, seed)
+        total = sum(s.values())
+        return {i: (v / total if total > 0 else 1.0 / len(s)) for i, v in s.items()}
