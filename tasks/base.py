@@ -1,14 +1,16 @@
 """Shared machinery of the SPOT rearrangement tasks: Panda on ManiSkill's table, two static cameras on the
 +x side, movable objects with stable ids, and episodes described by `Scene` files.
 
-Every episode is a `Scene`: either passed in with ``env.reset(options={"scene": scene_or_path})`` or drawn
-by the task's sampler from the episode RNG. Objects are numbered 0..M-1 in build order; that id is what the
-segmented point cloud (`spot_maniskill.observation`) and the planner call the object. Geometry (classes and
-sizes) is fixed when the scene is built; a scene file with other geometry triggers a reconfigure.
+Every episode is a `Scene`: either passed in with ``env.reset(options={"scene": ...})`` (a `Scene`, its dict,
+its JSON text or a scene file's path) or drawn by the task's sampler from the episode RNG. Objects are
+numbered 0..M-1 in build order; that id is what the segmented point cloud (`spot_maniskill.observation`) and
+the planner call the object. Geometry (classes and sizes) is fixed when the scene is built; a scene file with
+other geometry triggers a reconfigure.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +19,7 @@ import torch
 from mani_skill.agents.robots import Panda
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
+from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.building import actors
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.actor import Actor
@@ -129,12 +131,36 @@ class SpotRearrangementEnv(BaseEnv):
     def reset(self, seed=None, options=None):
         options = dict(options or {})
         if options.get("scene") is not None:
-            scene = as_scene(options["scene"])
+            scene = options["scene"]
+            if isinstance(scene, str) and scene.lstrip().startswith("{"):
+                # JSON text: how `spot_maniskill.run` passes the scene, so that RecordEpisode stores it intact
+                # in the trajectory's reset_kwargs (it turns every list of a dict option into a numpy array).
+                try:
+                    scene = Scene.from_dict(json.loads(scene), source="options['scene']")
+                except json.JSONDecodeError as e:
+                    raise SceneError(f"options['scene']: not valid JSON ({e})") from e
+            scene = as_scene(scene)
             self.validate_scene(scene)
             options["scene"] = scene
             if scene.geometry_key() != self.geometry_key():
                 options["reconfigure"] = True
         return super().reset(seed=seed, options=options)
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
+        """ManiSkill's restore plus the one piece of PhysX state that env states leave out, the sleep flag:
+        an object stored at exactly zero velocity was asleep (PhysX zeroes a body's velocities when it falls
+        asleep) and is put back to sleep. Restoring a pose wakes the body, and a woken resting stack, its
+        contacts solved afresh, jiggles by up to ~1e-2 m/s in the next step: enough to fail `objects_static`
+        where the recorded step passed (e.g. the last step of a ``--use-env-states`` replay)."""
+        super().set_state_dict(state, env_idx)
+        if self.gpu_sim_enabled:  # no sleeping bodies in GPU simulation
+            return
+        actor_states = state.get("actors", {})
+        for actor in self.objects:
+            s = actor_states.get(actor.name)
+            if s is not None and not np.any(common.to_numpy(s)[..., 7:]):
+                for body in actor._bodies:
+                    body.put_to_sleep()
 
     def compute_sparse_reward(self, obs, action, info: dict) -> torch.Tensor:
         """+1 on success, -1 on failure, else 0, as float (ManiSkill's default returns the bool flag)."""
