@@ -204,7 +204,12 @@ class TableBussingTask(TaskSpec):
     goal used bbox centres, so h was not 0 at goals; here both use bbox midpoints).
 
     Reference = ``reference_id`` if given, else the lowest-id plate (else the lowest-id bowl).
-    h = Σ xy distances of the other plates/bowls/cups to the reference centre (continuous, metres).
+    ``heuristic_kind="distance"`` (the paper): h = Σ xy distances of the other plates/bowls/cups to the
+    reference centre (continuous, metres). ``"moves"`` (default): h counts moves, like the block-stacking
+    heuristic — objects not yet on the reference (outside tolerance or not above it), plus one if the
+    reference is not on the table, plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A move
+    costs about 1 in SPOT's g, while it shortens the distance sum by only 0.1-0.3 m, so the distance
+    heuristic leaves A* close to uniform-cost search.
     Goal iff every plate and bowl is within ``stack_tol`` and every cup within ``cup_tol`` of it (with a
     bowl reference cups use ``stack_tol``). h > 0 at most goal states: the goal test is `goal`, never h == 0.
     Other classes are ignored. Score = −h.
@@ -222,6 +227,12 @@ class TableBussingTask(TaskSpec):
     """The reference counts as on the table when its lowest point is within this of the table top."""
     min_rise: float = 0.003
     """An object counts as on the reference when its lowest point is at least this above the reference's."""
+    heuristic_kind: str = "moves"
+    """"moves" (objects still to move, in move units) or "distance" (the paper's Σ xy distances)."""
+
+    def __post_init__(self) -> None:
+        if self.heuristic_kind not in ("moves", "distance"):
+            raise ValueError(f"heuristic_kind must be 'moves' or 'distance', got {self.heuristic_kind!r}")
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
         why = "the table-bussing goal needs it"
@@ -249,14 +260,20 @@ class TableBussingTask(TaskSpec):
         rcol, cols, tols = context
         c = box_centres(boxes)[..., :2]
         d = np.linalg.norm(c[:, cols] - c[:, rcol : rcol + 1], axis=2)  # (B, n)
-        h = d.sum(axis=1)
+        dist = d.sum(axis=1)
         # On it, not merely over it: every other object's bottom above the reference's, and the
         # reference on the table (else sliding the reference under a tower would count as bussing).
         bottoms = boxes[..., 0, 2]
         ref_bottom = bottoms[:, rcol]
-        above = np.all(bottoms[:, cols] >= ref_bottom[:, None] + self.min_rise, axis=1)
+        above_each = bottoms[:, cols] >= ref_bottom[:, None] + self.min_rise
         ref_on_table = ref_bottom <= self.table_z + self.table_tol
-        return TaskValues(h, np.all(d < tols, axis=1) & above & ref_on_table, -h)
+        goal = np.all(d < tols, axis=1) & np.all(above_each, axis=1) & ref_on_table
+        if self.heuristic_kind == "distance":
+            h = dist
+        else:
+            off = ((d >= tols) | ~above_each).sum(axis=1) + ~ref_on_table
+            h = off + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
+        return TaskValues(h, goal, -dist)
 
 
 @dataclass

@@ -133,7 +133,7 @@ def bussing(cup_xy=(0.08, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.0, 0.0)):
 
 
 def test_table_bussing_goal_uses_thresholds_not_h_zero():
-    task = make_task("SpotTableBussing-v1")
+    task = make_task("SpotTableBussing-v1", heuristic_kind="distance")  # the paper's heuristic
     ok = bussing(cup_xy=(0.08, 0.0))
     h, goal, score = task.evaluate_cloud(ok)
     assert goal and h == pytest.approx(0.08, abs=1e-3) and score == pytest.approx(-h)
@@ -141,13 +141,26 @@ def test_table_bussing_goal_uses_thresholds_not_h_zero():
     assert not task.goal(bussing(bowl_xy=(0.07, 0.0)))  # bowl beyond 0.06
     assert task.goal(bussing(bowl_xy=(0.05, 0.0)))
     far = bussing(cup_xy=(0.2, 0.1), bowl_xy=(-0.2, 0.0), plate2_xy=(0.1, -0.1))
-    assert task.heuristic(far) == pytest.approx(np.hypot(0.2, 0.1) + 0.2 + np.hypot(0.1, 0.1), abs=2e-3)
+    far_dist = np.hypot(0.2, 0.1) + 0.2 + np.hypot(0.1, 0.1)
+    assert task.heuristic(far) == pytest.approx(far_dist, abs=2e-3)
+
+
+def test_table_bussing_moves_heuristic_counts_objects_still_to_move():
+    task = make_task("SpotTableBussing-v1")  # default: moves
+    h, goal, score = task.evaluate_cloud(bussing(cup_xy=(0.08, 0.0)))
+    assert goal and h == pytest.approx(0.1 * 0.08 / 3, abs=1e-3) and score == pytest.approx(-0.08, abs=1e-3)
+    assert task.heuristic(bussing(cup_xy=(0.1, 0.0))) == pytest.approx(1 + 0.1 * 0.1 / 3, abs=1e-3)
+    far = bussing(cup_xy=(0.2, 0.1), bowl_xy=(-0.2, 0.0), plate2_xy=(0.1, -0.1))
+    far_dist = np.hypot(0.2, 0.1) + 0.2 + np.hypot(0.1, 0.1)
+    assert task.heuristic(far) == pytest.approx(3 + 0.1 * far_dist / 3, abs=2e-3)
+    with pytest.raises(ValueError, match="heuristic_kind"):
+        make_task("SpotTableBussing-v1", heuristic_kind="nope")
 
 
 def test_table_bussing_reference_plate_and_override():
     cloud = bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.05, 0.0))
     assert TableBussingTask().goal(cloud)  # reference = plate #0, plate #1 is 5 cm off
-    h_ref1 = TableBussingTask(reference_id=1).heuristic(cloud)
+    h_ref1 = TableBussingTask(reference_id=1, heuristic_kind="distance").heuristic(cloud)
     assert h_ref1 == pytest.approx(0.15, abs=2e-3)  # three objects 5 cm from plate #1
     with pytest.raises(CloudError, match="plate or bowl"):
         TableBussingTask().heuristic(make_cloud([("cup", tableware("cup", 0, 0))]))
