@@ -38,6 +38,35 @@ def _env(env_id: str):
     return _ENV_CACHE[env_id]
 
 
+PACKING = "SpotConstrainedPacking-v1"
+
+
+def blocked_placements(plan, board_z: float, z_tol: float = 0.01) -> int:
+    """Points2Plans' stricter packing rule, on the plan's predicted clouds: count placements onto the shelf
+    whose spot lies behind (+x, away from the robot) a block already on the shelf, with overlapping y
+    extents: P2P's "placement location blocked by an already-placed object"."""
+    ids = plan.initial.object_ids
+    clouds = [plan.initial.points, *plan.predicted]
+    blocked = 0
+    for i, step in enumerate(plan.steps):
+        before, after = clouds[i], clouds[i + 1]
+        moved = after[ids == step.object_id]
+        if abs(moved[:, 2].min() - board_z) > z_tol:
+            continue  # not a shelf placement
+        for oid in plan.initial.movable_ids:
+            if oid == step.object_id:
+                continue
+            other = before[ids == oid]
+            if len(other) == 0 or abs(other[:, 2].min() - board_z) > z_tol:
+                continue
+            in_front = other[:, 0].max() < moved[:, 0].min()
+            overlap_y = min(other[:, 1].max(), moved[:, 1].max()) > max(other[:, 1].min(), moved[:, 1].min())
+            if in_front and overlap_y:
+                blocked += 1
+                break
+    return blocked
+
+
 def run_one(job: dict) -> dict:
     """Plan (and execute) one scene with one planner and seed; never raises (errors become rows)."""
     import torch
@@ -55,7 +84,7 @@ def run_one(job: dict) -> dict:
         scene = Scene.load(job["scene"])
         row["plan_length_optimal"] = scene.meta.get("plan_length")
         env = _env(job["env_id"])
-        obs, _ = env.reset(options={"scene": scene})
+        obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
         cloud = observe(env, obs)
         planner = build_planner(
             scene, job["planner"], job["placement"], job["object_suggester"], job["deviation"]
@@ -71,13 +100,15 @@ def run_one(job: dict) -> dict:
             expanded=plan.stats.expanded,
             timing=plan.stats.timing,
         )
+        if job["env_id"] == PACKING and plan.found:
+            row["blocked_placements"] = blocked_placements(plan, float(scene.goal["shelf_height"]))
         for mode in {"open": ["open"], "closed": ["closed"], "both": ["open", "closed"]}.get(
             job["execute"], []
         ):
             if not plan.found:
                 row[f"exec_{mode}"] = False
                 continue
-            obs, _ = env.reset(options={"scene": scene})
+            obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
             t0 = time.perf_counter()
             result = execute_plan(
                 env,
@@ -87,6 +118,8 @@ def run_one(job: dict) -> dict:
                 cloud=cloud,
             )
             row[f"exec_{mode}"] = result.success
+            if "blocked_placements" in row:  # Points2Plans' stricter rule
+                row[f"exec_{mode}_strict"] = result.success and row["blocked_placements"] == 0
             row[f"exec_{mode}_reason"] = result.reason
             row[f"exec_{mode}_replans"] = result.n_replans
             row[f"exec_{mode}_s"] = time.perf_counter() - t0
@@ -248,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
         "closed": ["exec_closed"],
         "both": ["exec_open", "exec_closed"],
     }.get(args.execute, [])
+    if env_id == PACKING:
+        metrics += [f"{m}_strict" for m in metrics if m.startswith("exec_")]
     agg = aggregate(rows, metrics)
     info = {
         "env_id": env_id,

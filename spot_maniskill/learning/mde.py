@@ -79,7 +79,8 @@ class LabelScaler:
 
 @dataclass
 class MDEConfig:
-    n_points: int = 1024
+    n_points: int = 512
+    """Movable-object points per input (the paper: 1024; 512 halves the cost of a call)."""
     encoder: PointNet2Config = field(default_factory=lambda: PointNet2Config(in_dim=3))
     hidden: tuple[int, ...] = (256, 128)
     displacement_scale: float = 10.0  # metres -> decimetres so features are O(1)

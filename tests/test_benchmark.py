@@ -1,0 +1,51 @@
+"""Benchmark bookkeeping without the simulator: success aggregation and Points2Plans' strict packing rule."""
+
+import numpy as np
+import pytest
+
+from spot_maniskill.benchmark import aggregate, blocked_placements, ci95
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
+
+BOARD = 0.12
+
+
+def _block(x, y, z0, n=50, s=0.05, rng=np.random.default_rng(0)):
+    return rng.uniform([x - s / 2, y - s / 2, z0], [x + s / 2, y + s / 2, z0 + s], size=(n, 3))
+
+
+def _packing_plan(order):
+    """Two blocks start on the table; ``order`` lists (object, (x, y)) shelf placements in plan order."""
+    start = {0: (-0.3, 0.2), 1: (-0.3, -0.2)}
+    pts = np.concatenate([_block(*start[i], 0.0) for i in (0, 1)])
+    ids = np.repeat([0, 1], 50)
+    cloud = SegmentedCloud(pts, ids, {0: "block_a", 1: "block_b"})
+    predicted, cur, steps = [], pts.copy(), []
+    for oid, (x, y) in order:
+        cur = cur.copy()
+        cur[ids == oid] = _block(x, y, BOARD)
+        predicted.append(cur)
+        steps.append(PlanStep(oid, cloud.classes[oid], np.eye(4), {}))
+    return Plan("SpotConstrainedPacking-v1", "spot", steps, SearchStats(found=True), cloud, predicted)
+
+
+def test_strict_packing_rule_counts_placements_behind_an_already_placed_block():
+    back_first = _packing_plan([(0, (0.03, 0.0)), (1, (-0.04, 0.0))])  # back row, then in front of it
+    assert blocked_placements(back_first, BOARD) == 0
+    front_first = _packing_plan([(0, (-0.04, 0.0)), (1, (0.03, 0.0))])  # second placement reaches past
+    assert blocked_placements(front_first, BOARD) == 1
+    side_by_side = _packing_plan([(0, (-0.04, 0.05)), (1, (0.03, -0.05))])  # behind, but no y overlap
+    assert blocked_placements(side_by_side, BOARD) == 0
+
+
+def test_aggregate_means_over_seeds_with_ci():
+    rows = [
+        {"planner": "spot", "seed": s, "found": True, "exec_closed": s != 0, "plan_length_optimal": 2,
+         "planning_s": 1.0, "generated": 10, "expanded": 3, "path_length": 2}
+        for s in range(4)
+    ]  # fmt: skip
+    agg = aggregate(rows, ["found", "exec_closed"])
+    assert agg["by_planner"]["spot"]["found"]["mean"] == 1.0
+    assert agg["by_planner"]["spot"]["exec_closed"]["mean"] == pytest.approx(0.75)
+    assert agg["by_planner"]["spot"]["exec_closed"]["ci95"] == pytest.approx(ci95([0, 1, 1, 1])[1])
+    assert agg["by_length"]["spot"]["2"]["n"] == 4
