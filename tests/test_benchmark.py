@@ -10,7 +10,8 @@ from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
 BOARD = 0.12
 
 
-def _block(x, y, z0, n=50, s=0.05, rng=np.random.default_rng(0)):
+def _block(x, y, z0, n=50, s=0.05):
+    rng = np.random.default_rng(int(1000 * (x + 2 * y + 3 * z0)) % 2**31)
     return rng.uniform([x - s / 2, y - s / 2, z0], [x + s / 2, y + s / 2, z0 + s], size=(n, 3))
 
 

@@ -180,6 +180,10 @@ class ShelfCompaction:
     """Spots this close to the backmost one count as equally far back (then the proposal's side wins)."""
     merge: bool = True
     """Merge proposals that compact to the same pose, summing their probabilities."""
+    fallback: bool = False
+    """Off by default (it is a geometric proposal, not a refinement of a learned one): when none of a
+    block's k proposals lands on the board, add its `board_placement` (side nearer its current
+    position) with mass 1 / (k + 1)."""
 
 
 @dataclass(frozen=True)
@@ -241,9 +245,11 @@ def board_spot(
     size_xy: np.ndarray, occupied: np.ndarray, board: FreeBoard, cfg: ShelfCompaction, side: int
 ) -> np.ndarray | None:
     """Footprint centre (2,) for an axis-aligned footprint ``size_xy`` (dx, dy) on ``board``, as far
-    towards the back as it goes, then towards side ``side`` (+1: +y, -1: -y), touching a wall, an open
-    edge's margin or an ``occupied`` footprint ((n, 2, 2) xy min/max) with the gaps of ``cfg`` (or the
-    first of its ``gap_scales`` that leaves a spot); None if the board has no room."""
+    towards the back as it goes, then against a side wall (the one on side ``side``, +1: +y, -1: -y, if
+    both have room), else against the nearest block towards ``side``; it touches walls, open edges'
+    margins or ``occupied`` footprints ((n, 2, 2) xy min/max) with the gaps of ``cfg`` (or of the first
+    of its ``gap_scales`` that leaves a spot). Candidates are the contact positions along each axis
+    (vectorised); None if the board has no room."""
     dx, dy = (float(v) for v in size_xy)
     b = board.back
     # work in a frame with the back at +u (u = b * x)
@@ -288,14 +294,15 @@ def board_spot(
         cu, cy = cu[ok], cy[ok]
         back = cu >= cu.max() - cfg.tie
         cu, cy = cu[back], cy[back]
-        i = int(np.lexsort((-cu, -side * cy))[0])  # towards the side, then the back
+        # against a side wall if there is room at this depth (the row's slack then stays between the
+        # blocks, where the fingers and the placement tolerance need it), then towards ``side``
+        walled = (np.abs(cy + dy / 2 - left_face) < 1e-6) | (np.abs(cy - dy / 2 - right_face) < 1e-6)
+        i = int(np.lexsort((-cu, -side * cy, ~walled))[0])
         return np.array([b * cu[i], cy[i]])
     return None
 
 
-def _board_occupants(
-    corners: dict[int, np.ndarray], oid: int, board: FreeBoard, height: float, cfg: ShelfCompaction
-) -> np.ndarray:
+def _board_occupants(corners: dict[int, np.ndarray], oid: int, board: FreeBoard, height: float) -> np.ndarray:
     """(n, 2, 2) xy bounds of the other objects' boxes in the layer the block would occupy on the board."""
     out = []
     lo, hi = board.xy_min - 0.05, board.xy_max + 0.05
@@ -320,8 +327,8 @@ def compact_on_board(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Compact the placements ``Ts`` (k, 4, 4) of block ``oid`` that land over the shelf board: turn it to
     the board axes (`ShelfCompaction.yaw`), rest its box bottom on the board top and move it to
-    `board_spot` (towards the back wall, then towards the side wall nearer the proposal, or ``sides``
-    (k,) of +-1). Returns the new transforms and a (k,) mask of the compacted ones (unchanged: proposals
+    `board_spot` (towards the back wall, then a side wall: the one nearer the proposal, or on ``sides``
+    (k,) of +-1, when both have room). Returns the new transforms and a (k,) mask of the compacted ones (unchanged: proposals
     elsewhere, or when the board has no room). ``corners``: oriented-box corners per movable id."""
     Ts = np.asarray(Ts, dtype=np.float64).reshape(-1, 4, 4)
     box = oriented_box(cloud.object_points(oid))
@@ -335,7 +342,7 @@ def compact_on_board(
         return out, on
     if corners is None:
         corners = dict(zip(cloud.movable_ids, object_corners(cloud, cloud.movable_ids)))
-    occupied = _board_occupants(corners, oid, board, float(box.extents[2]), cfg)
+    occupied = _board_occupants(corners, oid, board, float(box.extents[2]))
     e0, e1 = float(box.extents[0]), float(box.extents[1])
     if cfg.yaw == "grasp_x":
         quarter = np.full(len(Ts), 0 if e0 <= e1 else 1)
@@ -361,6 +368,23 @@ def compact_on_board(
         out[i] = se3.yaw_about(box.centre, delta, target - box.centre)
         compacted[i] = True
     return out, compacted
+
+
+def board_placement(
+    cloud: SegmentedCloud,
+    oid: int,
+    board: FreeBoard,
+    cfg: ShelfCompaction,
+    side: int,
+    corners: dict[int, np.ndarray] | None = None,
+) -> np.ndarray | None:
+    """The compacted board placement (4, 4) of block ``oid`` towards side ``side`` (+-1), whatever its
+    proposal, or None if the board has no room (`compact_on_board` from a proposal at the board centre)."""
+    corner = oriented_box(cloud.object_points(oid)).corners()
+    lo, hi = corner.min(axis=0), corner.max(axis=0)
+    T0 = se3.make_transform(translation=np.r_[board.centre - 0.5 * (lo + hi)[:2], board.z - lo[2]])
+    Ts, ok = compact_on_board(T0[None], cloud, oid, board, cfg, corners, np.array([side]))
+    return Ts[0] if ok[0] else None
 
 
 def merge_duplicates(Ts: np.ndarray, p: np.ndarray, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
@@ -463,6 +487,14 @@ class LearnedPlacementSuggester:
                 Ts, moved = compact_on_board(Ts, cloud, int(oid), board, self.compaction, corners)
                 if self.compaction.merge and moved.any():
                     Ts, p = merge_duplicates(Ts, p)
+                if self.compaction.fallback and not moved.any():
+                    y = cloud.object_points(oid)[:, 1].mean()
+                    T = board_placement(
+                        cloud, int(oid), board, self.compaction, 1 if y >= board.centre[1] else -1, corners
+                    )
+                    if T is not None:
+                        n = len(p)
+                        Ts, p = np.concatenate([Ts, T[None]]), np.r_[p * n / (n + 1), 1 / (n + 1)]
             result.append((Ts, p))
         return result
 
