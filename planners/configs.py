@@ -4,7 +4,7 @@
 
 | name | what changes |
 |---|---|
-| spot | weighted A*, f = g + 1.5 h, all four cost terms, lazy MDE scoring, duplicate detection, objects the suggester rules out (p < 0.2 / M) not expanded |
+| spot | weighted A*, f = g + 1.5 c h with c the cheapest root step cost, all four cost terms, lazy MDE scoring, duplicate detection, objects the suggester rules out (p < 0.2 / M) not expanded |
 | beam | beam width 1: follow the child with the best heuristic (paper's "Beam Search") |
 | greedy | beam width 1 ranked by f = g + h (the reference code's GreedyRollout) |
 | random_rollouts | child uniform among all candidates, roll out to the depth limit, repeat until the budget |
@@ -41,8 +41,11 @@ class PlannerConfig:
     max_expansions: int = 200
     max_depth: int = 6
     heuristic_weight: float = 1.0
-    """f = g + heuristic_weight * h. The task heuristics count moves, while a move of SPOT's cost costs
-    about 1-1.5 (mostly the probability term); > 1 is weighted A* (fewer nodes, plans may be longer)."""
+    """f = g + heuristic_weight * move_cost * h; > 1 is weighted A* (fewer nodes, plans may be longer)."""
+    move_cost: float | None = 1.0
+    """What one unit of h (one move, for the move-counting heuristics) costs in g. None = measured: the
+    cheapest step cost among the root's children (SPOT's moves cost ~1-2, mostly the probability and
+    deviation terms, so h in plain move units under-weighs the heuristic)."""
     lazy_deviation: bool = True
     """A* only: push children with their cost without the (non-negative) deviation term and run the MDE
     when a child first reaches the front of the open list; re-queue it if its f grew. Same search order
@@ -71,7 +74,7 @@ class PlannerConfig:
         return replace(self, **changes)
 
 
-SPOT = PlannerConfig(heuristic_weight=1.5, object_prune_ratio=0.2)
+SPOT = PlannerConfig(heuristic_weight=1.5, move_cost=None, object_prune_ratio=0.2)
 CONFIGS: dict[str, PlannerConfig] = {
     "spot": SPOT,
     "beam": SPOT.with_(strategy="beam", beam_key="h"),
@@ -83,7 +86,7 @@ CONFIGS: dict[str, PlannerConfig] = {
     "no_probability": SPOT.with_(w_probability=0.0),
     "no_duplicate_detection": SPOT.with_(duplicate_detection=False),
     "no_object_pruning": SPOT.with_(object_prune_ratio=0.0),
-    "unweighted": SPOT.with_(heuristic_weight=1.0),
+    "unweighted": SPOT.with_(heuristic_weight=1.0, move_cost=1.0),
 }
 
 

@@ -154,11 +154,16 @@ class TaskSpec:
 
 @dataclass
 class BlockStackingTask(TaskSpec):
-    """Reference §2.1: h counts blocks not yet in place, bottom-up; goal iff h == 0.
+    """Reference §2.1: h counts blocks not yet in place, bottom-up; goal iff every block is in place.
 
     Block pose = bbox midpoint of its visible points. The bottom block is in place if its centre is
     within ``z_tol`` of ``table_z + block_size / 2``; each block above is in place (only if the one below
     is) when its centre is ``block_size`` ± ``z_tol`` above and within ``xy_tol`` in xy of the one below.
+    ``heuristic_kind="out_of_place"`` (the paper) stops there. ``"moves"`` (default) also counts a second
+    move for an out-of-place block resting above a block that the goal puts below it, unless it sits
+    right on its own goal support and that support is in place (then one move re-aligns it): it must
+    leave before the blocks between can be stacked, and come back after. Still a lower bound on the moves
+    left, and it makes unstacking moves visible progress instead of a plateau of equal h.
     Score (multi-goal selection) = −Σ xy distances of the blocks to the bottom block's centre.
     """
 
@@ -170,6 +175,12 @@ class BlockStackingTask(TaskSpec):
     block_size: float = 0.05
     z_tol: float = 0.01
     xy_tol: float = 0.015
+    heuristic_kind: str = "moves"
+    """"moves" (blocks out of place + blocks that must leave first) or "out_of_place" (the paper)."""
+
+    def __post_init__(self) -> None:
+        if self.heuristic_kind not in ("moves", "out_of_place"):
+            raise ValueError(f"heuristic_kind must be 'moves' or 'out_of_place', got {self.heuristic_kind!r}")
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> np.ndarray:
         cols = []
@@ -182,20 +193,36 @@ class BlockStackingTask(TaskSpec):
 
     def evaluate(self, boxes: np.ndarray, context: np.ndarray) -> TaskValues:
         c = box_centres(boxes[:, context])  # (B, n, 3), top -> bottom
-        n = c.shape[1]
+        n, s = c.shape[1], self.block_size
         bottom = c[:, -1]
-        ok = np.abs(bottom[:, 2] - (self.table_z + self.block_size / 2)) < self.z_tol
-        h = n - ok.astype(np.float64)
+        placed = np.zeros(c.shape[:2], dtype=bool)
+        placed[:, -1] = np.abs(bottom[:, 2] - (self.table_z + s / 2)) < self.z_tol
         for i in range(n - 2, -1, -1):
             up, lo = c[:, i], c[:, i + 1]
-            ok = (
-                ok
-                & (np.abs(up[:, 2] - lo[:, 2] - self.block_size) < self.z_tol)
+            placed[:, i] = (
+                placed[:, i + 1]
+                & (np.abs(up[:, 2] - lo[:, 2] - s) < self.z_tol)
                 & (np.linalg.norm(up[:, :2] - lo[:, :2], axis=1) < self.xy_tol)
             )
-            h = h - ok
+        out = ~placed
+        h = out.sum(axis=1).astype(np.float64)
+        if self.heuristic_kind == "moves":
+            # above[b, i, j]: block i rests above block j (higher, overlapping footprint); j > i: the goal
+            # puts j below i, so i must leave before the blocks between them can be stacked (or j moved)
+            higher = c[:, :, None, 2] > c[:, None, :, 2] + s / 2
+            overlap = np.linalg.norm(c[:, :, None, :2] - c[:, None, :, :2], axis=-1) < s
+            later = np.triu(np.ones((n, n), dtype=bool), k=1)[None]
+            must_leave = (higher & overlap & later).any(axis=2) & out
+            # ... unless it sits right on its goal support, which is in place: one move re-aligns it
+            on_support = np.zeros_like(placed)
+            on_support[:, :-1] = (
+                placed[:, 1:]
+                & (np.abs(c[:, :-1, 2] - c[:, 1:, 2] - s) < self.z_tol)
+                & (np.linalg.norm(c[:, :-1, :2] - c[:, 1:, :2], axis=-1) < s)
+            )
+            h = h + (must_leave & ~on_support).sum(axis=1)
         score = -np.linalg.norm(c[:, :, :2] - bottom[:, None, :2], axis=2).sum(axis=1)
-        return TaskValues(h, h == 0, score)
+        return TaskValues(h, ~out.any(axis=1), score)
 
 
 @dataclass

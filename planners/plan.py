@@ -44,6 +44,8 @@ class SearchStats:
     suggester_calls: int = 0
     deviation_calls: int = 0
     objects_pruned: int = 0
+    move_cost: float | None = None
+    """The measured cost of one move that scaled h (``PlannerConfig.move_cost=None``)."""
     """Objects skipped at an expansion because the object suggester gave them too little probability."""
     deviations_scored: int = 0
     """Children whose deviation the MDE predicted (lazy scoring leaves most generated children unscored)."""

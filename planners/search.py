@@ -13,7 +13,8 @@ children's bounding boxes. Edge cost (reference §1.2):
 
 A* variants (`PlannerConfig`): ``lazy_deviation`` (default) pushes children without the deviation term
 and scores a child with the MDE only when it first reaches the front of the open list, re-queueing it if
-its f grew; ``heuristic_weight`` > 1 is weighted A* (f = g + w h).
+its f grew; f = g + w c h with ``heuristic_weight`` w (> 1: weighted A*) and ``move_cost`` c, the
+cost of one unit of h (None: the cheapest step cost among the root's children).
 
 Baselines: ``beam`` keeps only the best child of each expansion (by h, or by f for ``greedy``) and
 stops at the first goal or a dead end; ``random_rollouts`` picks one child uniformly among all the
@@ -133,6 +134,7 @@ class Planner:
         self.nodes: list[Node] = []
         self.best_g: dict[tuple, float] = {}
         self._lazy = self.config.lazy_deviation and self.config.strategy == "astar"
+        self.h_weight = self.config.heuristic_weight * (self.config.move_cost or 1.0)
 
     def _keys(self, cols: np.ndarray, cum: np.ndarray) -> np.ndarray:
         """Quantised pose (B, 5) of objects ``cols`` (B,) under cumulative transforms (B, 4, 4)."""
@@ -163,7 +165,7 @@ class Planner:
             bool(v.goal[0]),
             float(v.score[0]),
             key=key,
-            h_weight=self.config.heuristic_weight,
+            h_weight=self.h_weight,
         )
         self.nodes.append(root)
         self.best_g[key] = 0.0
@@ -309,6 +311,17 @@ class Planner:
         ch = self._candidates(node, rng, choose_one)
         if ch is None:
             return []
+        if node.parent is None and cfg.move_cost is None and len(ch.g_step):
+            # measured move cost: the cheapest root step, its deviation scored now if lazy
+            b = int(np.argmin(ch.g_step))
+            if np.isnan(ch.deviation[b]):
+                dev = float(
+                    self._deviations(self.node_cloud(node), [(self.ids[int(ch.cols[b])], ch.T[b])])[0]
+                )
+                ch.deviation[b] = dev
+                ch.g_step[b] += cfg.w_deviation * dev
+            self.stats.move_cost = max(float(ch.g_step[b]), cfg.action_cost)
+            self.h_weight = cfg.heuristic_weight * self.stats.move_cost
         dedup = cfg.duplicate_detection and cfg.strategy != "random_rollouts"
         keys = self._keys(ch.cols, ch.cum_moved) if dedup else None
         w_c = cfg.w_collision if cfg.use_collision else 0.0
@@ -355,7 +368,7 @@ class Planner:
                 costs,
                 key,
                 pending_deviation=bool(np.isnan(ch.deviation[b])),
-                h_weight=cfg.heuristic_weight,
+                h_weight=self.h_weight,
             )
             self.nodes.append(kid)
             node.children.append(kid.id)

@@ -89,7 +89,8 @@ def test_block_stacking_heuristic_counts_blocks_out_of_place():
     wrong = block_scene({"red_block": (0, 0, 0), "green_block": (0, 0, 1), "blue_block": (0, 0, 2)})
     assert task.heuristic(wrong) == 3
     half = block_scene({"blue_block": (0, 0, 0), "red_block": (0, 0, 1), "green_block": (0.1, 0, 0)})
-    assert task.heuristic(half) == 2
+    assert BlockStackingTask(heuristic_kind="out_of_place").heuristic(half) == 2
+    assert task.heuristic(half) == 3  # red is in green's way: off, then back on top
     # a configurable goal order makes the "wrong" stack right
     assert BlockStackingTask(order=["blue_block", "green_block", "red_block"]).goal(wrong)
 
@@ -99,12 +100,34 @@ def test_block_stacking_tolerances_and_table_height():
     near = block_scene({"blue_block": (0, 0, 0), "green_block": (0.01, 0, 1), "red_block": (0.01, 0, 2)})
     far = block_scene({"blue_block": (0, 0, 0), "green_block": (0.02, 0, 1), "red_block": (0.02, 0, 2)})
     assert task.goal(near) and not task.goal(far)
-    assert task.heuristic(far) == 2  # blue in place, green 2 cm off -> green and red out of place
-    assert BlockStackingTask(table_z=0.03).heuristic(near) == 3  # bottom no longer at table height
+    paper = BlockStackingTask(heuristic_kind="out_of_place")
+    assert paper.heuristic(far) == 2  # blue in place, green 2 cm off -> green and red out of place
+    assert (
+        BlockStackingTask(table_z=0.03, heuristic_kind="out_of_place").heuristic(near) == 3
+    )  # bottom no longer at table height
+    # moves: red sits on green, which must be re-placed first -> red leaves and comes back
+    assert task.heuristic(far) == 3
+    assert BlockStackingTask(table_z=0.03).heuristic(near) == 5
     # score: better aligned stacks score higher
     assert task.score(
         block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)})
     ) > (task.score(near))
+
+
+def test_block_stacking_moves_heuristic_is_the_plan_length_of_an_inverted_stack():
+    # green on the table, red on green, blue on red; goal red / green / blue (top -> bottom): 4 moves
+    # (blue down, red off, green onto blue, red onto green); the paper's count says 3
+    inverted = block_scene({"green_block": (0, 0, 0), "red_block": (0, 0, 1), "blue_block": (0, 0, 2)})
+    assert BlockStackingTask().heuristic(inverted) == 4
+    assert BlockStackingTask(heuristic_kind="out_of_place").heuristic(inverted) == 3
+    # blue in place, red on blue, green on red: green and red both leave and come back (4 moves)
+    wrong_middle = block_scene({"blue_block": (0, 0, 0), "red_block": (0, 0, 1), "green_block": (0, 0, 2)})
+    assert BlockStackingTask().heuristic(wrong_middle) == 4
+    # green 2 cm off on a placed blue, red elsewhere on the table: one move each
+    off = block_scene({"blue_block": (0, 0, 0), "green_block": (0.02, 0, 1), "red_block": (0.2, 0, 0)})
+    assert BlockStackingTask().heuristic(off) == 2
+    with pytest.raises(ValueError, match="heuristic_kind"):
+        BlockStackingTask(heuristic_kind="nope")
 
 
 def test_block_stacking_batched_evaluate_matches_single():

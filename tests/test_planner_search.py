@@ -340,12 +340,20 @@ def test_lazy_deviation_scoring_matches_eager_and_scores_fewer_children(length):
 def test_heuristic_weight_is_weighted_astar():
     cloud = scene_of_length(4)
     kw = dict(obj=SkewedObjectSuggester(), dev=HeightDeviation())
-    plain = planner(**kw).plan(cloud)
-    weighted = planner(heuristic_weight=3.0, **kw).plan(cloud)
+    plain = planner(heuristic_weight=1.0, move_cost=1.0, **kw).plan(cloud)
+    weighted = planner(heuristic_weight=3.0, move_cost=1.0, **kw).plan(cloud)
     assert plain.found and weighted.found
     assert weighted.stats.expanded < plain.stats.expanded
     assert weighted.cost >= plain.cost - 1e-9  # plain A* is optimal for this fixture
     assert all(n.f == pytest.approx(n.g + 3.0 * n.h) for n in weighted.search_graph)
+    # measured move cost: the cheapest step among the root's children scales h
+    auto = planner(heuristic_weight=1.5, move_cost=None, **kw).plan(cloud)
+    root_kids = [n for n in auto.search_graph if n.parent == 0]
+    c = auto.stats.move_cost
+    assert auto.found and any(
+        n.costs["g_step"] == pytest.approx(c) for n in root_kids if not n.pending_deviation
+    )
+    assert all(n.f == pytest.approx(n.g + 1.5 * c * n.h) for n in auto.search_graph if n.parent is not None)
 
 
 def test_objects_the_suggester_rules_out_are_not_expanded():
