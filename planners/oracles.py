@@ -2,10 +2,11 @@
 
 `GeometricPlacementOracle` proposes, for each object, placements built from the bounding boxes of the
 visible points: its bbox bottom onto the top of another object's bbox (centred on that bbox), onto
-free spots of the shelf surface (estimated from SHELF_ID points) and onto free table spots. It looks at
-the cloud only — never at simulator state — but it encodes the task structure by hand, so it stands in
-for a perfect learned suggester: use it to test and benchmark the planner before the learned TAXPose-D
-model exists. It is never the default of any planner config.
+free spots of the shelf surface (estimated from SHELF_ID points; with ``compact_shelf``, the default, packed
+against the back and side walls or shelved objects by `learning.suggesters.board_placement`) and onto free
+table spots. It looks at the cloud only — never at simulator state — but it encodes the task structure
+by hand, so it stands in for a perfect learned suggester: use it to test and benchmark the planner before
+the learned TAXPose-D model exists. It is never the default of any planner config.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
 from spot_maniskill.planners.heuristics import SupportSurface, estimate_support_surface
 from spot_maniskill.planners.interfaces import Suggestions, normalise_probabilities
-from spot_maniskill.shapes import footprint_yaw, object_boxes
+from spot_maniskill.shapes import footprint_yaw, object_boxes, object_corners
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,10 @@ class OracleConfig:
     shelf_layer: str = "highest"
     weights: tuple[float, float, float] = (2.0, 1.0, 1.0)
     """Unnormalised probability of a stack, shelf and table proposal."""
+    compact_shelf: bool = True
+    """Replace the shelf grid spots by the compacted board spots (`compact_on_board`: board axes, pushed
+    to the back wall and then either side wall or a shelved object, with the fingers' gaps); at most two
+    proposals, one per side."""
 
 
 class GeometricPlacementOracle:
@@ -51,6 +56,39 @@ class GeometricPlacementOracle:
     def __init__(self, config: OracleConfig | None = None) -> None:
         self.config = config or OracleConfig()
         self._shelf_cache: dict[int, SupportSurface | None] = {}
+        self._board_cache: dict[int, object] = {}
+
+    def _free_board(self, cloud: SegmentedCloud):
+        """The shelf's free board rectangle (`estimate_free_board`) or None (no shelf points)."""
+        from spot_maniskill.learning.suggesters import FreeBoard, estimate_free_board
+
+        cfg = self.config
+        if cfg.shelf is not None:
+            s = cfg.shelf
+            return FreeBoard(s.z, np.array(s.xy_min), np.array(s.xy_max), (False,) * 4, 1)
+        shelf = cloud.object_points(SHELF_ID)
+        if not len(shelf):
+            return None
+        key = hash((len(shelf), shelf[0].tobytes(), shelf[-1].tobytes()))
+        if key not in self._board_cache:
+            self._board_cache[key] = estimate_free_board(shelf)
+        return self._board_cache[key]
+
+    def _compacted(self, cloud, oid, board, first_side, box, corners) -> list[np.ndarray]:
+        """The compacted board placements of ``oid`` (first ``first_side``, then the other side), without
+        duplicates and near no-op moves."""
+        from spot_maniskill.learning.suggesters import ShelfCompaction, board_placement
+
+        centre = 0.5 * (box[0] + box[1])
+        out: list[np.ndarray] = []
+        for side in (first_side, -first_side):
+            T = board_placement(cloud, oid, board, ShelfCompaction(), side, corners)
+            if T is None or any(np.allclose(T, U, atol=1e-6) for U in out):
+                continue
+            if np.linalg.norm(se3.apply(T, centre[None])[0, :2] - centre[:2]) < self.config.min_move:
+                continue
+            out.append(T)
+        return out
 
     def _surfaces(self, cloud: SegmentedCloud) -> list[tuple[str, SupportSurface]]:
         cfg = self.config
@@ -89,6 +127,8 @@ class GeometricPlacementOracle:
         if cfg.yaw == "align":
             yaws = {i: footprint_yaw(cloud.object_points(i)) for i in ids}
         surfaces = self._surfaces(cloud)
+        board = self._free_board(cloud) if cfg.compact_shelf and "shelf" in cfg.targets else None
+        corners = dict(zip(ids, object_corners(cloud, ids))) if board is not None else None
         weight = dict(zip(("stack", "shelf", "table"), cfg.weights, strict=True))
         results: list[Suggestions] = []
         for oid in object_ids:
@@ -96,15 +136,20 @@ class GeometricPlacementOracle:
             half = 0.5 * (boxes[j, 1] - boxes[j, 0])
             height = boxes[j, 1, 2] - boxes[j, 0, 2]
             others = [q for q in range(len(ids)) if q != j]
-            cands: list[tuple[str, np.ndarray, float, float]] = []  # kind, target xy, bottom z, yaw
+            cands: list[tuple] = []  # kind, target xy, bottom z, yaw (+ the transform if already known)
             if "stack" in cfg.targets:
                 for q in others:
                     shift = np.linalg.norm(centres[q, :2] - centres[j, :2])
                     if shift < cfg.min_move and abs(boxes[q, 1, 2] - boxes[j, 0, 2]) < 0.01:
                         continue  # already resting on q: a no-op
                     cands.append(("stack", centres[q, :2], boxes[q, 1, 2], yaws.get(ids[q], 0.0)))
-            spots: list[tuple[str, np.ndarray, float, float]] = []
+            spots: list[tuple] = []
             for kind, surf in surfaces:
+                if kind == "shelf" and board is not None:
+                    side = 1 if rng.random() < 0.5 else -1
+                    for T in self._compacted(cloud, oid, board, side, boxes[j], corners):
+                        spots.append(("shelf", None, 0.0, 0.0, T))
+                    continue
                 lo = np.asarray(surf.xy_min) + half[:2]
                 hi = np.asarray(surf.xy_max) - half[:2]
                 if np.any(hi < lo):
@@ -127,12 +172,15 @@ class GeometricPlacementOracle:
             if not cands:
                 results.append((np.zeros((0, 4, 4)), np.zeros(0)))
                 continue
-            xy = np.array([c[1] for c in cands])
+            xy = np.array([c[1] if c[1] is not None else centres[j, :2] for c in cands])
             t = np.column_stack([xy - centres[j, :2], np.array([c[2] for c in cands]) - boxes[j, 0, 2]])
             dyaw = np.zeros(len(cands))
             if cfg.yaw == "align":
                 dyaw = se3.wrap_angle(4 * (np.array([c[3] for c in cands]) - yaws[oid])) / 4
             Ts = se3.yaw_about(centres[j], dyaw, t)
+            for i, c in enumerate(cands):
+                if len(c) > 4:  # a compacted shelf placement
+                    Ts[i] = c[4]
             ps = np.array([weight[c[0]] for c in cands])
             results.append((Ts, normalise_probabilities(ps)))
         return results
