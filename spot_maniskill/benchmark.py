@@ -224,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--env", required=True)
     p.add_argument(
-        "--suite", nargs="+", required=True, help="scene folders (relative to assets/scenes or paths)"
+        "--suite", nargs="+", required=True, help="scene folders or files (relative to assets/scenes or paths)"
     )
     p.add_argument("--planners", nargs="+", default=["spot"])
     p.add_argument("--placement", default="learned")
@@ -243,7 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     scenes = []
     for folder in args.suite:
         d = Path(folder) if Path(folder).exists() else SCENES_DIR / folder
-        files = sorted(d.glob("*.json"))
+        if not d.exists():
+            p.error(f"no scene folder or file {folder!r} (here or under {SCENES_DIR})")
+        files = sorted(d.glob("*.json")) if d.is_dir() else [d]  # a folder or one scene file
         scenes += files[: args.max_scenes] if args.max_scenes else files
     if not scenes:
         p.error("no scene files found")
