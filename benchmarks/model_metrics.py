@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/model_metrics.py --out benchmarks/results/model_metrics
 
 Writes ``metrics.json`` and ``metrics.md`` with the paper's numbers beside ours. The metrics are the
-validation metrics each training run computed on its held-out seeds at its best checkpoint.
+validation metrics each training run computed on its held-out seeds at its best checkpoint, replaced by
+a later `python -m spot_maniskill.evaluate_models` run on the same held-out seeds when its output
+``eval_<env>.json`` is in the output folder (e.g. ``--kinds object_suggester dense_head --n 100``).
 """
 
 from __future__ import annotations
@@ -56,6 +58,13 @@ def main() -> None:
     rows = []
     for manifest in sorted(CHECKPOINTS.glob("*/*.manifest.json")):
         m = json.loads(manifest.read_text())
+        metrics, source = m["metrics"], "training validation"
+        evaluated = args.out / f"eval_{m['env']}.json"
+        if evaluated.is_file():
+            ev = json.loads(evaluated.read_text())["models"].get(m["kind"])
+            if ev and "error" not in ev:
+                metrics = {**ev, "minutes": m["metrics"].get("minutes")}
+                source = "evaluate_models"
         rows.append(
             {
                 "env": m["env"],
@@ -63,7 +72,8 @@ def main() -> None:
                 "steps": m["steps"],
                 "minutes": m["metrics"].get("minutes"),
                 "data": m["data"],
-                "metrics": m["metrics"],
+                "metrics": metrics,
+                "source": source,
                 "command": m["command"],
             }
         )
@@ -76,7 +86,8 @@ def main() -> None:
     for r in rows:
         lines.append(
             f"| {r['env']} | {r['kind']} | {r['steps']} ({r['minutes'] or 0:.0f}) | "
-            f"{summarise(r['kind'], r['metrics'])} (n={r['metrics'].get('n')}) | {PAPER.get(r['kind'], '—')} |"
+            f"{summarise(r['kind'], r['metrics'])} (n={r['metrics'].get('n')}, {r['source']}) | "
+            f"{PAPER.get(r['kind'], '—')} |"
         )
     (args.out / "metrics.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

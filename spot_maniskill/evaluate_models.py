@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--env", required=True)
     p.add_argument("--data", required=True, help="demo directory (held-out seeds are used) or 'synthetic'")
     p.add_argument("--ckpt", action="append", default=[], help="kind=path (kinds: " + ", ".join(KINDS) + ")")
+    p.add_argument("--kinds", nargs="+", choices=KINDS, help="evaluate only these kinds")
     p.add_argument("--n", type=int, default=100)
     p.add_argument("--k", type=int, default=10)
     p.add_argument("--threads", type=int, default=0)
@@ -136,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         if kind not in KINDS or not path:
             p.error(f"--ckpt wants kind=path with kind in {KINDS}, got {spec!r}")
         ckpts[kind] = Path(path)
+    if a.kinds:
+        ckpts = {k: v for k, v in ckpts.items() if k in a.kinds}
     if not ckpts:
         p.error(f"no checkpoints under {default_path(a.env, 'x').parent} and none given with --ckpt")
     res = evaluate(a.env, a.data, ckpts, a.n, a.k)
