@@ -1,0 +1,53 @@
+"""Demonstration and model-deviation data generators in the simulator (short episodes)."""
+
+import numpy as np
+import pytest
+
+from spot_maniskill.envs import make_env
+from spot_maniskill.learning.mde import MDE_LABELS
+
+
+@pytest.fixture(scope="module")
+def blocks_env():
+    env = make_env("SpotBlockStacking-v1")
+    yield env
+    env.close()
+
+
+def test_free_object_labels_follow_the_stack(blocks_env):
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.suites import SCENES_DIR
+
+    scene = Scene.load(SCENES_DIR / "block_stacking/len4/000.json")  # a three-block tower
+    blocks_env.reset(seed=0, options={"scene": scene})
+    base = blocks_env.unwrapped
+    z = base.object_poses()[0, :, 2].cpu().numpy()
+    assert base.free_object_ids() == [int(np.argmax(z))]  # only the top block is free
+
+
+def test_demo_episode_moves_only_free_objects_and_records_labels(blocks_env):
+    from spot_maniskill.learning.demos import generate_episode
+
+    ts = generate_episode(blocks_env, seed=11, moves=3, rng=np.random.default_rng(11))
+    assert len(ts) == 3
+    for t in ts:
+        assert t.free_ids is not None and t.moved_id in t.free_ids
+        assert set(t.free_ids) <= set(t.before.movable_ids)
+
+
+def test_mde_samples_from_the_placement_suggesters_proposals(blocks_env):
+    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
+    from spot_maniskill.learning.mde_demos import generate_proposal_episode
+    from spot_maniskill.planners.factories import load_learned
+
+    proposer = load_learned("placement", "SpotBlockStacking-v1")
+    eps = MDE_LABELS["SpotBlockStacking-v1"]["eps"]
+    samples = generate_proposal_episode(blocks_env, 5, 1, np.random.default_rng(5), proposer, eps)
+    assert len(samples) == len(samples[0].start.movable_ids) == 3  # k = 1 proposal per object
+    for s in samples:
+        assert np.isfinite(s.deviation) and s.deviation > 0
+        np.testing.assert_allclose(
+            s.predicted.object_points(s.moved_id),
+            s.start.object_points(s.moved_id) @ s.transform[:3, :3].T + s.transform[:3, 3],
+            atol=1e-5,
+        )
