@@ -224,7 +224,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--env", required=True)
     p.add_argument(
-        "--suite", nargs="+", required=True, help="scene folders or files (relative to assets/scenes or paths)"
+        "--suite",
+        nargs="+",
+        required=True,
+        help="scene folders or files (relative to assets/scenes or paths)",
     )
     p.add_argument("--planners", nargs="+", default=["spot"])
     p.add_argument("--placement", default="learned")
