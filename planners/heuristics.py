@@ -128,6 +128,14 @@ class TaskSpec:
     """`CollisionConfig` fields that size the voxel grid to this task's workspace."""
     uses_deviation: ClassVar[bool] = True
     """Whether SPOT's default config loads a learned deviation estimator for this task."""
+    heuristic_kinds: ClassVar[tuple[str, ...]] = ()
+    """Allowed values of a ``heuristic_kind`` field, where the task has one (checked on construction)."""
+
+    def __post_init__(self) -> None:
+        kind = getattr(self, "heuristic_kind", None)
+        if self.heuristic_kinds and kind not in self.heuristic_kinds:
+            allowed = " or ".join(repr(k) for k in self.heuristic_kinds)
+            raise ValueError(f"heuristic_kind must be {allowed}, got {kind!r}")
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> Any:
         raise NotImplementedError
@@ -177,10 +185,7 @@ class BlockStackingTask(TaskSpec):
     xy_tol: float = 0.015
     heuristic_kind: str = "moves"
     """"moves" (blocks out of place + blocks that must leave first) or "out_of_place" (the paper)."""
-
-    def __post_init__(self) -> None:
-        if self.heuristic_kind not in ("moves", "out_of_place"):
-            raise ValueError(f"heuristic_kind must be 'moves' or 'out_of_place', got {self.heuristic_kind!r}")
+    heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "out_of_place")
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> np.ndarray:
         cols = []
@@ -256,10 +261,7 @@ class TableBussingTask(TaskSpec):
     """An object counts as on the reference when its lowest point is at least this above the reference's."""
     heuristic_kind: str = "moves"
     """"moves" (objects still to move, in move units) or "distance" (the paper's Σ xy distances)."""
-
-    def __post_init__(self) -> None:
-        if self.heuristic_kind not in ("moves", "distance"):
-            raise ValueError(f"heuristic_kind must be 'moves' or 'distance', got {self.heuristic_kind!r}")
+    heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "distance")
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
         why = "the table-bussing goal needs it"

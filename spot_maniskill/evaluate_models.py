@@ -27,7 +27,12 @@ import numpy as np
 import torch
 
 from spot_maniskill.learning import synthetic
-from spot_maniskill.learning.checkpoints import CheckpointError, default_path, load_checkpoint
+from spot_maniskill.learning.checkpoints import (
+    CHECKPOINT_ROOT,
+    CheckpointError,
+    default_path,
+    load_checkpoint,
+)
 from spot_maniskill.learning.data import load_demos, load_mde_samples, split_by_seed
 
 KINDS = ("object_suggester", "taxposed", "dense_head", "mde")
@@ -73,6 +78,13 @@ def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius:
     return res
 
 
+def _shown(path: Path) -> str:
+    """The checkpoint path as written to the metrics file: relative to the repository when inside it."""
+    path = Path(path).resolve()
+    root = CHECKPOINT_ROOT.parents[1]
+    return str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
+
+
 def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int = 10) -> dict:
     from spot_maniskill.learning.metrics import object_suggester_metrics, placement_metrics
     from spot_maniskill.learning.train import mde_eval
@@ -90,7 +102,7 @@ def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int =
             out["models"][kind] = {"error": str(e)}
             continue
         rec: dict = {
-            "checkpoint": str(path),
+            "checkpoint": _shown(path),
             "train_steps": manifest.get("steps"),
             "train_command": manifest.get("command"),
         }

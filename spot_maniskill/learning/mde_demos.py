@@ -39,11 +39,9 @@ GENERATOR = "spot-maniskill mde teleport-and-settle v1"
 def generate_episode(
     env, seed: int, actions: int, rng, p_perturb: float, max_offset: float, eps: float, p_any: float = 0.3
 ):
-    from spot_maniskill.learning.demos import settle, teleport
     from spot_maniskill.observation import observe
 
     base = env.unwrapped
-    env_id = base.spec.id
     out = []
     for _ in range(actions):
         env.reset(seed=seed)
@@ -57,13 +55,21 @@ def generate_episode(
             target[:2] += rng.uniform(0, max_offset) * np.array([np.cos(a), np.sin(a)])
         pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
         T = se3.pose_to_matrix(target) @ se3.invert(pose0)
-        teleport(env, oid, target)
-        settle(env)
-        executed = observe(env)
-        predicted = start.transform_object(oid, T)
-        dev = deviation_label(predicted, executed, start, eps)
-        out.append(DeviationSample(start, executed, oid, T, dev, env_id, seed))
+        out.append(_execute_and_label(env, start, int(oid), T, target, eps, seed))
     return out
+
+
+def _execute_and_label(env, start, oid: int, T: np.ndarray, target7: np.ndarray, eps: float, seed: int):
+    """Teleport ``oid`` to ``target7``, let physics settle, observe, and label against the prediction
+    (``start`` with ``T`` applied to the object)."""
+    from spot_maniskill.learning.demos import settle, teleport
+    from spot_maniskill.observation import observe
+
+    teleport(env, oid, target7)
+    settle(env)
+    executed = observe(env)
+    dev = deviation_label(start.transform_object(oid, T), executed, start, eps)
+    return DeviationSample(start, executed, oid, np.asarray(T), dev, env.unwrapped.spec.id, seed)
 
 
 PROPOSAL_LIFT = 0.003
@@ -73,11 +79,9 @@ suggestion resting exactly on its support does not start in penetration."""
 
 def generate_proposal_episode(env, seed: int, k: int, rng, proposer, eps: float) -> list[DeviationSample]:
     """One-step rollouts of the placement suggester's k proposals for every visible object."""
-    from spot_maniskill.learning.demos import settle, teleport
     from spot_maniskill.observation import observe
 
     base = env.unwrapped
-    env_id = base.spec.id
     env.reset(seed=seed)
     start = observe(env)
     out = []
@@ -88,12 +92,7 @@ def generate_proposal_episode(env, seed: int, k: int, rng, proposer, eps: float)
             pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
             target = np.asarray(T, dtype=np.float64) @ pose0
             target[2, 3] += PROPOSAL_LIFT
-            teleport(env, oid, se3.matrix_to_pose(target))
-            settle(env)
-            executed = observe(env)
-            predicted = start.transform_object(oid, T)
-            dev = deviation_label(predicted, executed, start, eps)
-            out.append(DeviationSample(start, executed, int(oid), np.asarray(T), dev, env_id, seed))
+            out.append(_execute_and_label(env, start, int(oid), T, se3.matrix_to_pose(target), eps, seed))
     return out
 
 

@@ -11,6 +11,7 @@ import torch
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID
 from spot_maniskill.learning.data import Transition
+from spot_maniskill.learning.object_suggester import normalise
 from spot_maniskill.learning.placement import build_batch, transitions_to_items
 from spot_maniskill.learning.symmetry import symmetric_yaw_error
 
@@ -101,8 +102,7 @@ def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int
         t0 = time.perf_counter()
         scores = model.scores(t.before, seed=seed)
         lat.append(time.perf_counter() - t0)
-        total = sum(scores.values())
-        p = {i: (v / total if total > 0 else 1.0 / len(scores)) for i, v in scores.items()}
+        p = normalise(scores)
         u = 1.0 / len(p)
         for oid, v in p.items():
             hit = v >= u - 1e-9

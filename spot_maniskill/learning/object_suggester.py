@@ -76,6 +76,10 @@ class ObjectSuggester(nn.Module):
 
     def probabilities(self, cloud: SegmentedCloud, seed: int = 0) -> dict[int, float]:
         """{object id: probability} over visible movable objects (sigmoid scores normalised to sum 1)."""
-        s = self.scores(cloud, seed)
-        total = sum(s.values())
-        return {i: (v / total if total > 0 else 1.0 / len(s)) for i, v in s.items()}
+        return normalise(self.scores(cloud, seed))
+
+
+def normalise(scores: dict[int, float]) -> dict[int, float]:
+    """p_i = s_i / sum_j s_j (uniform if every score is 0)."""
+    total = sum(scores.values())
+    return {i: (v / total if total > 0 else 1.0 / len(scores)) for i, v in scores.items()}
