@@ -17,9 +17,10 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
+from spot_maniskill.learning.symmetry import symmetry_order
 from spot_maniskill.planners.heuristics import SupportSurface, estimate_support_surface
 from spot_maniskill.planners.interfaces import Suggestions, normalise_probabilities
-from spot_maniskill.shapes import footprint_yaw, object_boxes, object_corners
+from spot_maniskill.shapes import drop_to_contact, footprint_yaw, object_boxes, object_corners
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,12 @@ class OracleConfig:
     shelf_layer: str = "highest"
     weights: tuple[float, float, float] = (2.0, 1.0, 1.0)
     """Unnormalised probability of a stack, shelf and table proposal."""
+    accepts: frozenset[tuple[str, str]] | None = None
+    """(host class, placed class) pairs allowed for stacking (the task's rule, e.g. a cup carries
+    nothing); None: anything onto anything."""
+    nest: bool = True
+    """Stack revolved objects (dishes, `symmetry_order` 0) by dropping them onto the visible points below
+    (`drop_to_contact`): a bowl sinks into a plate instead of resting on its rim's bbox top."""
     compact_shelf: bool = True
     """Replace the shelf grid spots by the compacted board spots (`compact_on_board`: board axes, pushed
     to the back wall and then either side wall or a shelved object, with the fingers' gaps); at most two
@@ -139,6 +146,9 @@ class GeometricPlacementOracle:
             cands: list[tuple] = []  # kind, target xy, bottom z, yaw (+ the transform if already known)
             if "stack" in cfg.targets:
                 for q in others:
+                    pair = (cloud.classes.get(ids[q], ""), cloud.classes.get(oid, ""))
+                    if cfg.accepts is not None and pair not in cfg.accepts:
+                        continue
                     shift = np.linalg.norm(centres[q, :2] - centres[j, :2])
                     if shift < cfg.min_move and abs(boxes[q, 1, 2] - boxes[j, 0, 2]) < 0.01:
                         continue  # already resting on q: a no-op
@@ -178,9 +188,15 @@ class GeometricPlacementOracle:
             if cfg.yaw == "align":
                 dyaw = se3.wrap_angle(4 * (np.array([c[3] for c in cands]) - yaws[oid])) / 4
             Ts = se3.yaw_about(centres[j], dyaw, t)
+            nest = cfg.nest and symmetry_order(cloud.classes.get(oid, "")) == 0
             for i, c in enumerate(cands):
                 if len(c) > 4:  # a compacted shelf placement
                     Ts[i] = c[4]
+                elif nest and c[0] == "stack":
+                    pts = cloud.object_points(oid)
+                    dz = drop_to_contact(se3.apply(Ts[i], pts), cloud.points[cloud.object_ids != oid])
+                    if dz is not None:
+                        Ts[i][2, 3] += dz
             ps = np.array([weight[c[0]] for c in cands])
             results.append((Ts, normalise_probabilities(ps)))
         return results

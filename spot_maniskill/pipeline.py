@@ -8,7 +8,7 @@ from pathlib import Path
 from spot_maniskill.planners.configs import CONFIGS, make_planner
 from spot_maniskill.planners.heuristics import task_for_scene
 from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
-from spot_maniskill.planners.oracles import GeometricPlacementOracle
+from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
 from spot_maniskill.planners.plan import Plan
 from spot_maniskill.planners.visualize import plot_plan_strip, render_graph
 from spot_maniskill.scene import Scene
@@ -22,6 +22,15 @@ upper-bound baseline (`GeometricPlacementOracle`), which reads the cloud only bu
 
 class UnknownPlannerError(ValueError):
     pass
+
+
+def oracle_config(scene: Scene) -> OracleConfig:
+    """The oracle baseline's config for the scene's task: table bussing tells it which dish accepts which."""
+    if scene.env_id == "SpotTableBussing-v1":
+        from spot_maniskill.tasks.bussing_samplers import ACCEPTS
+
+        return OracleConfig(accepts=frozenset(ACCEPTS))
+    return OracleConfig()
 
 
 def build_planner(
@@ -49,7 +58,7 @@ def build_planner(
     return make_planner(
         planner,
         task_for_scene(scene),
-        placement=GeometricPlacementOracle() if placement == "oracle" else None,
+        placement=GeometricPlacementOracle(oracle_config(scene)) if placement == "oracle" else None,
         object_suggester=UniformObjectSuggester() if object_suggester == "uniform" else None,
         deviation=ZeroDeviation() if deviation == "none" else None,
         checkpoint_dir=checkpoint_dir,

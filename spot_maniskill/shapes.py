@@ -65,3 +65,24 @@ def corner_bounds(corners: np.ndarray) -> np.ndarray:
 def object_boxes(cloud, ids: list[int]) -> np.ndarray:
     """(M, 2, 3) axis-aligned bounds of the objects' oriented boxes: what the task heuristics read."""
     return corner_bounds(object_corners(cloud, ids))
+
+
+def drop_to_contact(
+    moved: np.ndarray, support: np.ndarray, radius: float = 0.006, gap: float = 0.002
+) -> float | None:
+    """Vertical shift (m) that rests the ``moved`` points on the ``support`` points beneath them: the
+    largest (support z - moved z) over pairs closer than ``radius`` horizontally, plus ``gap``. Points see
+    only what the cameras saw, so a cup dropped into a bowl meets the bowl's visible inner wall, which is
+    how it nests. None when no support point lies under the moved footprint."""
+    moved, support = np.asarray(moved, dtype=np.float64), np.asarray(support, dtype=np.float64)
+    if len(moved) == 0 or len(support) == 0:
+        return None
+    lo, hi = moved[:, :2].min(0) - radius, moved[:, :2].max(0) + radius
+    support = support[np.all((support[:, :2] >= lo) & (support[:, :2] <= hi), axis=1)]
+    best = -np.inf
+    for chunk in np.array_split(moved, max(1, len(moved) * len(support) // 2_000_000 + 1)):
+        d2 = ((chunk[:, None, :2] - support[None, :, :2]) ** 2).sum(-1)
+        lift = np.where(d2 < radius * radius, support[None, :, 2] - chunk[:, None, 2], -np.inf)
+        if lift.size:
+            best = max(best, float(lift.max()))
+    return None if not np.isfinite(best) else best + gap

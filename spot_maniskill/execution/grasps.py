@@ -55,8 +55,21 @@ class GraspConfig:
     """Points within this of a dish's rim top are used for the circle fit."""
     rim_wall: float = 0.004
     """Expected lip thickness (m): the finger opening of a rim pinch."""
-    rim_fallback_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0)
-    """Alternative rim angles (from the far side) tried after the far-side pinch."""
+    rim_fallback_deg: tuple[float, ...] = (
+        30.0,
+        -30.0,
+        60.0,
+        -60.0,
+        90.0,
+        -90.0,
+        120.0,
+        -120.0,
+        150.0,
+        -150.0,
+        180.0,
+    )
+    """Alternative rim angles (from the far side) tried after the far-side pinch, round to the near side:
+    the far rim of a dish at the edge of the workspace is out of the arm's reach."""
     square_tolerance: float = 0.005
     """Footprint sides closer than this count as equally good to close across."""
     min_points: int = 10

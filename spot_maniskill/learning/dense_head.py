@@ -2,7 +2,11 @@
 
 One DGCNN over the whole scene (anchor + action points, with an is-action channel) in the canonical
 frame of `placement.py`, plus a global action-shape feature (tiny PointNet on the action centred on
-its centroid). Per *anchor* point it predicts
+its centroid). The DGCNN sees only its k nearest neighbours, a few cm in a large scene, so two
+context stages follow (both optional, for the session-1/2 checkpoints): a wide EdgeConv over the
+``context_k`` nearest points (whether a dish carries something, where the free shelf slot is), and
+per-object pooling over each anchor segment (every point knows its whole object's shape). Per *anchor*
+point it predicts
   - a logit: "the object's goal centroid is near here" (target: softmax(-d^2 / sigma^2) over anchor
     points, d = distance to the demo's goal centroid; cross-entropy, a proper scoring rule, so scenes
     whose demos go to different places teach a mixture),
@@ -23,7 +27,7 @@ import torch
 from torch import nn
 
 from spot_maniskill.learning.dgcnn import DGCNN, DGCNNConfig
-from spot_maniskill.learning.ops import to_transform, wrap_angle, yaw_matrix
+from spot_maniskill.learning.ops import gather, knn, to_transform, wrap_angle, yaw_matrix
 from spot_maniskill.learning.placement import PlacementBatch
 from spot_maniskill.learning.symmetry import yaw_period
 
@@ -41,13 +45,15 @@ class DenseHeadConfig:
     w_offset: float = 100.0  # offsets in metres: 1 cm error -> 0.01 loss
     w_yaw: float = 0.2
     nms_radius: float = 0.03
+    context_k: int = 48  # 0: no wide-context stage
+    object_pool: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> DenseHeadConfig:
-        d = dict(d)
+        d = {"context_k": 0, "object_pool": False, **d}  # checkpoints from before these stages
         d["encoder"] = DGCNNConfig(
             **{a: tuple(v) if isinstance(v, list) else v for a, v in d["encoder"].items()}
         )
@@ -60,7 +66,18 @@ class DenseHead(nn.Module):
         self.cfg = cfg = cfg or DenseHeadConfig()
         self.encoder = DGCNN(cfg.encoder)
         self.action_net = nn.Sequential(nn.Linear(3, 64), nn.LeakyReLU(0.2), nn.Linear(64, cfg.action_dims))
-        d = cfg.encoder.emb_dims + cfg.action_dims
+        e = cfg.encoder.emb_dims
+        d = e + cfg.action_dims
+        if cfg.context_k:
+            # EdgeConv split so the wide stage stays cheap: W [f_j, x_j - x_i] = W_f f_j + W_x (x_j - x_i),
+            # the first term computed once per point; max over neighbours, then one more layer
+            self.context_f = nn.Linear(e, e)
+            self.context_x = nn.Linear(3, e, bias=False)
+            self.context_out = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(e, e), nn.LeakyReLU(0.2))
+            d += e
+        if cfg.object_pool:
+            self.pool = nn.Sequential(nn.Linear(e, e), nn.LeakyReLU(0.2))
+            d += e
         self.head = nn.Sequential(
             nn.Linear(d, 128),
             nn.LeakyReLU(0.2),
@@ -75,9 +92,18 @@ class DenseHead(nn.Module):
         Na = a.shape[1]
         scene = torch.cat([a, b], 1)
         flag = torch.cat([torch.ones_like(a[..., :1]), torch.zeros_like(b[..., :1])], 1)
-        f = self.encoder(torch.cat([scene, flag], -1))[:, Na:]
+        f_all = self.encoder(torch.cat([scene, flag], -1))
+        f = f_all[:, Na:]
         g = self.action_net(a - a.mean(1, keepdim=True)).max(1).values
-        out = self.head(torch.cat([f, g.unsqueeze(1).expand(-1, f.shape[1], -1)], -1))
+        parts = [f, g.unsqueeze(1).expand(-1, f.shape[1], -1)]
+        if self.cfg.context_k:
+            _, idx = knn(b, scene, self.cfg.context_k)  # (B, Nb, K) over action + anchor points
+            rel = gather(scene, idx) - b.unsqueeze(2)
+            edge = gather(self.context_f(f_all), idx) + self.context_x(rel)
+            parts.append(self.context_out(torch.nn.functional.leaky_relu(edge, 0.2).max(2).values))
+        if self.cfg.object_pool:
+            parts.append(_segment_max(self.pool(f), batch.anchor_ids))
+        out = self.head(torch.cat(parts, -1))
         return out[..., 0], out[..., 1:4], out[..., 4:]
 
     def _periods(self, order: torch.Tensor) -> torch.Tensor:
@@ -138,3 +164,12 @@ class DenseHead(nn.Module):
         t = centre - torch.einsum("bkij,bkj->bki", R, a_c)
         p = mass / mass.sum(-1, keepdim=True).clamp_min(1e-12)
         return {"T": to_transform(R, t), "prob": p, "anchor_index": idx}
+
+
+def _segment_max(f: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
+    """Max of the features (B, N, C) over each point's segment (ids (B, N)), broadcast back to the points."""
+    _, inv = torch.unique(ids, return_inverse=True)  # (B, N) -> 0..S-1, shared over the batch
+    onehot = torch.nn.functional.one_hot(inv, int(inv.max()) + 1).bool()  # (B, N, S)
+    masked = f.unsqueeze(2).masked_fill(~onehot.unsqueeze(-1), float("-inf"))  # (B, N, S, C)
+    seg = masked.max(1).values  # (B, S, C); -inf where a segment is absent in that sample
+    return gather(seg, inv)

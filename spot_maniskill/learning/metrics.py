@@ -78,12 +78,23 @@ def placement_metrics(
     return res
 
 
-def _elevated_goal(t: Transition, margin: float = 0.01) -> bool:
-    """True when the moved object's goal rests above the table (on another object or on the shelf)."""
+def _elevated_goal(t: Transition, margin: float = 0.01, nest_radius: float = 0.03) -> bool:
+    """True when the moved object's goal is on or in another object, or on the shelf: its lowest point
+    above the table top by ``margin``, or its centroid within ``nest_radius`` (horizontally) of another
+    object's centroid and above that object's base (a cup in a bowl sits only mm above the table)."""
     goal = se3.apply(np.asarray(t.transform, dtype=np.float64), t.before.object_points(t.moved_id))
     table = t.before.points[t.before.object_ids == TABLE_ID]
     top = float(np.median(table[:, 2])) if len(table) else 0.0
-    return bool(goal[:, 2].min() > top + margin)
+    if goal[:, 2].min() > top + margin:
+        return True
+    c = goal.mean(0)
+    for oid in np.unique(t.before.object_ids):
+        if oid < 0 or oid == t.moved_id:
+            continue
+        host = t.before.object_points(int(oid))
+        if np.linalg.norm(host.mean(0)[:2] - c[:2]) < nest_radius and c[2] > host[:, 2].min():
+            return True
+    return False
 
 
 def object_suggester_metrics(model, transitions: Sequence[Transition], seed: int = 0) -> dict:

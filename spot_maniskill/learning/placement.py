@@ -39,6 +39,7 @@ class PlacementBatch:
     anchor_is_object: torch.Tensor  # (B, Nb) bool: movable-object (not support) points
     frame: torch.Tensor  # (B, 4, 4) world -> canonical
     order: torch.Tensor  # (B,) symmetry order of the action object's class
+    anchor_ids: torch.Tensor | None = None  # (B, Nb) int64 segment ids (>= 0 objects, -1 table, -2 shelf)
     goal: torch.Tensor | None = None  # (B, Na, 3) action points at the goal (exact correspondences)
     T_gt: torch.Tensor | None = None  # (B, 4, 4) canonical-frame transform start -> goal
     goal_candidates: list[np.ndarray] | None = None  # per sample (G, 3) canonical, for metrics
@@ -87,7 +88,7 @@ def build_batch(
             a = a + rng.normal(0, noise, a.shape)
             b = b + rng.normal(0, noise, b.shape)
         acts.append(a)
-        ancs.append(np.concatenate([b, (bid >= 0)[:, None].astype(np.float64)], -1))
+        ancs.append(np.concatenate([b, bid[:, None].astype(np.float64)], -1))
         goals.append(g)
         frames_aug.append(G)
         cands.append(None if gc is None else se3.apply(G, np.asarray(gc, dtype=np.float64)))
@@ -98,10 +99,13 @@ def build_batch(
     ib = _fps_batch(Bf[..., :3], n_anchor, gen)
     A = torch.gather(A, 1, ia.unsqueeze(-1).expand(-1, -1, 3))
     Bf = torch.gather(Bf, 1, ib.unsqueeze(-1).expand(-1, -1, 4))
-    B, is_obj = Bf[..., :3], Bf[..., 3] > 0.5
+    B, ids = Bf[..., :3], Bf[..., 3].round().long()
+    is_obj = ids >= 0
     w = torch.where(is_obj.any(1, keepdim=True), is_obj.float(), torch.ones_like(is_obj, dtype=torch.float32))
     F = canonical_frame(B, w)
-    out = PlacementBatch(apply_transform(F, A), apply_transform(F, B), is_obj, F, torch.tensor(orders))
+    out = PlacementBatch(
+        apply_transform(F, A), apply_transform(F, B), is_obj, F, torch.tensor(orders), anchor_ids=ids
+    )
     if goals[0] is not None:
         Gt = torch.tensor(np.stack(goals), dtype=torch.float32)
         Gt = torch.gather(Gt, 1, ia.unsqueeze(-1).expand(-1, -1, 3))

@@ -1,0 +1,115 @@
+"""Dishes nest: drop-to-contact on the visible points, the oracle's nesting and accept rule, and the dense
+head's context stages (wide EdgeConv, per-object pooling) with legacy checkpoints still loading."""
+
+import numpy as np
+import pytest
+import torch
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
+from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig, _segment_max
+from spot_maniskill.learning.placement import PlacementBatch
+from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
+from spot_maniskill.planners.synthetic import table_points
+from spot_maniskill.shapes import drop_to_contact
+
+
+def bowl_points(x: float, y: float, radius: float = 0.07, n: int = 60) -> np.ndarray:
+    """Inner surface z = 0.01 + 4 r^2 of a bowl standing on the table at (x, y), plus its rim ring."""
+    r, a = np.meshgrid(np.linspace(0, radius, n // 2), np.linspace(0, 2 * np.pi, n, endpoint=False))
+    inner = np.stack([x + r * np.cos(a), y + r * np.sin(a), 0.01 + 4 * r**2], -1).reshape(-1, 3)
+    wall_z = np.linspace(0.0, 0.01 + 4 * radius**2, 8)
+    ring = [[x + radius * np.cos(t), y + radius * np.sin(t), z] for t in a[:, 0] for z in wall_z]
+    return np.concatenate([inner, np.array(ring)])
+
+
+def cup_points(x: float, y: float, z0: float, radius: float = 0.03, height: float = 0.08) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    wall = [
+        [x + radius * np.cos(t), y + radius * np.sin(t), z0 + h]
+        for t in a
+        for h in np.linspace(0, height, 12)
+    ]
+    r, b = np.meshgrid(np.linspace(0, radius, 6), a)
+    floor = np.stack([x + r * np.cos(b), y + r * np.sin(b), np.full_like(r, z0 + 0.005)], -1).reshape(-1, 3)
+    return np.concatenate([np.array(wall), floor])
+
+
+def test_drop_to_contact_nests_a_cup_in_a_bowl_and_rests_a_box_on_the_table():
+    bowl = bowl_points(0.0, 0.0)
+    cup = cup_points(0.0, 0.0, z0=0.2)
+    dz = drop_to_contact(cup, bowl, gap=0.0)
+    # the cup's foot ring (r = 3 cm) meets the inner wall at 0.01 + 4 * 0.03^2 = 13.6 mm
+    assert dz is not None and 0.2 + dz == pytest.approx(0.0136, abs=2e-3)
+    assert 0.2 + dz < bowl[:, 2].max() - 0.01  # well below the rim: nested, not resting on the bbox top
+    table = table_points(0.0, half=0.3, spacing=0.004)
+    box = cup_points(0.2, 0.2, z0=0.1)
+    assert 0.1 + drop_to_contact(box, table, gap=0.002) == pytest.approx(0.002, abs=1e-6)
+    assert drop_to_contact(box, bowl) is None  # nothing under its footprint
+
+
+def bussing_cloud() -> SegmentedCloud:
+    bowl = bowl_points(0.0, 0.0)
+    cup = cup_points(0.15, 0.1, z0=0.0)
+    table = table_points(0.0, half=0.3, spacing=0.01)
+    pts = np.concatenate([bowl, cup, table])
+    ids = np.concatenate([np.zeros(len(bowl)), np.ones(len(cup)), np.full(len(table), TABLE_ID)]).astype(int)
+    return SegmentedCloud(pts, ids, {0: "bowl", 1: "cup", TABLE_ID: "table"})
+
+
+def _stack_bottoms(cloud, config, oid):
+    ((Ts, _),) = GeometricPlacementOracle(config).suggest(cloud, [oid], 10, np.random.default_rng(0))
+    host = cloud.object_points(1 - oid)
+    out = []
+    for T in Ts:
+        placed = se3.apply(T, cloud.object_points(oid))
+        if np.linalg.norm(placed[:, :2].mean(0) - host[:, :2].mean(0)) < 0.01:
+            out.append(float(placed[:, 2].min()))
+    return out
+
+
+def test_oracle_nests_dishes_and_respects_the_accept_rule():
+    cloud = bussing_cloud()
+    rim = cloud.object_points(0)[:, 2].max()
+    nested = _stack_bottoms(cloud, OracleConfig(), oid=1)
+    flat = _stack_bottoms(cloud, OracleConfig(nest=False), oid=1)
+    assert len(nested) == 1 and len(flat) == 1
+    assert flat[0] == pytest.approx(rim, abs=1e-6)  # bbox rule: on the rim's height
+    assert nested[0] < rim - 0.01  # drop to contact: inside the bowl
+    # a cup accepts nothing: the bowl is never proposed onto it when the task's rule is given
+    assert len(_stack_bottoms(cloud, OracleConfig(), oid=0)) == 1
+    assert _stack_bottoms(cloud, OracleConfig(accepts=frozenset({("bowl", "cup")})), oid=0) == []
+
+
+def test_segment_max_pools_each_segment():
+    f = torch.tensor([[[1.0], [5.0], [2.0], [-1.0]], [[0.0], [3.0], [4.0], [7.0]]])
+    ids = torch.tensor([[0, 0, -1, -1], [2, 2, 2, -1]])
+    out = _segment_max(f, ids)
+    assert out[0, :, 0].tolist() == [5.0, 5.0, 2.0, 2.0]
+    assert out[1, :, 0].tolist() == [4.0, 4.0, 4.0, 7.0]
+
+
+def test_dense_head_context_stages_are_used_and_legacy_configs_load_without_them():
+    legacy = DenseHeadConfig(context_k=0, object_pool=False).to_dict()
+    del legacy["context_k"], legacy["object_pool"]
+    old = DenseHeadConfig.from_dict(legacy)
+    assert old.context_k == 0 and not old.object_pool
+    assert not hasattr(DenseHead(old), "context_f") and not hasattr(DenseHead(old), "pool")
+    new = DenseHeadConfig.from_dict(DenseHeadConfig().to_dict())
+    assert new.context_k > 0 and new.object_pool
+    # both stages run on a batch and keep the head's output shapes
+    torch.manual_seed(0)
+    head = DenseHead(DenseHeadConfig(n_action=16, n_anchor=64, context_k=12)).eval()
+    g = torch.Generator().manual_seed(0)
+    ids = torch.tensor([[0] * 20 + [1] * 20 + [-1] * 24])
+    batch = PlacementBatch(
+        torch.rand(1, 16, 3, generator=g),
+        torch.rand(1, 64, 3, generator=g),
+        ids >= 0,
+        torch.eye(4)[None],
+        torch.tensor([4]),
+        anchor_ids=ids,
+    )
+    logits, off, yaw = head(batch)
+    assert logits.shape == (1, 64) and off.shape == (1, 64, 3) and yaw.shape == (1, 64, head.cfg.yaw_bins)
+    assert torch.isfinite(logits).all()
