@@ -171,6 +171,8 @@ class SpotRearrangementEnv(BaseEnv):
 
     # --- task interface --------------------------------------------------------------------------
     object_classes: tuple[str, ...] = ()
+    executor_overrides: dict = {}
+    """`ExecutorConfig` fields that differ from the defaults for this task (`executor_config_for`)."""
     """Class names this task can build."""
     default_env_id: str = ""
     """The registered id, for scenes written by an env made without gym.make."""

@@ -371,6 +371,10 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
 
     object_classes = (BLOCK_CLASS,)
     default_env_id = ENV_ID
+    executor_overrides = {"unchecked_descents": True, "release_margin": 0.012}
+    """`ExecutorConfig` fields for this task: the packed blocks' 2 cm finger gaps are narrower than the
+    inflated obstacle points, so the vertical grasp/place moves are not checked against them, and the
+    fingers open only 12 mm wider than the block at release instead of sweeping into its neighbours."""
 
     def __init__(
         self,

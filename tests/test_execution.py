@@ -144,6 +144,39 @@ def test_rim_grasp_pinches_the_far_side_below_the_rim_top():
     assert abs(g.tcp[2, 3] - (est.top - GraspConfig().rim_depth)) < 1e-9
 
 
+def test_rim_grasps_go_round_to_the_near_side_for_a_dish_at_the_edge_of_reach():
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    centre = np.array([0.14, 0.22])  # the far rim is ~0.86 m from the Panda's base: out of reach
+    pts = np.column_stack([centre[0] + 0.075 * np.cos(a), centre[1] + 0.075 * np.sin(a), np.full(400, 0.06)])
+    pts = np.concatenate([pts, pts * [1, 1, 0]])
+    angles = {
+        round(float(np.rad2deg(g.info["rim_angle"] - grasp_candidates("bowl", pts)[0].info["rim_angle"])))
+        for g in grasp_candidates("bowl", pts)
+    }
+    assert {0, 90, -90, 180} <= {((x + 180) % 360) - 180 if x != 180 else 180 for x in angles}
+    near = min(grasp_candidates("bowl", pts), key=lambda g: np.linalg.norm(g.tcp[:2, 3] - [-0.615, 0.0]))
+    assert np.linalg.norm(near.tcp[:2, 3] - [-0.615, 0.0]) < np.linalg.norm(centre - [-0.615, 0.0]) - 0.07
+
+
+def test_task_executor_overrides_and_release_margin():
+    from types import SimpleNamespace
+
+    from spot_maniskill.execution.executor import OPEN, ExecutorConfig, executor_config_for
+
+    assert executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace())) == ExecutorConfig()
+    packing = make_env("SpotConstrainedPacking", control_mode="pd_joint_pos")
+    try:
+        cfg = executor_config_for(packing)
+        assert cfg.unchecked_descents and cfg.release_margin == pytest.approx(0.012)
+        ex = StepExecutor(packing)
+        assert ex.config == cfg
+        # 5 cm block + 12 mm: each finger at 31 mm of its 40 mm travel, not fully open
+        assert ex.release_command(0.05) == pytest.approx(2 * (0.031 + 0.01) / 0.05 - 1)
+        assert ex.release_command(0.05) < OPEN and ex.release_command(None) == OPEN
+    finally:
+        packing.close()
+
+
 # --- execution ------------------------------------------------------------------------------------------
 def test_one_step_plan_executes_with_rotation(env, executor):
     env.reset(seed=0)

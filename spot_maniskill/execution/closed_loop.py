@@ -223,7 +223,7 @@ def execute_plan(
     ``planner_fn`` plans from a fresh observation first. ``after_step(env, step_result)`` runs after each
     step, before the re-observation (tests use it to disturb the scene)."""
     t0 = time.perf_counter()
-    executor = executor or StepExecutor(env, config or ExecutorConfig())
+    executor = executor or StepExecutor(env, config)
     t_plan = 0.0
     if plan is None and planner_fn is not None:
         cloud = cloud or render_cloud(env, executor.config.cloud)

@@ -76,12 +76,19 @@ class ExecutorConfig:
     min_grasp_width: float = 0.004
     """Finger opening (m) below which the gripper holds nothing (halved for thin grasps such as a rim)."""
     release_opening: float | None = None
-    """Finger opening (m, both fingers) to release to; None opens fully."""
+    """Finger opening (m, both fingers) to release to; None opens fully (unless ``release_margin``)."""
+    release_margin: float | None = None
+    """Release to the grasp's expected width plus this (m), so the fingers do not sweep into the
+    neighbours of a tightly packed block; None: ``release_opening``."""
     obstacle_voxel: float = 0.01
     obstacle_radius: float = 0.004
     """Voxel size for the obstacle points handed to mplib and their collision radius (m)."""
     finger_reach: float = 0.02
     """How far (m) the fingers reach below the TCP (for the held-object box of a rim pinch)."""
+    unchecked_descents: bool = False
+    """Plan the approach, place and retreat (the straight vertical moves at the grasp and the place) without
+    the obstacle points: voxelised and inflated, they close the 2 cm finger gaps between packed blocks.
+    On for constrained packing (its env's ``executor_overrides``)."""
     attach_held: bool = True
     """Model the held object as an attached box during the transit."""
     rrt_planning_time: float = 1.0
@@ -97,6 +104,11 @@ class ExecutorConfig:
     otherwise it is re-planned from the actual joints."""
     grasp: GraspConfig = field(default_factory=GraspConfig)
     cloud: CloudConfig = field(default_factory=CloudConfig)
+
+
+def executor_config_for(env) -> ExecutorConfig:
+    """The default executor config for this env: `ExecutorConfig` with the task's ``executor_overrides``."""
+    return ExecutorConfig(**getattr(env.unwrapped, "executor_overrides", {}))
 
 
 @dataclass
@@ -224,6 +236,7 @@ class _Segment:
     methods: tuple[str, ...] = ("screw",)
     attach: bool = False
     gripper_after: float | None = None
+    check_obstacles: bool = True
     result: dict | None = None
     start: np.ndarray | None = None
 
@@ -231,7 +244,7 @@ class _Segment:
 class StepExecutor:
     """Pick-and-place executor for one ManiSkill SPOT env (``control_mode="pd_joint_pos"``, one sub-scene)."""
 
-    def __init__(self, env, config: ExecutorConfig = ExecutorConfig()):
+    def __init__(self, env, config: ExecutorConfig | None = None):
         from mani_skill.examples.motionplanning.panda.motionplanner import PandaArmMotionPlanningSolver
 
         base = env.unwrapped
@@ -241,7 +254,7 @@ class StepExecutor:
             raise ValueError(f"the executor drives one sub-scene, got num_envs={base.num_envs}")
         self.env = env
         self.base = base
-        self.config = config
+        self.config = config = config or executor_config_for(env)
         self.solver = PandaArmMotionPlanningSolver(
             env,
             debug=False,
@@ -403,8 +416,10 @@ class StepExecutor:
         for _ in range(self.config.gripper_steps if steps is None else steps):
             yield np.hstack([hold, self.gripper])
 
-    def release_command(self) -> float:
+    def release_command(self, grasp_width: float | None = None) -> float:
         w = self.config.release_opening
+        if self.config.release_margin is not None and grasp_width is not None:
+            w = grasp_width + self.config.release_margin
         if w is None:
             return OPEN
         return float(np.clip(2 * (w / 2 + 0.01) / 0.05 - 1, -1.0, 1.0))
@@ -491,7 +506,7 @@ class StepExecutor:
                     has_obstacles = self.set_obstacles(np.concatenate([others.points, placed]))
                 if seg.attach and cfg.attach_held:
                     self.attach_box(chosen)
-                res = self._plan_segment(seg, q, has_obstacles)
+                res = self._plan_segment(seg, q, has_obstacles and seg.check_obstacles)
                 if res is None:
                     failure = f"plan_failed:{seg.name}"
                     break
@@ -543,15 +558,23 @@ class StepExecutor:
         top = float(near[:, 2].max()) if len(near) else 0.0
         lift_z = g.tcp[2, 3] + cfg.min_lift
         transit_z = max(place[2, 3] + cfg.pregrasp_height, top + cfg.transit_clearance + hang, lift_z)
+        checked = not cfg.unchecked_descents
         segs = [
             _Segment("pregrasp", _raise(g.tcp, cfg.pregrasp_height), methods=("screw", "rrt")),
-            _Segment("approach", g.tcp, gripper_after=CLOSED),
+            _Segment("approach", g.tcp, gripper_after=CLOSED, check_obstacles=checked),
             _Segment("lift", _raise(g.tcp, cfg.min_lift)),
             _Segment(
                 "transit", _raise(place, transit_z - place[2, 3]), methods=("screw", "rrt"), attach=True
             ),
-            _Segment("place", _raise(place, cfg.release_height), gripper_after=self.release_command()),
-            _Segment("retreat", _raise(place, cfg.release_height + cfg.pregrasp_height)),
+            _Segment(
+                "place",
+                _raise(place, cfg.release_height),
+                gripper_after=self.release_command(g.width),
+                check_obstacles=checked,
+            ),
+            _Segment(
+                "retreat", _raise(place, cfg.release_height + cfg.pregrasp_height), check_obstacles=checked
+            ),
         ]
         if cfg.return_to_observe:
             segs.append(_Segment("return", np.array(OBSERVE_QPOS[:7], dtype=np.float64), kind="qpos"))
@@ -566,7 +589,7 @@ class StepExecutor:
                 seg.start = None
                 continue
             seg.start = q.copy()
-            res = self._plan_segment(seg, q, obstacles)
+            res = self._plan_segment(seg, q, obstacles and seg.check_obstacles)
             if res is None:
                 return seg.name
             seg.result = res
@@ -599,7 +622,7 @@ def execute_step(
     T: np.ndarray,
     step_index: int = 0,
     executor: StepExecutor | None = None,
-    config: ExecutorConfig = ExecutorConfig(),
+    config: ExecutorConfig | None = None,
 ) -> StepResult:
     """Blocking: execute <object_id, T> observed in ``cloud``; never raises on a planning failure."""
     executor = executor or StepExecutor(env, config)

@@ -61,7 +61,7 @@ class SpotPolicy:
         self.closed_loop = closed_loop
         self.max_replans = max_replans
         self.deviation_threshold = deviation_threshold
-        self.executor = StepExecutor(env, config or ExecutorConfig())
+        self.executor = StepExecutor(env, config)
         self.reset()
 
     def reset(self, obs: Any = None) -> None:

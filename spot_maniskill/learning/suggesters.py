@@ -30,7 +30,7 @@ from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
 from spot_maniskill.learning.checkpoints import default_path, load_checkpoint
 from spot_maniskill.learning.placement import build_batch, to_world
 from spot_maniskill.learning.symmetry import symmetry_order
-from spot_maniskill.shapes import corner_bounds, object_corners, oriented_box
+from spot_maniskill.shapes import corner_bounds, drop_to_contact, object_corners, oriented_box
 
 
 def _fast_cpu() -> None:
@@ -116,7 +116,13 @@ def snap_to_support(
     stacking needs < 1.5 cm): if the placed object's centre lands over another object's footprint with
     its bottom near that object's top, centre it there in xy and rest it on that top; else, if its bottom
     is near the support points (table, shelf) under it, rest it on them. Dishes (``order`` 0) nest, so
-    they are only centred in xy on the dish they land over. ``corners``: oriented-box corners per id."""
+    they are centred in xy on the dish they land over and then dropped onto the visible points under them
+    (`drop_to_contact`: into the dish, or onto the table). ``corners``: oriented-box corners per id."""
+    if order == 0:
+        T = _centre_on_host(T, corners, oid)
+        pts = se3.apply(T, cloud.object_points(oid).astype(np.float64))
+        dz = drop_to_contact(pts, cloud.points[cloud.object_ids != oid])
+        return se3.make_transform(np.eye(3), [0.0, 0.0, dz]) @ T if dz is not None else T
     placed = se3.apply(T, corners[oid])
     bottom, centre = placed[:, 2].min(), placed[:, :2].mean(axis=0)
     shift = np.zeros(3)
@@ -125,21 +131,28 @@ def snap_to_support(
             continue
         ext = oc[:, :2].max(axis=0) - oc[:, :2].min(axis=0)
         oxy = oc[:, :2].mean(axis=0)
-        if np.linalg.norm(centre - oxy) < 0.35 * float(ext.min()) and (
-            order == 0 or abs(bottom - oc[:, 2].max()) < z_window
-        ):
+        if np.linalg.norm(centre - oxy) < 0.35 * float(ext.min()) and abs(bottom - oc[:, 2].max()) < z_window:
             shift[:2] = oxy - centre
-            if order != 0:
-                shift[2] = oc[:, 2].max() - bottom
+            shift[2] = oc[:, 2].max() - bottom
             return se3.make_transform(np.eye(3), shift) @ T
-    if order != 0:
-        support = cloud.points[cloud.object_ids < 0]
-        half = 0.5 * float((placed[:, :2].max(axis=0) - placed[:, :2].min(axis=0)).min())
-        under = support[np.linalg.norm(support[:, :2] - centre, axis=1) < half]
-        under = under[np.abs(under[:, 2] - bottom) < z_window]
-        if len(under):
-            shift[2] = float(np.median(under[:, 2])) - bottom
+    support = cloud.points[cloud.object_ids < 0]
+    half = 0.5 * float((placed[:, :2].max(axis=0) - placed[:, :2].min(axis=0)).min())
+    under = support[np.linalg.norm(support[:, :2] - centre, axis=1) < half]
+    under = under[np.abs(under[:, 2] - bottom) < z_window]
+    if len(under):
+        shift[2] = float(np.median(under[:, 2])) - bottom
     return se3.make_transform(np.eye(3), shift) @ T
+
+
+def _centre_on_host(T: np.ndarray, corners: dict[int, np.ndarray], oid: int) -> np.ndarray:
+    """Centre the placed object in xy on the object whose footprint its centre lands well inside."""
+    centre = se3.apply(T, corners[oid])[:, :2].mean(axis=0)
+    for other, oc in corners.items():
+        ext = oc[:, :2].max(axis=0) - oc[:, :2].min(axis=0)
+        oxy = oc[:, :2].mean(axis=0)
+        if other != oid and np.linalg.norm(centre - oxy) < 0.35 * float(ext.min()):
+            return se3.make_transform(np.eye(3), [*(oxy - centre), 0.0]) @ T
+    return T
 
 
 # --- shelf packing: compaction of board placements -----------------------------------------------------
