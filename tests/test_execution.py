@@ -149,12 +149,12 @@ def test_rim_grasps_go_round_to_the_near_side_for_a_dish_at_the_edge_of_reach():
     centre = np.array([0.14, 0.22])  # the far rim is ~0.86 m from the Panda's base: out of reach
     pts = np.column_stack([centre[0] + 0.075 * np.cos(a), centre[1] + 0.075 * np.sin(a), np.full(400, 0.06)])
     pts = np.concatenate([pts, pts * [1, 1, 0]])
-    angles = {
-        round(float(np.rad2deg(g.info["rim_angle"] - grasp_candidates("bowl", pts)[0].info["rim_angle"])))
-        for g in grasp_candidates("bowl", pts)
+    cands = grasp_candidates("bowl", pts)
+    offsets = {
+        round(float(np.rad2deg(g.info["rim_angle"] - cands[0].info["rim_angle"]))) % 360 for g in cands
     }
-    assert {0, 90, -90, 180} <= {((x + 180) % 360) - 180 if x != 180 else 180 for x in angles}
-    near = min(grasp_candidates("bowl", pts), key=lambda g: np.linalg.norm(g.tcp[:2, 3] - [-0.615, 0.0]))
+    assert {0, 90, 180, 270} <= offsets  # all round the lip, the far side first
+    near = min(cands, key=lambda g: np.linalg.norm(g.tcp[:2, 3] - [-0.615, 0.0]))
     assert np.linalg.norm(near.tcp[:2, 3] - [-0.615, 0.0]) < np.linalg.norm(centre - [-0.615, 0.0]) - 0.07
 
 
