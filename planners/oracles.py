@@ -48,6 +48,9 @@ class OracleConfig:
     accepts: frozenset[tuple[str, str]] | None = None
     """(host class, placed class) pairs allowed for stacking (the task's rule, e.g. a cup carries
     nothing); None: anything onto anything."""
+    tops_only: bool = False
+    """Stack only onto objects with nothing on or in them (from the cloud: no other object's centre over
+    their footprint and above their base), as the task's rule is stated for tower tops."""
     nest: bool = True
     """Stack revolved objects (dishes, `symmetry_order` 0) by dropping them onto the visible points below
     (`drop_to_contact`): a bowl sinks into a plate instead of resting on its rim's bbox top."""
@@ -137,6 +140,15 @@ class GeometricPlacementOracle:
         board = self._free_board(cloud) if cfg.compact_shelf and "shelf" in cfg.targets else None
         corners = dict(zip(ids, object_corners(cloud, ids))) if board is not None else None
         weight = dict(zip(("stack", "shelf", "table"), cfg.weights, strict=True))
+        covered = [
+            any(
+                r != q
+                and np.all((centres[r, :2] > boxes[q, 0, :2]) & (centres[r, :2] < boxes[q, 1, :2]))
+                and boxes[r, 0, 2] > boxes[q, 0, 2] + 1e-3
+                for r in range(len(ids))
+            )
+            for q in range(len(ids))
+        ]
         results: list[Suggestions] = []
         for oid in object_ids:
             j = ids.index(oid)
@@ -146,6 +158,8 @@ class GeometricPlacementOracle:
             cands: list[tuple] = []  # kind, target xy, bottom z, yaw (+ the transform if already known)
             if "stack" in cfg.targets:
                 for q in others:
+                    if cfg.tops_only and covered[q]:
+                        continue
                     pair = (cloud.classes.get(ids[q], ""), cloud.classes.get(oid, ""))
                     if cfg.accepts is not None and pair not in cfg.accepts:
                         continue

@@ -29,7 +29,7 @@ def oracle_config(scene: Scene) -> OracleConfig:
     if scene.env_id == "SpotTableBussing-v1":
         from spot_maniskill.tasks.bussing_samplers import ACCEPTS
 
-        return OracleConfig(accepts=frozenset(ACCEPTS))
+        return OracleConfig(accepts=frozenset(ACCEPTS), tops_only=True)
     return OracleConfig()
 
 

@@ -71,18 +71,31 @@ def drop_to_contact(
     moved: np.ndarray, support: np.ndarray, radius: float = 0.006, gap: float = 0.002
 ) -> float | None:
     """Vertical shift (m) that rests the ``moved`` points on the ``support`` points beneath them: the
-    largest (support z - moved z) over pairs closer than ``radius`` horizontally, plus ``gap``. Points see
-    only what the cameras saw, so a cup dropped into a bowl meets the bowl's visible inner wall, which is
-    how it nests. None when no support point lies under the moved footprint."""
+    largest (support z - moved z) over points about ``radius`` or closer horizontally (same or neighbouring
+    cell of a grid of radius / 2), plus ``gap``. Points see only what the cameras saw, so a cup dropped into a bowl meets the
+    bowl's visible inner wall, which is how it nests. None when no support point lies under the moved
+    footprint. Gridded (lowest moved / highest support point per cell): ~1 ms for a dish."""
     moved, support = np.asarray(moved, dtype=np.float64), np.asarray(support, dtype=np.float64)
     if len(moved) == 0 or len(support) == 0:
         return None
-    lo, hi = moved[:, :2].min(0) - radius, moved[:, :2].max(0) + radius
-    support = support[np.all((support[:, :2] >= lo) & (support[:, :2] <= hi), axis=1)]
-    best = -np.inf
-    for chunk in np.array_split(moved, max(1, len(moved) * len(support) // 2_000_000 + 1)):
-        d2 = ((chunk[:, None, :2] - support[None, :, :2]) ** 2).sum(-1)
-        lift = np.where(d2 < radius * radius, support[None, :, 2] - chunk[:, None, 2], -np.inf)
-        if lift.size:
-            best = max(best, float(lift.max()))
+    cell = 0.5 * radius  # a 3 x 3 neighbourhood then reaches 0.5-1.4 radius
+    lo = moved[:, :2].min(0) - 2 * cell
+    shape = tuple(np.floor((moved[:, :2].max(0) + 2 * cell - lo) / cell).astype(int) + 1)
+    cells = np.floor((support[:, :2] - lo) / cell).astype(int)
+    inside = np.all((cells >= 0) & (cells < shape), axis=1)
+    if not inside.any():
+        return None
+    top = np.full(shape, -np.inf)
+    np.maximum.at(top, tuple(cells[inside].T), support[inside, 2])
+    near = top.copy()  # highest support point in each cell's 3 x 3 neighbourhood
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            shifted = np.full(shape, -np.inf)
+            shifted[max(dx, 0) : shape[0] + min(dx, 0), max(dy, 0) : shape[1] + min(dy, 0)] = top[
+                max(-dx, 0) : shape[0] + min(-dx, 0), max(-dy, 0) : shape[1] + min(-dy, 0)
+            ]
+            near = np.maximum(near, shifted)
+    mc = np.floor((moved[:, :2] - lo) / cell).astype(int)
+    lift = near[mc[:, 0], mc[:, 1]] - moved[:, 2]
+    best = float(lift.max())
     return None if not np.isfinite(best) else best + gap

@@ -113,3 +113,38 @@ def test_dense_head_context_stages_are_used_and_legacy_configs_load_without_them
     logits, off, yaw = head(batch)
     assert logits.shape == (1, 64) and off.shape == (1, 64, 3) and yaw.shape == (1, 64, head.cfg.yaw_bins)
     assert torch.isfinite(logits).all()
+
+
+def test_a_bowl_nested_in_the_reference_plate_counts_as_on_it():
+    from spot_maniskill.planners.heuristics import TableBussingTask
+
+    plate = table_points(0.005, half=0.11, spacing=0.01)  # the plate's rim edge is its lowest visible point
+    plate = np.concatenate([plate, plate + [0, 0, 0.026]])
+    bowl = bowl_points(0.0, 0.0) + [0, 0, 0.007]  # foot hidden inside the plate: 2 mm above its edge
+    table = table_points(0.0, half=0.3, spacing=0.02)
+    table = table[np.linalg.norm(table[:, :2], axis=1) > 0.12]
+    pts = np.concatenate([plate, bowl, table])
+    ids = np.concatenate([np.zeros(len(plate)), np.ones(len(bowl)), np.full(len(table), TABLE_ID)]).astype(
+        int
+    )
+    cloud = SegmentedCloud(pts, ids, {0: "plate", 1: "bowl", TABLE_ID: "table"})
+    assert TableBussingTask(reference_id=0).goal(cloud)
+    assert not TableBussingTask(reference_id=0, min_rise=0.003).goal(cloud)  # the old rule
+
+
+def test_oracle_tops_only_skips_a_bowl_holding_a_cup():
+    bowl, cup = bowl_points(0.0, 0.0), cup_points(0.0, 0.0, z0=0.014)
+    plate = table_points(0.0, half=0.1, spacing=0.01) + [0.25, 0.1, 0.01]
+    table = table_points(0.0, half=0.4, spacing=0.02)
+    pts = np.concatenate([bowl, cup, plate, table])
+    ids = np.repeat([0, 1, 2, TABLE_ID], [len(bowl), len(cup), len(plate), len(table)])
+    cloud = SegmentedCloud(pts, ids, {0: "bowl", 1: "cup", 2: "plate", TABLE_ID: "table"})
+    accepts = frozenset({("bowl", "plate"), ("cup", "plate")})
+
+    def hosts(config):
+        ((Ts, _),) = GeometricPlacementOracle(config).suggest(cloud, [2], 10, np.random.default_rng(0))
+        xy = [se3.apply(T, cloud.object_points(2)).mean(0)[:2] for T in Ts]
+        return sum(np.linalg.norm(c) < 0.01 for c in xy)
+
+    assert hosts(OracleConfig(accepts=accepts)) == 2  # onto the bowl and onto the cup in it
+    assert hosts(OracleConfig(accepts=accepts, tops_only=True)) == 1  # only the cup is a tower top
