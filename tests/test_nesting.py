@@ -148,3 +148,27 @@ def test_oracle_tops_only_skips_a_bowl_holding_a_cup():
 
     assert hosts(OracleConfig(accepts=accepts)) == 2  # onto the bowl and onto the cup in it
     assert hosts(OracleConfig(accepts=accepts, tops_only=True)) == 1  # only the cup is a tower top
+
+
+def test_closed_loop_deviation_ignores_occlusion_but_not_motion():
+    from spot_maniskill.execution.closed_loop import object_deviations
+
+    bowl = bowl_points(0.0, 0.0)
+    table = table_points(0.0, half=0.3, spacing=0.02)
+    pred = SegmentedCloud(
+        np.concatenate([bowl, table]),
+        np.repeat([0, TABLE_ID], [len(bowl), len(table)]),
+        {0: "bowl", TABLE_ID: "table"},
+    )
+    hidden = np.linalg.norm(bowl[:, :2], axis=1) < 0.04  # a cup put in the bowl hides its floor
+    seen = SegmentedCloud(
+        np.concatenate([bowl[~hidden], table]),
+        np.repeat([0, TABLE_ID], [int((~hidden).sum()), len(table)]),
+        pred.classes,
+    )
+    moved = SegmentedCloud(
+        seen.points + (seen.object_ids == 0)[:, None] * [0.03, 0.0, 0.0], seen.object_ids, pred.classes
+    )
+    assert object_deviations(seen, pred)[0] < 1e-4
+    assert object_deviations(pred, seen)[0] < 1e-4  # revealed again when the cup is taken out
+    assert object_deviations(moved, pred)[0] > 0.01

@@ -1,7 +1,7 @@
 """Execute a whole SPOT plan, open loop or closed loop (re-observe after every step, replan on deviation).
 
-Closed loop: after each step the cloud is re-observed and compared, object by object (symmetric mean
-Chamfer distance), with the plan's predicted cloud for that step (``plan.cloud_after(k)``; for a plan
+Closed loop: after each step the cloud is re-observed and compared, object by object (the smaller
+directed mean nearest-neighbour distance, robust to occlusion changes), with the plan's predicted cloud for that step (``plan.cloud_after(k)``; for a plan
 without clouds, the executed-from cloud with the moved object transformed). When a step failed or some
 object deviates by more than ``deviation_threshold``, ``planner_fn(cloud)`` is asked for a new plan from the
 new observation and execution continues with it (at most ``max_replans`` times). Open loop executes the
@@ -37,7 +37,7 @@ PlannerFn = Callable[[SegmentedCloud], "Plan | None"]
 AfterStep = Callable[[Any, StepResult], None]
 
 DEFAULT_DEVIATION_THRESHOLD = 0.01
-"""Per-object Chamfer distance (m) that triggers a replan; a good pick-and-place of a 5 cm block leaves
+"""Per-object deviation (m, `object_deviations`) that triggers a replan; a good pick-and-place of a 5 cm block leaves
 about 2 mm (partial views of the moved block), untouched objects under 1 mm."""
 
 
@@ -87,10 +87,12 @@ class ExecutionResult:
 
 
 def object_deviations(observed: SegmentedCloud, predicted: SegmentedCloud) -> dict[int, float]:
-    """Chamfer distance per movable object present in the prediction (inf if it vanished from view)."""
+    """Deviation per movable object present in the prediction: the smaller of the two directed mean
+    nearest-neighbour distances (`chamfer_distance` with ``reduce="min"``), so that a bowl whose inside a
+    cup now hides does not count as moved; inf if the object vanished from view."""
     out = {}
     for oid in predicted.movable_ids:
-        out[oid] = chamfer_distance(observed.object_points(oid), predicted.object_points(oid))
+        out[oid] = chamfer_distance(observed.object_points(oid), predicted.object_points(oid), reduce="min")
     return out
 
 

@@ -181,8 +181,11 @@ def bbox_centre(points: np.ndarray) -> np.ndarray:
     return 0.5 * (points.min(axis=0) + points.max(axis=0))
 
 
-def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric mean nearest-neighbour distance (m) between two point sets (`learning.ops.knn`)."""
+def chamfer_distance(a: np.ndarray, b: np.ndarray, reduce: str = "mean") -> float:
+    """Mean nearest-neighbour distance (m) between two point sets (`learning.ops.knn`), over both
+    directions: ``reduce="mean"`` their average (the symmetric Chamfer distance); ``"min"`` the smaller
+    one, which stays small when the views only differ by occlusion (points hidden by a dish put into
+    this one, or revealed by one taken out) but not when the object moved."""
     import torch
 
     from spot_maniskill.learning.ops import knn
@@ -193,7 +196,10 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     tb = torch.as_tensor(np.asarray(b, dtype=np.float32))[None]
     dab, _ = knn(ta, tb, 1)
     dba, _ = knn(tb, ta, 1)
-    return float(0.5 * (dab.sqrt().mean() + dba.sqrt().mean()))
+    one, other = float(dab.sqrt().mean()), float(dba.sqrt().mean())
+    if reduce == "min":
+        return min(one, other)
+    return 0.5 * (one + other)
 
 
 def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
