@@ -25,11 +25,18 @@ class UnknownPlannerError(ValueError):
 
 
 def oracle_config(scene: Scene) -> OracleConfig:
-    """The oracle baseline's config for the scene's task: table bussing tells it which dish accepts which."""
+    """The oracle baseline's config for the scene's task: for table bussing, which dish accepts which, tower
+    tops only, and table spots over the env's whole spawn area (dish centres x in [-0.25, 0.15], y in
+    [-0.25, 0.25]; the default +-0.2 m footprint region has no free spot for a 22 cm plate)."""
     if scene.env_id == "SpotTableBussing-v1":
         from spot_maniskill.tasks.bussing_samplers import ACCEPTS
 
-        return OracleConfig(accepts=frozenset(ACCEPTS), tops_only=True)
+        return OracleConfig(
+            accepts=frozenset(ACCEPTS),
+            tops_only=True,
+            workspace_min=(-0.36, -0.36),
+            workspace_max=(0.26, 0.36),
+        )
     return OracleConfig()
 
 

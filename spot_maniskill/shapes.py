@@ -40,10 +40,12 @@ class OrientedBox:
         return local @ se3.rot_z(self.yaw).T + self.centre
 
 
-def oriented_box(points: np.ndarray) -> OrientedBox:
-    """Yaw-aligned bounding box of an object's points (yaw from `footprint_yaw`)."""
+def oriented_box(points: np.ndarray, revolved: bool = False) -> OrientedBox:
+    """Yaw-aligned bounding box of an object's points (yaw from `footprint_yaw`; 0 for a ``revolved``
+    object such as a dish, whose 4-fold moment is noise: a partial rim ring boxed at 45 deg came out
+    sqrt(2) too wide)."""
     points = np.asarray(points, dtype=np.float64)
-    yaw = footprint_yaw(points)
+    yaw = 0.0 if revolved else footprint_yaw(points)
     local = points @ se3.rot_z(yaw)  # rows: R^T p
     lo, hi = local.min(axis=0), local.max(axis=0)
     centre = se3.rot_z(yaw) @ ((lo + hi) / 2)
@@ -53,8 +55,15 @@ def oriented_box(points: np.ndarray) -> OrientedBox:
 def object_corners(cloud, ids: list[int]) -> np.ndarray:
     """(M, 8, 3) oriented-box corners of each object in ``ids`` (a `SegmentedCloud`); raises `CloudError`
     naming any object without points."""
+    from spot_maniskill.learning.symmetry import symmetry_order
+
     cloud.object_bounds(ids)
-    return np.stack([oriented_box(cloud.object_points(i)).corners() for i in ids])
+    return np.stack(
+        [
+            oriented_box(cloud.object_points(i), symmetry_order(cloud.classes.get(i, "")) == 0).corners()
+            for i in ids
+        ]
+    )
 
 
 def corner_bounds(corners: np.ndarray) -> np.ndarray:

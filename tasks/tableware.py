@@ -62,8 +62,11 @@ class TablewareSpec:
     floor_thickness: float
     color: tuple[float, float, float, float]
     n_wedges: int = 16
-    density: float = 2000.0
-    """kg/m^3, about ceramic; heavy enough not to be pushed around by the fingers."""
+    density: float = 600.0
+    """kg/m^3: light (melamine-like) tableware, plate 165 g, bowl 107 g, cup 47 g. The stock Panda's PD
+    gripper squeezes a 4 mm lip with only ~12 N, which cannot hold a ceramic-weight (density 2000, 550 g)
+    plate pinched at one rim point 11 cm from its centre: it swung down 38 deg and dragged across the
+    table; at 600-700 it tilts <= 9 deg and lands within 3 mm."""
     static_friction: float = 0.8
     dynamic_friction: float = 0.6
 
