@@ -172,3 +172,15 @@ def test_closed_loop_deviation_ignores_occlusion_but_not_motion():
     assert object_deviations(seen, pred)[0] < 1e-4
     assert object_deviations(pred, seen)[0] < 1e-4  # revealed again when the cup is taken out
     assert object_deviations(moved, pred)[0] > 0.01
+
+
+def test_revolved_objects_get_axis_aligned_boxes():
+    from spot_maniskill.shapes import object_boxes
+
+    a = np.linspace(np.pi / 8, np.pi, 120)  # a partial rim ring, as the cameras see a plate
+    ring = np.column_stack([0.11 * np.cos(a), 0.11 * np.sin(a), np.full(120, 0.03)])
+    ring = np.concatenate([ring, ring * [1, 1, 0]])
+    box = lambda cls: object_boxes(SegmentedCloud(ring, np.zeros(len(ring), int), {0: cls}), [0])[0]  # noqa: E731
+    np.testing.assert_allclose(box("plate")[0, :2], ring[:, :2].min(0), atol=1e-9)
+    np.testing.assert_allclose(box("plate")[1, :2], ring[:, :2].max(0), atol=1e-9)
+    assert np.ptp(box("crate")[:, :2], axis=0).max() > np.ptp(ring[:, :2], axis=0).max() + 0.01  # yawed box
