@@ -184,3 +184,16 @@ def test_revolved_objects_get_axis_aligned_boxes():
     np.testing.assert_allclose(box("plate")[0, :2], ring[:, :2].min(0), atol=1e-9)
     np.testing.assert_allclose(box("plate")[1, :2], ring[:, :2].max(0), atol=1e-9)
     assert np.ptp(box("crate")[:, :2], axis=0).max() > np.ptp(ring[:, :2], axis=0).max() + 0.01  # yawed box
+
+
+def test_closed_loop_remembers_an_object_hidden_under_a_lid():
+    from spot_maniskill.execution.closed_loop import object_deviations, remember_occluded
+
+    pred = bussing_cloud()  # bowl 0, cup 1, table
+    seen = pred.select(pred.object_ids != 0)  # a plate laid on the bowl hides it completely
+    assert 0 in seen.missing_objects()
+    filled, ids = remember_occluded(seen, pred)
+    assert ids == [0] and not filled.missing_objects()
+    np.testing.assert_array_equal(filled.object_points(0), pred.object_points(0))
+    assert max(object_deviations(filled, pred).values()) < 1e-4
+    assert remember_occluded(pred, pred) == (pred, [])

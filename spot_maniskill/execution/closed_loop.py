@@ -86,6 +86,24 @@ class ExecutionResult:
         return path
 
 
+def remember_occluded(
+    observed: SegmentedCloud, predicted: SegmentedCloud
+) -> tuple[SegmentedCloud, list[int]]:
+    """Object permanence for the closed loop: objects the new view misses entirely (a bowl under a plate
+    put on it like a lid) keep their predicted points, since nothing seen says they moved. Returns the
+    completed cloud and the ids filled in."""
+    filled = [i for i in observed.missing_objects() if i in predicted.movable_ids]
+    if not filled:
+        return observed, []
+    keep = np.isin(predicted.object_ids, filled)
+    cloud = SegmentedCloud(
+        np.concatenate([observed.points, predicted.points[keep]]),
+        np.concatenate([observed.object_ids, predicted.object_ids[keep]]),
+        observed.classes,
+    )
+    return cloud, filled
+
+
 def object_deviations(observed: SegmentedCloud, predicted: SegmentedCloud) -> dict[int, float]:
     """Deviation per movable object present in the prediction: the smaller of the two directed mean
     nearest-neighbour distances (`chamfer_distance` with ``reduce="min"``), so that a bowl whose inside a
@@ -148,7 +166,9 @@ def plan_actions(
             after_step(env, result)
             result.cloud = None
         new_cloud = result.cloud if result.cloud is not None else executor.observe()
-        result.deviation = object_deviations(new_cloud, _predicted(plan, k, cloud, step))
+        predicted = _predicted(plan, k, cloud, step)
+        new_cloud, result.occluded = remember_occluded(new_cloud, predicted)
+        result.deviation = object_deviations(new_cloud, predicted)
         worst = max(result.deviation.values(), default=0.0)
         cloud = new_cloud
         need = (not result.ok) or worst > deviation_threshold

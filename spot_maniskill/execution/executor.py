@@ -135,7 +135,9 @@ class StepResult:
     chamfer: float | None = None
     """Symmetric mean Chamfer distance (m) between the re-observed and predicted object points."""
     deviation: dict[int, float] = field(default_factory=dict)
-    """Per-object Chamfer distance to the plan's prediction (filled in by the closed loop)."""
+    """Per-object deviation from the plan's prediction (filled in by the closed loop)."""
+    occluded: list[int] = field(default_factory=list)
+    """Objects out of view after the step, carried over from the prediction (`remember_occluded`)."""
     cloud: SegmentedCloud | None = field(default=None, repr=False)
     """Cloud observed after the step (not serialised)."""
 
