@@ -197,3 +197,35 @@ def test_closed_loop_remembers_an_object_hidden_under_a_lid():
     np.testing.assert_array_equal(filled.object_points(0), pred.object_points(0))
     assert max(object_deviations(filled, pred).values()) < 1e-4
     assert remember_occluded(pred, pred) == (pred, [])
+
+
+def test_a_grasp_that_closed_on_nothing_is_retried_towards_the_same_target():
+    from spot_maniskill.execution.executor import ExecutorConfig, StepExecutor, StepResult
+
+    cloud = bussing_cloud()
+    nudged = cloud.transform_object(
+        1, se3.make_transform(np.eye(3), [0.01, 0.0, 0.0])
+    )  # the fingers pushed the cup
+    calls = []
+
+    def attempt(self, c, oid, T, k):
+        calls.append((c, T))
+        yield np.zeros(8)
+        ok = len(calls) > 1
+        return StepResult(ok, "ok" if ok else "not_grasped", k, oid, "cup", env_steps=5, cloud=nudged)
+
+    ex = StepExecutor.__new__(StepExecutor)
+    ex.config = ExecutorConfig()
+    ex._attempt = attempt.__get__(ex)
+    T = se3.make_transform(np.eye(3), [-0.15, -0.1, 0.0])
+    gen = ex.step_actions(cloud, 1, T)
+    actions = []
+    try:
+        while True:
+            actions.append(next(gen))
+    except StopIteration as stop:
+        result = stop.value
+    assert result.ok and result.retries == 1 and result.env_steps == 10 and len(actions) == 2
+    (_, T1), (c2, T2) = calls
+    target = se3.apply(T1, cloud.object_points(1)).mean(0)
+    np.testing.assert_allclose(se3.apply(T2, c2.object_points(1)).mean(0), target, atol=1e-6)

@@ -85,6 +85,8 @@ class ExecutorConfig:
     """Voxel size for the obstacle points handed to mplib and their collision radius (m)."""
     finger_reach: float = 0.02
     """How far (m) the fingers reach below the TCP (for the held-object box of a rim pinch)."""
+    grasp_retries: int = 1
+    """Times a step whose grasp closed on nothing ("not_grasped") is retried from a fresh observation."""
     unchecked_descents: bool = False
     """Plan the approach, place and retreat (the straight vertical moves at the grasp and the place) without
     the obstacle points: voxelised and inflated, they close the 2 cm finger gaps between packed blocks.
@@ -136,6 +138,8 @@ class StepResult:
     """Symmetric mean Chamfer distance (m) between the re-observed and predicted object points."""
     deviation: dict[int, float] = field(default_factory=dict)
     """Per-object deviation from the plan's prediction (filled in by the closed loop)."""
+    retries: int = 0
+    """Grasp attempts repeated after the fingers closed on nothing (`ExecutorConfig.grasp_retries`)."""
     occluded: list[int] = field(default_factory=list)
     """Objects out of view after the step, carried over from the prediction (`remember_occluded`)."""
     cloud: SegmentedCloud | None = field(default=None, repr=False)
@@ -451,7 +455,32 @@ class StepExecutor:
     def step_actions(
         self, cloud: SegmentedCloud, object_id: int, T: np.ndarray, step_index: int = 0
     ) -> Generator[np.ndarray, None, StepResult]:
-        """Actions executing <object_id, T> from ``cloud``; returns the `StepResult` (generator value)."""
+        """Actions executing <object_id, T> from ``cloud``; returns the `StepResult` (generator value).
+        A grasp that closed on nothing is retried (``grasp_retries``) from a fresh observation, with T
+        corrected so that the object still goes to the same target if the fingers nudged it."""
+        T = np.asarray(T, dtype=np.float64)
+        result = yield from self._attempt(cloud, object_id, T, step_index)
+        for _ in range(self.config.grasp_retries):
+            new = result.cloud
+            if result.reason != "not_grasped" or new is None:
+                break
+            old_pts, new_pts = cloud.object_points(object_id), new.object_points(object_id)
+            if len(new_pts) < self.config.grasp.min_points:
+                break
+            target = se3.apply(T, bbox_centre(old_pts)[None])[0]
+            T = T.copy()
+            T[:3, 3] += target - se3.apply(T, bbox_centre(new_pts)[None])[0]
+            cloud = new
+            retry = yield from self._attempt(cloud, object_id, T, step_index)
+            retry.retries = result.retries + 1
+            retry.env_steps += result.env_steps
+            retry.timings = {k: v + result.timings.get(k, 0.0) for k, v in retry.timings.items()}
+            result = retry
+        return result
+
+    def _attempt(
+        self, cloud: SegmentedCloud, object_id: int, T: np.ndarray, step_index: int
+    ) -> Generator[np.ndarray, None, StepResult]:
         cfg = self.config
         t_start = time.perf_counter()
         self.planning_time = self.observe_time = 0.0
