@@ -160,7 +160,7 @@ def _mde_step(model, samples, rng, gen, scaler):
     x, d, y = _mde_tensors(model, samples, scaler, rng)
     pred = model(x, d)
     loss = torch.nn.functional.mse_loss(pred, y)
-    return loss, {"loss": float(loss)}
+    return loss, {"loss": float(loss.detach())}
 
 
 def mde_eval(model, samples, scaler, seed=0) -> dict:
