@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from spot_maniskill.benchmark import PACKING, aggregate, markdown, plot
+from spot_maniskill.benchmark import result_metrics, write_results
 
 SAME = ("env_id", "planners", "placement", "object_suggester", "deviation", "execute")
 
@@ -35,27 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     info["suites"] = sorted({s for i in infos for s in i["suites"]})
     info["wall_s"] = sum(i["wall_s"] for i in infos)
     info["parts"] = [str(p) for p in args.parts]
-    execute = info["execute"]
-    metrics = ["found"] + {
-        "open": ["exec_open"],
-        "closed": ["exec_closed"],
-        "both": ["exec_open", "exec_closed"],
-    }.get(execute, [])
-    if info["env_id"] == PACKING:
-        metrics += [f"{m}_strict" for m in metrics if m.startswith("exec_")]
-    agg = aggregate(rows, metrics)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "rows.json").write_text(json.dumps(rows, indent=1, default=str))
-    (args.out / "results.json").write_text(json.dumps({"info": info, **agg}, indent=1))
     seeds = info["seeds"]
     header = (
         f"## {info['env_id']}: {', '.join(info['suites'])}\n\nplacement={info['placement']}, object suggester="
         f"{info['object_suggester']}, deviation={info['deviation']}; seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}); "
         f"{info['machine']}; {info['workers']} workers; wall {info['wall_s'] / 60:.1f} min in {len(infos)} parts"
     )
-    (args.out / "results.md").write_text(markdown(agg, metrics, header))
-    plot(agg, metrics, args.out / "success_by_length.png")
-    print((args.out / "results.md").read_text())
+    write_results(args.out, rows, info, result_metrics(info["env_id"], info["execute"]), header)
     return 0
 
 

@@ -140,15 +140,19 @@ class GeometricPlacementOracle:
         board = self._free_board(cloud) if cfg.compact_shelf and "shelf" in cfg.targets else None
         corners = dict(zip(ids, object_corners(cloud, ids))) if board is not None else None
         weight = dict(zip(("stack", "shelf", "table"), cfg.weights, strict=True))
-        covered = [
-            any(
-                r != q
-                and np.all((centres[r, :2] > boxes[q, 0, :2]) & (centres[r, :2] < boxes[q, 1, :2]))
-                and boxes[r, 0, 2] > boxes[q, 0, 2] + 1e-3
-                for r in range(len(ids))
-            )
-            for q in range(len(ids))
-        ]
+        covered = (  # q carries something: another centre over its footprint, above its base
+            [
+                any(
+                    r != q
+                    and np.all((centres[r, :2] > boxes[q, 0, :2]) & (centres[r, :2] < boxes[q, 1, :2]))
+                    and boxes[r, 0, 2] > boxes[q, 0, 2] + 1e-3
+                    for r in range(len(ids))
+                )
+                for q in range(len(ids))
+            ]
+            if cfg.tops_only
+            else []
+        )
         results: list[Suggestions] = []
         for oid in object_ids:
             j = ids.index(oid)
@@ -203,12 +207,13 @@ class GeometricPlacementOracle:
                 dyaw = se3.wrap_angle(4 * (np.array([c[3] for c in cands]) - yaws[oid])) / 4
             Ts = se3.yaw_about(centres[j], dyaw, t)
             nest = cfg.nest and symmetry_order(cloud.classes.get(oid, "")) == 0
+            if nest:
+                pts, support = cloud.object_points(oid), cloud.points[cloud.object_ids != oid]
             for i, c in enumerate(cands):
                 if len(c) > 4:  # a compacted shelf placement
                     Ts[i] = c[4]
                 elif nest and c[0] == "stack":
-                    pts = cloud.object_points(oid)
-                    dz = drop_to_contact(se3.apply(Ts[i], pts), cloud.points[cloud.object_ids != oid])
+                    dz = drop_to_contact(se3.apply(Ts[i], pts), support)
                     if dz is not None:
                         Ts[i][2, 3] += dz
             ps = np.array([weight[c[0]] for c in cands])

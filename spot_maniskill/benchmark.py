@@ -129,6 +129,29 @@ def run_one(job: dict) -> dict:
     return row
 
 
+def result_metrics(env_id: str, execute: str) -> list[str]:
+    """The success flags a run reports: found, the executed modes, and packing's strict rule."""
+    metrics = ["found"] + {
+        "open": ["exec_open"],
+        "closed": ["exec_closed"],
+        "both": ["exec_open", "exec_closed"],
+    }.get(execute, [])
+    if env_id == PACKING:
+        metrics += [f"{m}_strict" for m in metrics if m.startswith("exec_")]
+    return metrics
+
+
+def write_results(out: Path, rows: list[dict], info: dict, metrics: list[str], header: str) -> None:
+    """Write ``rows.json``, ``results.json``, ``results.md`` and ``success_by_length.png``; print the table."""
+    agg = aggregate(rows, metrics)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rows.json").write_text(json.dumps(rows, indent=1, default=str))
+    (out / "results.json").write_text(json.dumps({"info": info, **agg}, indent=1))
+    (out / "results.md").write_text(markdown(agg, metrics, header))
+    plot(agg, metrics, out / "success_by_length.png")
+    print((out / "results.md").read_text())
+
+
 def ci95(rates: list[float]) -> tuple[float, float]:
     a = np.asarray(rates, dtype=float)
     return float(a.mean()), float(1.96 * a.std() / np.sqrt(len(a))) if len(a) else 0.0
@@ -281,14 +304,7 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
     wall = time.perf_counter() - t0
-    metrics = ["found"] + {
-        "open": ["exec_open"],
-        "closed": ["exec_closed"],
-        "both": ["exec_open", "exec_closed"],
-    }.get(args.execute, [])
-    if env_id == PACKING:
-        metrics += [f"{m}_strict" for m in metrics if m.startswith("exec_")]
-    agg = aggregate(rows, metrics)
+    metrics = result_metrics(env_id, args.execute)
     info = {
         "env_id": env_id,
         "suites": args.suite,
@@ -302,16 +318,12 @@ def main(argv: list[str] | None = None) -> int:
         "workers": args.workers,
         "wall_s": wall,
     }
-    (args.out / "rows.json").write_text(json.dumps(rows, indent=1, default=str))
-    (args.out / "results.json").write_text(json.dumps({"info": info, **agg}, indent=1))
     header = (
         f"## {env_id}: {', '.join(args.suite)}\n\nplacement={args.placement}, object suggester="
         f"{args.object_suggester}, deviation={args.deviation}; seeds {args.seeds}; {info['machine']}; "
         f"{args.workers} workers; wall {wall / 60:.1f} min"
     )
-    (args.out / "results.md").write_text(markdown(agg, metrics, header))
-    plot(agg, metrics, args.out / "success_by_length.png")
-    print((args.out / "results.md").read_text())
+    write_results(args.out, rows, info, metrics, header)
     return 0
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spot_maniskill import se3
+from spot_maniskill.learning.symmetry import symmetry_order
 
 
 def footprint_yaw(points: np.ndarray) -> float:
@@ -55,8 +56,6 @@ def oriented_box(points: np.ndarray, revolved: bool = False) -> OrientedBox:
 def object_corners(cloud, ids: list[int]) -> np.ndarray:
     """(M, 8, 3) oriented-box corners of each object in ``ids`` (a `SegmentedCloud`); raises `CloudError`
     naming any object without points."""
-    from spot_maniskill.learning.symmetry import symmetry_order
-
     cloud.object_bounds(ids)
     return np.stack(
         [
@@ -80,9 +79,9 @@ def drop_to_contact(
     moved: np.ndarray, support: np.ndarray, radius: float = 0.006, gap: float = 0.002
 ) -> float | None:
     """Vertical shift (m) that rests the ``moved`` points on the ``support`` points beneath them: the
-    largest (support z - moved z) over points about ``radius`` or closer horizontally (same or neighbouring
-    cell of a grid of radius / 2), plus ``gap``. Points see only what the cameras saw, so a cup dropped into a bowl meets the
-    bowl's visible inner wall, which is how it nests. None when no support point lies under the moved
+    largest (support z - moved z) over points about ``radius`` or closer horizontally (same or
+    neighbouring cell of a grid of radius / 2), plus ``gap``. Points see only what the cameras saw, so a
+    cup dropped into a bowl meets the bowl's visible inner wall, which is how it nests. None when no support point lies under the moved
     footprint. Gridded (lowest moved / highest support point per cell): ~1 ms for a dish."""
     moved, support = np.asarray(moved, dtype=np.float64), np.asarray(support, dtype=np.float64)
     if len(moved) == 0 or len(support) == 0:

@@ -1,8 +1,9 @@
 """Execute a whole SPOT plan, open loop or closed loop (re-observe after every step, replan on deviation).
 
 Closed loop: after each step the cloud is re-observed and compared, object by object (the smaller
-directed mean nearest-neighbour distance, robust to occlusion changes), with the plan's predicted cloud for that step (``plan.cloud_after(k)``; for a plan
-without clouds, the executed-from cloud with the moved object transformed). When a step failed or some
+directed mean nearest-neighbour distance, robust to occlusion changes), with the plan's predicted cloud
+for that step (``plan.cloud_after(k)``; for a plan without clouds, the executed-from cloud with the moved
+object transformed). When a step failed or some
 object deviates by more than ``deviation_threshold``, ``planner_fn(cloud)`` is asked for a new plan from the
 new observation and execution continues with it (at most ``max_replans`` times). Open loop executes the
 steps one after the other and stops at the first failed step.
@@ -37,8 +38,8 @@ PlannerFn = Callable[[SegmentedCloud], "Plan | None"]
 AfterStep = Callable[[Any, StepResult], None]
 
 DEFAULT_DEVIATION_THRESHOLD = 0.01
-"""Per-object deviation (m, `object_deviations`) that triggers a replan; a good pick-and-place of a 5 cm block leaves
-about 2 mm (partial views of the moved block), untouched objects under 1 mm."""
+"""Per-object deviation (m, `object_deviations`) that triggers a replan; a good pick-and-place of a 5 cm
+block leaves about 2 mm (partial views of the moved block), untouched objects under 1 mm."""
 
 
 @dataclass

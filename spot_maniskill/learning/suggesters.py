@@ -119,19 +119,18 @@ def snap_to_support(
     they are centred in xy on the dish they land over and then dropped onto the visible points under them
     (`drop_to_contact`: into the dish, or onto the table). ``corners``: oriented-box corners per id."""
     if order == 0:
-        T = _centre_on_host(T, corners, oid)
+        centre = se3.apply(T, corners[oid])[:, :2].mean(axis=0)
+        host = next(_hosts_under(centre, corners, oid), None)
+        if host is not None:
+            T = se3.make_transform(np.eye(3), [*(host[0] - centre), 0.0]) @ T
         pts = se3.apply(T, cloud.object_points(oid).astype(np.float64))
         dz = drop_to_contact(pts, cloud.points[cloud.object_ids != oid])
         return se3.make_transform(np.eye(3), [0.0, 0.0, dz]) @ T if dz is not None else T
     placed = se3.apply(T, corners[oid])
     bottom, centre = placed[:, 2].min(), placed[:, :2].mean(axis=0)
     shift = np.zeros(3)
-    for other, oc in corners.items():
-        if other == oid:
-            continue
-        ext = oc[:, :2].max(axis=0) - oc[:, :2].min(axis=0)
-        oxy = oc[:, :2].mean(axis=0)
-        if np.linalg.norm(centre - oxy) < 0.35 * float(ext.min()) and abs(bottom - oc[:, 2].max()) < z_window:
+    for oxy, oc in _hosts_under(centre, corners, oid):
+        if abs(bottom - oc[:, 2].max()) < z_window:
             shift[:2] = oxy - centre
             shift[2] = oc[:, 2].max() - bottom
             return se3.make_transform(np.eye(3), shift) @ T
@@ -144,15 +143,14 @@ def snap_to_support(
     return se3.make_transform(np.eye(3), shift) @ T
 
 
-def _centre_on_host(T: np.ndarray, corners: dict[int, np.ndarray], oid: int) -> np.ndarray:
-    """Centre the placed object in xy on the object whose footprint its centre lands well inside."""
-    centre = se3.apply(T, corners[oid])[:, :2].mean(axis=0)
+def _hosts_under(centre: np.ndarray, corners: dict[int, np.ndarray], oid: int):
+    """The objects whose footprint the placed object's xy ``centre`` lands well inside (within 0.35 of
+    their narrower side of their footprint centre): (footprint centre, corners), in ``corners`` order."""
     for other, oc in corners.items():
         ext = oc[:, :2].max(axis=0) - oc[:, :2].min(axis=0)
         oxy = oc[:, :2].mean(axis=0)
         if other != oid and np.linalg.norm(centre - oxy) < 0.35 * float(ext.min()):
-            return se3.make_transform(np.eye(3), [*(oxy - centre), 0.0]) @ T
-    return T
+            yield oxy, oc
 
 
 # --- shelf packing: compaction of board placements -----------------------------------------------------
