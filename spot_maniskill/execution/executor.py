@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from spot_maniskill import se3
-from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 from spot_maniskill.execution.grasps import Grasp, GraspConfig, GraspError, grasp_candidates
 from spot_maniskill.observation import CloudConfig, cloud_from_observation, voxel_subsample
 from spot_maniskill.tasks.base import OBSERVE_QPOS
@@ -505,7 +505,9 @@ class StepExecutor:
             result.grasp = {"error": str(e)}
             return finish(False, "no_grasp")
 
-        others = cloud.select((cloud.object_ids >= 0) & (cloud.object_ids != object_id))
+        # every other object and the raised supports (a shelf) are obstacles; the table is not: mplib would
+        # refuse grasps near it, and the arm never goes below its top
+        others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
         placed = se3.apply(T, pts.astype(np.float64))
         has_obstacles = self.set_obstacles(others.points)
 
@@ -593,13 +595,16 @@ class StepExecutor:
         radius = 0.5 * float(np.max(pts[:, :2].max(0) - pts[:, :2].min(0))) + cfg.corridor_margin
         near = others[_segment_distance(others[:, :2], a, b) < radius] if len(others) else others
         top = float(near[:, 2].max()) if len(near) else 0.0
-        lift_z = g.tcp[2, 3] + cfg.min_lift
-        transit_z = max(place[2, 3] + cfg.pregrasp_height, top + cfg.transit_clearance + hang, lift_z)
+        clear_z = top + cfg.transit_clearance + hang
+        # lift straight up over everything near the corridor, so the transit cannot scrape a shelf wall
+        # with the held object (which then slips along the fingers)
+        lift_z = max(g.tcp[2, 3] + cfg.min_lift, clear_z)
+        transit_z = max(place[2, 3] + cfg.pregrasp_height, lift_z)
         checked = not cfg.unchecked_descents
         segs = [
             _Segment("pregrasp", _raise(g.tcp, cfg.pregrasp_height), methods=("screw", "rrt")),
             _Segment("approach", g.tcp, gripper_after=CLOSED, check_obstacles=checked),
-            _Segment("lift", _raise(g.tcp, cfg.min_lift)),
+            _Segment("lift", _raise(g.tcp, lift_z - g.tcp[2, 3])),
             _Segment(
                 "transit", _raise(place, transit_z - place[2, 3]), methods=("screw", "rrt"), attach=True
             ),
