@@ -122,6 +122,9 @@ def run_one(job: dict) -> dict:
                 row[f"exec_{mode}_strict"] = result.success and row["blocked_placements"] == 0
             row[f"exec_{mode}_reason"] = result.reason
             row[f"exec_{mode}_replans"] = result.n_replans
+            row[f"exec_{mode}_step_failures"] = [
+                f"{st.object_class}#{st.object_id}:{st.reason}" for st in result.steps if not st.ok
+            ]
             row[f"exec_{mode}_s"] = time.perf_counter() - t0
     except Exception as e:  # a benchmark records failures instead of dying on one scene
         row["error"] = f"{type(e).__name__}: {e}"

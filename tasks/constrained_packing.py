@@ -104,6 +104,13 @@ class ConstrainedPackingConfig:
     static_lin_thresh: float = 1e-2
     static_ang_thresh: float = 0.5
     layout: PackingLayoutConfig = PackingLayoutConfig()
+    demo_shelf_prob: float = 0.6
+    """Demonstrations (`sample_demo_move`): how often a move goes onto the board (else onto the table)."""
+    demo_packed_prob: float = 0.6
+    """Of the board moves, how often the block is packed (`packed_board_spot`: pushed back against the
+    wall or the blocks already there, as a person tidying a shelf does) rather than dropped anywhere free.
+    Random board spots leave room for a fourth block < 1 % of the time, so without packed moves the
+    demonstrations would hardly ever show a block going onto a partly filled board."""
 
 
 # --- geometry (no simulator) --------------------------------------------------------------------------
@@ -260,6 +267,50 @@ def sample_packing_scene(
     # extent and everything else it reads come from the points.
     goal = {"type": "shelve_all", "support": "shelf", "shelf_height": shelf.board_top}
     return Scene(env_id, objects, goal, meta)
+
+
+def packed_board_spot(
+    block: SceneObject,
+    shelved: Sequence[SceneObject],
+    shelf: ShelfConfig,
+    layout: PackingLayoutConfig = PackingLayoutConfig(),
+    rng: np.random.Generator | None = None,
+    grid: float = 0.004,
+    yaw_noise_deg: float = 2.0,
+) -> np.ndarray | None:
+    """A packed board pose (7,) for ``block`` among the ``shelved`` blocks, or None if there is no room.
+
+    The block is turned with its grasp side along x (as `pack_rows`), then put at the free spot furthest
+    back (the back wall at +x), ties within ``grid`` broken towards a random side wall: the clearances are
+    the layout's finger gap along x (behind the block and in front of the one behind) and side gap along y.
+    Spots are searched on a ``grid`` (m) lattice; yaw gets N(0, ``yaw_noise_deg``) noise."""
+    rng = rng if rng is not None else np.random.default_rng()
+    yaw = (0.5 * np.pi if block.size[0] >= block.size[1] else 0.0) + rng.choice([0.0, np.pi])
+    yaw += rng.normal(0.0, np.deg2rad(yaw_noise_deg))
+    half = 0.5 * np.abs(se3.rot_z(yaw)[:2, :2]) @ np.array(block.size[:2])
+    lo = shelf.board_min_xy + half + np.array([layout.front_margin, layout.side_gap])
+    hi = shelf.board_max_xy - half - np.array([layout.finger_gap, layout.side_gap])
+    if np.any(hi < lo):
+        return None
+    xs = np.arange(hi[0], lo[0] - 1e-9, -grid)
+    ys = np.arange(lo[1], hi[1] + 1e-9, grid)
+    cx, cy = np.meshgrid(xs, ys, indexing="ij")
+    free = np.ones(cx.shape, dtype=bool)
+    for o in shelved:  # footprint AABBs grown by the clearances (the blocks are shelved near 0/90 deg)
+        olo, ohi = _footprint_aabb(o)
+        free &= ~(
+            (cx - half[0] < ohi[0] + layout.finger_gap)
+            & (cx + half[0] > olo[0] - layout.finger_gap)
+            & (cy - half[1] < ohi[1] + layout.side_gap)
+            & (cy + half[1] > olo[1] - layout.side_gap)
+        )
+    if not free.any():
+        return None
+    back = cx[free].max()
+    row = free & (cx > back - grid - 1e-9)
+    y = cy[row].max() if rng.random() < 0.5 else cy[row].min()
+    x = cx[row & (cy == y)].max()
+    return np.array([x, y, shelf.board_top + 0.5 * block.size[2], *se3.yaw_quat(yaw)], dtype=np.float64)
 
 
 def _flat_box(o: SceneObject, tall: float = 10.0) -> SceneObject:
@@ -455,19 +506,31 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
     def sample_demo_move(
         self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False
     ) -> tuple[int, np.ndarray]:
-        """A block with nothing on it, onto a free spot of the board (yaw near 0° or 90°) or of the table
-        beside the shelf (random yaw); rejection-sampled against the other blocks."""
+        """A block with nothing on it, onto the board or the table beside the shelf (random yaw),
+        rejection-sampled against the other blocks. Board moves (``demo_shelf_prob``) are packed
+        (``demo_packed_prob``: a block from the table to `packed_board_spot`) or anywhere free (yaw near
+        0° or 90°)."""
         poses = self.object_poses()[env_index].cpu().numpy().astype(float)
         objs = self._object_states(env_index)
         free_ids = set(self.free_object_ids(env_index))
         free = objs if any_object else [o for o in objs if o.id in free_ids]
+        cfg, drop = self.cfg, 0.003
+        shelved = {o.id for o in objs if abs(o.pose[2] - 0.5 * o.size[2] - self.shelf_cfg.board_top) < 0.01}
+        if rng.random() < cfg.demo_shelf_prob and rng.random() < cfg.demo_packed_prob:
+            # pack a block from the table onto the board
+            on_table = [o for o in free if o.id not in shelved] or free
+            moved = on_table[int(rng.integers(len(on_table)))]
+            board = [o for o in objs if o.id in shelved and o.id != moved.id]
+            pose = packed_board_spot(moved, board, self.shelf_cfg, cfg.layout, rng)
+            if pose is not None:
+                pose[2] += drop
+                return moved.id, pose
         moved = free[int(rng.integers(len(free)))]
         others = [o for o in objs if o.id != moved.id]
         sx, sy, sz = moved.size
         lo, hi = self.shelf_cfg.board_min_xy, self.shelf_cfg.board_max_xy
-        drop = 0.003
         for _ in range(500):
-            if rng.random() < 0.5:
+            if rng.random() < cfg.demo_shelf_prob:
                 yaw = rng.choice([0.0, np.pi / 2]) + rng.normal(0.0, np.deg2rad(4.0))
                 half = 0.5 * np.abs(se3.rot_z(yaw)[:2, :2]) @ np.array([sx, sy])
                 if np.any(hi - lo < 2 * half):

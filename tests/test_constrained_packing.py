@@ -24,7 +24,9 @@ from spot_maniskill.tasks.constrained_packing import (
     ConstrainedPackingConfig,
     disturbed_objects,
     generate_suite,
+    _footprint_aabb,
     pack_rows,
+    packed_board_spot,
     placements_blocked,
     sample_packing_scene,
 )
@@ -232,6 +234,43 @@ def test_sampled_sizes_pack_and_poses_valid():
             for axis, rng in enumerate((cfg.size_x_range, cfg.size_y_range, cfg.size_z_range)):
                 assert rng[0] <= o.size[axis] <= rng[1]
             assert cfg.table_abs_y_range[0] <= abs(o.pose[1]) <= cfg.table_abs_y_range[1]
+
+
+def test_packed_board_spot_packs_back_first_with_clearances():
+    """Demonstration spots: inside the free board, grasp side along x, the first against the back wall's
+    finger gap, later ones clear of the earlier by the layout's gaps; a full board gives None."""
+    cfg, shelf = ConstrainedPackingConfig(), ShelfConfig()
+    gaps = cfg.layout
+    filled = 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        scene = sample_packing_scene(cfg, shelf, rng)
+        placed: list[SceneObject] = []
+        for o in scene.objects:
+            pose = packed_board_spot(o, placed, shelf, gaps, rng)
+            if pose is None:
+                break
+            new = SceneObject(o.id, o.cls, o.size, tuple(pose))
+            lo, hi = _footprint_aabb(new)
+            assert np.all(lo >= shelf.board_min_xy - 1e-3) and np.all(hi <= shelf.board_max_xy - 1e-3)
+            yaw = float(se3.yaw_of(se3.pose_to_matrix(pose))) % np.pi  # the shorter side along x
+            want = 0.5 * np.pi if o.size[0] >= o.size[1] else 0.0
+            assert min(abs(yaw - want), np.pi - abs(yaw - want)) < np.deg2rad(10.0)
+            assert pose[2] == pytest.approx(shelf.board_top + o.size[2] / 2)
+            if not placed:
+                assert hi[0] == pytest.approx(shelf.board_max_xy[0] - gaps.finger_gap, abs=0.0045)
+            for e in placed:
+                elo, ehi = _footprint_aabb(e)
+                apart_x = lo[0] >= ehi[0] + gaps.finger_gap - 1e-6 or hi[0] <= elo[0] - gaps.finger_gap + 1e-6
+                apart_y = lo[1] >= ehi[1] + gaps.side_gap - 1e-6 or hi[1] <= elo[1] - gaps.side_gap + 1e-6
+                assert apart_x or apart_y
+            placed.append(new)
+        filled += len(placed) == len(scene.objects)
+    assert filled >= 5  # the greedy order fills the board often, not always (pack_rows always does)
+    crowded = [
+        SceneObject(9, "block", (0.16, 0.18, 0.05), (shelf.board_centre_xy[0], 0.0, 0.145, 1, 0, 0, 0))
+    ]
+    assert packed_board_spot(scene.objects[0], crowded, shelf, gaps, np.random.default_rng(0)) is None
 
 
 def test_pack_rows_rejects_oversized():

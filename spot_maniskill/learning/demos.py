@@ -27,7 +27,7 @@ from spot_maniskill.learning.data import Transition, episode_path, write_episode
 from spot_maniskill.observation import observe
 from spot_maniskill.suites import parse_kwarg
 
-GENERATOR = "spot-maniskill teleport-and-settle v2 (free-object labels)"
+GENERATOR = "spot-maniskill teleport-and-settle v3 (free-object labels, packed shelf moves)"
 
 
 def settle(env, max_sim_steps: int = 300, tol: float = 2e-3, check_every: int = 10) -> int:
