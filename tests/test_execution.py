@@ -177,6 +177,33 @@ def test_task_executor_overrides_and_release_margin():
         packing.close()
 
 
+def test_shelf_placement_lifts_over_the_wall_and_lands_on_target():
+    """A block carried from beside the shelf onto the board next to its side wall: the lift clears the wall
+    (a straight lift of min_lift left the held block to scrape it, slip ~8 mm along the fingers and land
+    1.4 cm up on the wall: this scene's first step, measured) and the block lands within 5 mm of its
+    target."""
+    from spot_maniskill.pipeline import build_planner
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.tasks.constrained_packing import SUITE_DIR
+
+    packing = make_env("SpotConstrainedPacking", control_mode="pd_joint_pos")
+    try:
+        scene = Scene.load(SUITE_DIR / "003.json")
+        obs, _ = packing.reset(seed=1, options={"scene": scene})
+        cloud = render_cloud(packing)
+        plan = build_planner(scene, "spot", "oracle", "uniform", "none").plan(cloud, np.random.default_rng(1))
+        step = plan.steps[0]
+        goal = step.transform @ _pose(packing, step.object_id)
+        ex = StepExecutor(packing)
+        result = execute_step(packing, cloud, step.object_id, step.transform, executor=ex)
+        assert result.ok, result.to_dict()
+        final = _pose(packing, step.object_id)
+        assert np.linalg.norm(final[:2, 3] - goal[:2, 3]) < 0.005
+        assert abs(final[2, 3] - goal[2, 3]) < 0.003  # resting on the board, not on the wall
+    finally:
+        packing.close()
+
+
 # --- execution ------------------------------------------------------------------------------------------
 def test_one_step_plan_executes_with_rotation(env, executor):
     env.reset(seed=0)
