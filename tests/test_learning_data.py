@@ -100,3 +100,23 @@ def test_free_object_labels_round_trip_and_are_all_or_nothing(tmp_path):
     assert all(t.free_ids is None for t in unlabelled)
     with pytest.raises(DataError, match="free_ids"):
         write_episode(tmp_path / "mixed.npz", [labelled[0], ts[1]])
+
+
+def test_training_skips_moves_of_unseen_objects(tmp_path, capsys):
+    """A demo whose moved object has no points (moved while hidden from the cameras) is skipped, not a crash."""
+    from dataclasses import replace
+
+    from spot_maniskill.learning.data import episode_path, write_episode
+    from spot_maniskill.learning.train import TrainArgs, _demos
+
+    for s in range(6):
+        t = make_transition("SynthStacking", s)
+        if s == 2:
+            keep = t.before.object_ids != t.moved_id
+            t = replace(t, before=t.before.select(keep))
+        write_episode(episode_path(tmp_path, "SynthStacking", s), [t], {"generator": "test"})
+    args = TrainArgs(model="placement", env="SynthStacking", data=str(tmp_path), out=str(tmp_path / "m.pt"))
+    train, val, desc = _demos(args, 2, np.random.default_rng(0))
+    assert desc["n_train"] + desc["n_val"] == 5
+    assert all(len(t.before.object_points(t.moved_id)) > 0 for t in [*train, *val])
+    assert "skipped 1 of 6" in capsys.readouterr().out

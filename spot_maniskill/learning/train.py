@@ -97,6 +97,12 @@ def _demos(args: TrainArgs, batch: int, rng: np.random.Generator):
         ts = [synthetic.make_transition(args.env, args.seed * 10_000_000 + i) for i in range(n)]
     else:
         ts = load_demos(args.data, None if args.env.startswith("Synth") else args.env)
+        # a move of an object the cameras did not see (a cup hidden by the dishes around it) has no action
+        # points to learn from; the planner never moves an unseen object either
+        n_all = len(ts)
+        ts = [t for t in ts if len(t.before.object_points(t.moved_id)) > 0]
+        if len(ts) < n_all:
+            print(f"skipped {n_all - len(ts)} of {n_all} transitions whose moved object is not visible")
     train, val = split_by_seed(ts, args.val_fraction, args.split_seed)
     if not train:
         train = val
