@@ -81,8 +81,9 @@ def drop_to_contact(
     """Vertical shift (m) that rests the ``moved`` points on the ``support`` points beneath them: the
     largest (support z - moved z) over points about ``radius`` or closer horizontally (same or
     neighbouring cell of a grid of radius / 2), plus ``gap``. Points see only what the cameras saw, so a
-    cup dropped into a bowl meets the bowl's visible inner wall, which is how it nests. None when no support point lies under the moved
-    footprint. Gridded (lowest moved / highest support point per cell): ~1 ms for a dish."""
+    cup dropped into a bowl meets the bowl's visible inner wall, which is how it nests. None when no
+    support point lies under the moved footprint. Gridded (lowest moved / highest support point per
+    cell): ~1 ms for a dish."""
     moved, support = np.asarray(moved, dtype=np.float64), np.asarray(support, dtype=np.float64)
     if len(moved) == 0 or len(support) == 0:
         return None

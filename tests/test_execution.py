@@ -42,6 +42,13 @@ def env():
 
 
 @pytest.fixture(scope="module")
+def packing():
+    e = make_env("SpotConstrainedPacking", control_mode="pd_joint_pos")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
 def executor(env):
     env.reset(seed=0)
     return StepExecutor(env)
@@ -158,26 +165,22 @@ def test_rim_grasps_go_round_to_the_near_side_for_a_dish_at_the_edge_of_reach():
     assert np.linalg.norm(near.tcp[:2, 3] - [-0.615, 0.0]) < np.linalg.norm(centre - [-0.615, 0.0]) - 0.07
 
 
-def test_task_executor_overrides_and_release_margin():
+def test_task_executor_overrides_and_release_margin(packing):
     from types import SimpleNamespace
 
     from spot_maniskill.execution.executor import OPEN, ExecutorConfig, executor_config_for
 
     assert executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace())) == ExecutorConfig()
-    packing = make_env("SpotConstrainedPacking", control_mode="pd_joint_pos")
-    try:
-        cfg = executor_config_for(packing)
-        assert cfg.unchecked_descents and cfg.release_margin == pytest.approx(0.012)
-        ex = StepExecutor(packing)
-        assert ex.config == cfg
-        # 5 cm block + 12 mm: each finger at 31 mm of its 40 mm travel, not fully open
-        assert ex.release_command(0.05) == pytest.approx(2 * (0.031 + 0.01) / 0.05 - 1)
-        assert ex.release_command(0.05) < OPEN and ex.release_command(None) == OPEN
-    finally:
-        packing.close()
+    cfg = executor_config_for(packing)
+    assert cfg.unchecked_descents and cfg.release_margin == pytest.approx(0.012)
+    ex = StepExecutor(packing)
+    assert ex.config == cfg
+    # 5 cm block + 12 mm: each finger at 31 mm of its 40 mm travel, not fully open
+    assert ex.release_command(0.05) == pytest.approx(2 * (0.031 + 0.01) / 0.05 - 1)
+    assert ex.release_command(0.05) < OPEN and ex.release_command(None) == OPEN
 
 
-def test_shelf_placement_lifts_over_the_wall_and_lands_on_target():
+def test_shelf_placement_lifts_over_the_wall_and_lands_on_target(packing):
     """A block carried from beside the shelf onto the board next to its side wall: the lift clears the wall
     (a straight lift of min_lift left the held block to scrape it, slip ~8 mm along the fingers and land
     1.4 cm up on the wall: this scene's first step, measured) and the block lands within 5 mm of its
@@ -186,22 +189,17 @@ def test_shelf_placement_lifts_over_the_wall_and_lands_on_target():
     from spot_maniskill.scene import Scene
     from spot_maniskill.tasks.constrained_packing import SUITE_DIR
 
-    packing = make_env("SpotConstrainedPacking", control_mode="pd_joint_pos")
-    try:
-        scene = Scene.load(SUITE_DIR / "003.json")
-        obs, _ = packing.reset(seed=1, options={"scene": scene})
-        cloud = render_cloud(packing)
-        plan = build_planner(scene, "spot", "oracle", "uniform", "none").plan(cloud, np.random.default_rng(1))
-        step = plan.steps[0]
-        goal = step.transform @ _pose(packing, step.object_id)
-        ex = StepExecutor(packing)
-        result = execute_step(packing, cloud, step.object_id, step.transform, executor=ex)
-        assert result.ok, result.to_dict()
-        final = _pose(packing, step.object_id)
-        assert np.linalg.norm(final[:2, 3] - goal[:2, 3]) < 0.005
-        assert abs(final[2, 3] - goal[2, 3]) < 0.003  # resting on the board, not on the wall
-    finally:
-        packing.close()
+    scene = Scene.load(SUITE_DIR / "003.json")
+    packing.reset(seed=1, options={"scene": scene})
+    cloud = render_cloud(packing)
+    plan = build_planner(scene, "spot", "oracle", "uniform", "none").plan(cloud, np.random.default_rng(1))
+    step = plan.steps[0]
+    goal = step.transform @ _pose(packing, step.object_id)
+    result = execute_step(packing, cloud, step.object_id, step.transform, executor=StepExecutor(packing))
+    assert result.ok, result.to_dict()
+    final = _pose(packing, step.object_id)
+    assert np.linalg.norm(final[:2, 3] - goal[:2, 3]) < 0.005
+    assert abs(final[2, 3] - goal[2, 3]) < 0.003  # resting on the board, not on the wall
 
 
 # --- execution ------------------------------------------------------------------------------------------
