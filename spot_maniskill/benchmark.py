@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.suites import SCENES_DIR
 
 _ENV_CACHE: dict = {}
@@ -116,6 +117,7 @@ def run_one(job: dict) -> dict:
                 planner_fn=lambda c: planner.plan(c, rng),
                 closed_loop=mode == "closed",
                 cloud=cloud,
+                max_replans=job["max_replans"],
             )
             row[f"exec_{mode}"] = result.success
             if "blocked_placements" in row:  # Points2Plans' stricter rule
@@ -262,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     p.add_argument("--execute", choices=["none", "open", "closed", "both"], default="none")
     p.add_argument("--max-scenes", type=int, default=0, help="per suite folder; 0 = all")
+    p.add_argument("--max-replans", type=int, default=DEFAULT_MAX_REPLANS, help="closed loop, per episode")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
@@ -288,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
             object_suggester=args.object_suggester,
             deviation=args.deviation,
             execute=args.execute,
+            max_replans=args.max_replans,
         )
         for pl in args.planners
         for seed in args.seeds

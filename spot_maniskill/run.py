@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill.envs import UnknownEnvError, make_env, resolve_env_id
+from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.pipeline import (
     DEVIATIONS,
     OBJECT_SUGGESTERS,
@@ -55,7 +56,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
     p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
     p.add_argument("--open-loop", action="store_true", help="execute the first plan without replanning")
-    p.add_argument("--max-replans", type=int, default=3)
+    p.add_argument("--max-replans", type=int, default=DEFAULT_MAX_REPLANS)
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out/run"))
     return p.parse_args(argv)

@@ -51,6 +51,17 @@ def rot_z(yaw: np.ndarray | float) -> np.ndarray:
     return R
 
 
+def rot_y(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about the y axis (e.g. a gripper's closing axis, in its own frame)."""
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros((*angle.shape, 3, 3))
+    R[..., 0, 0], R[..., 0, 2] = c, s
+    R[..., 2, 0], R[..., 2, 2] = -s, c
+    R[..., 1, 1] = 1.0
+    return R
+
+
 def yaw_about(
     center: np.ndarray, yaw: np.ndarray | float, translation: np.ndarray | None = None
 ) -> np.ndarray:

@@ -165,6 +165,31 @@ def test_rim_grasps_go_round_to_the_near_side_for_a_dish_at_the_edge_of_reach():
     assert np.linalg.norm(near.tcp[:2, 3] - [-0.615, 0.0]) < np.linalg.norm(centre - [-0.615, 0.0]) - 0.07
 
 
+def test_leaned_rim_grasps_come_last_pinch_radially_and_bring_the_wrist_closer():
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    centre = np.array([0.083, 0.242])  # a cup on top of a plate on a bowl, at the edge of reach
+    rim = np.column_stack([centre[0] + 0.038 * np.cos(a), centre[1] + 0.038 * np.sin(a)])
+    pts = np.concatenate([np.column_stack([rim, np.full(400, z)]) for z in (0.135, 0.145, 0.157)])
+    cands = grasp_candidates("cup", pts)
+    tilts = [g.info["tilt_deg"] for g in cands]
+    n_upright = tilts.count(0.0)
+    assert n_upright == 24 and set(tilts[n_upright:]) == set(GraspConfig().rim_tilt_deg)
+    base = np.array([-0.615, 0.0])
+    away = (centre - base) / np.linalg.norm(centre - base)
+    for g in cands[n_upright:]:
+        radial = (g.tcp[:2, 3] - centre) / np.linalg.norm(g.tcp[:2, 3] - centre)
+        assert abs(g.tcp[2, 1]) < 1e-9 and abs(abs(g.tcp[:2, 1] @ radial) - 1) < 1e-6  # still radial
+        approach = g.tcp[:3, 2]
+        assert np.degrees(np.arccos(-approach[2])) == pytest.approx(g.info["tilt_deg"], abs=1e-6)
+        assert approach[:2] @ away > 0  # fingertips lean away from the robot: the wrist comes closer
+        wrist, upright_wrist = g.tcp[:3, 3] - 0.2 * approach, g.tcp[:3, 3] + [0, 0, 0.2]
+        closer = 0.2 * np.sin(np.deg2rad(g.info["tilt_deg"])) * 0.5  # tangent within 60 deg of `away`
+        assert np.linalg.norm(wrist[:2] - base) < np.linalg.norm(upright_wrist[:2] - base) - 0.9 * closer
+        held = g.tcp @ g.object_in_tcp()  # the held cup's assumed frame stays upright
+        np.testing.assert_allclose(held[:3, 2], [0, 0, -1], atol=1e-9)
+        np.testing.assert_allclose(held[:3, 3], g.object_centre, atol=1e-9)
+
+
 def test_task_executor_overrides_and_release_margin(packing):
     from types import SimpleNamespace
 

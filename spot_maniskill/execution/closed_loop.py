@@ -34,6 +34,10 @@ from spot_maniskill.execution.executor import (
 )
 from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
 
+DEFAULT_MAX_REPLANS = 5
+"""Replans allowed per episode (failed steps and deviations together): a 5-step bussing plan whose every
+step leaves a partial-view deviation must not run out of them."""
+
 PlannerFn = Callable[[SegmentedCloud], "Plan | None"]
 AfterStep = Callable[[Any, StepResult], None]
 
@@ -141,7 +145,7 @@ def plan_actions(
     cloud: SegmentedCloud | None = None,
     planner_fn: PlannerFn | None = None,
     closed_loop: bool = True,
-    max_replans: int = 3,
+    max_replans: int = DEFAULT_MAX_REPLANS,
     deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
     after_step: AfterStep | None = None,
 ) -> Generator[np.ndarray, None, ExecutionResult]:
@@ -234,7 +238,7 @@ def execute_plan(
     plan: Plan | None,
     planner_fn: PlannerFn | None = None,
     closed_loop: bool = True,
-    max_replans: int = 3,
+    max_replans: int = DEFAULT_MAX_REPLANS,
     deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
     cloud: SegmentedCloud | None = None,
     executor: StepExecutor | None = None,

@@ -44,7 +44,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
-from spot_maniskill.execution.grasps import Grasp, GraspConfig, GraspError, grasp_candidates
+from spot_maniskill.execution.grasps import Grasp, GraspConfig, GraspError, grasp_candidates, upright_frame
 from spot_maniskill.observation import CloudConfig, cloud_from_observation, voxel_subsample
 from spot_maniskill.tasks.base import OBSERVE_QPOS
 
@@ -327,7 +327,7 @@ class StepExecutor:
             self.mp.planning_world.remove_attach()
             self._attached = False
             return False
-        obj = se3.invert(grasp.tcp) @ se3.make_transform(grasp.tcp[:3, :3], centre)
+        obj = se3.invert(grasp.tcp) @ upright_frame(grasp.tcp, centre)
         self.mp.update_attached_box(size.tolist(), _pose7(obj).tolist())
         self._attached = True
         return True

@@ -11,7 +11,9 @@ ManiSkill's ``Panda.build_grasp_pose`` convention), here always top-down (approa
   points of the top band (the vertical lip), the rim top from the highest points; the fingers pinch the lip
   on the far side from the robot base (closing axis radial), the TCP ``rim_depth`` below the rim top
   (maniskill.md §4: robot-side rim grasps knocked the bowl). A revolved dish's yaw cannot be seen in a cloud,
-  so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim.
+  so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim, and last come
+  pinches at the sides of the rim with the hand leaned back towards the robot (``rim_tilt_deg``), for
+  dishes on tall stacks at the edge of the workspace that no vertical approach reaches.
 
 Every grasp of a parallel gripper has a twin rotated 180 deg about the approach axis. `grasp_candidates`
 returns both (and the fallbacks), ordered by the family's rank (``info["rank"]``: shorter side / far side
@@ -70,6 +72,11 @@ class GraspConfig:
     )
     """Alternative rim angles (from the far side) tried after the far-side pinch, round to the near side:
     the far rim of a dish at the edge of the workspace is out of the arm's reach."""
+    rim_tilt_deg: tuple[float, ...] = (20.0, 35.0)
+    """Last fallbacks: the pinches at rim angles whose tangent points away from the robot (``|sin| >=
+    0.5`` of the fallback angle) with the approach axis leaned by these angles about the closing axis,
+    fingertips away from the robot. The pads stay parallel to the lip (the closing axis is still radial)
+    and the vertical descent slides them along it; the wrist moves ~0.2 m x sin(tilt) towards the base."""
     square_tolerance: float = 0.005
     """Footprint sides closer than this count as equally good to close across."""
     min_points: int = 10
@@ -104,8 +111,7 @@ class Grasp:
     def object_in_tcp(self) -> np.ndarray:
         """Assumed pose (4x4) of the object's estimated centre frame in the TCP frame once grasped: the
         grasp frame's axes, at the estimated centre."""
-        centre = se3.make_transform(self.tcp[:3, :3], self.object_centre)
-        return se3.invert(self.tcp) @ centre
+        return se3.invert(self.tcp) @ upright_frame(self.tcp, self.object_centre)
 
 
 # --- estimators -----------------------------------------------------------------------------------------
@@ -219,6 +225,21 @@ def top_down_tcp(position: np.ndarray, closing_yaw_rad: float) -> np.ndarray:
     return se3.make_transform(np.stack([ortho, closing, approaching], axis=1), np.asarray(position, float))
 
 
+def tilted_tcp(tcp: np.ndarray, tilt_rad: float, away_xy: np.ndarray) -> np.ndarray:
+    """``tcp`` (top-down) turned by ``tilt_rad`` about its closing axis so that the approach axis leans
+    towards ``away_xy`` (the fingertips further from the robot than the wrist)."""
+    turned = tcp @ se3.make_transform(se3.rot_y(tilt_rad))
+    if float(turned[:2, 2] @ np.asarray(away_xy)[:2]) < 0:
+        turned = tcp @ se3.make_transform(se3.rot_y(-tilt_rad))
+    return turned
+
+
+def upright_frame(tcp: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """The top-down TCP frame with the same closing yaw as ``tcp`` (z down), at ``position``: how the
+    held object's box is oriented under a tilted grasp."""
+    return top_down_tcp(position, closing_yaw(tcp))
+
+
 def closing_yaw(tcp: np.ndarray) -> float:
     """Yaw of the TCP's closing (y) axis projected on the table plane."""
     return float(np.arctan2(tcp[1, 1], tcp[0, 1]))
@@ -266,31 +287,36 @@ def block_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) 
 
 
 def rim_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) -> list[Grasp]:
-    """Top-down pinches of the lip: far side from the robot first, then the fallback angles."""
+    """Top-down pinches of the lip: far side from the robot first, then the fallback angles, then the
+    leaned pinches at the sides (``rim_tilt_deg``)."""
     est = estimate_dish(points, config)
     away = est.centre[:2] - np.asarray(robot_xy, dtype=np.float64)[:2]
     base_angle = float(np.arctan2(away[1], away[0]))
     z = est.top - config.rim_depth
-    out = []
-    for offset in (0.0, *config.rim_fallback_deg):
+    d = 2 * est.rim_radius
+    offsets = (0.0, *config.rim_fallback_deg)
+    poses = []  # (tcp, rim angle, tilt)
+    for offset in offsets:
         a = base_angle + np.deg2rad(offset)
-        radial = np.array([np.cos(a), np.sin(a), 0.0])
-        position = np.array([*(est.centre[:2] + est.rim_radius * radial[:2]), z])
-        tcp = top_down_tcp(position, a)
-        d = 2 * est.rim_radius
-        out.append(
-            Grasp(
-                tcp,
-                "rim",
-                config.rim_wall,
-                est.centre,
-                np.array([d, d, est.top - est.bottom]),
-                est.top,
-                est.bottom,
-                {"rank": len(out), "rim_radius": est.rim_radius, "rim_angle": a},
-            )
+        position = np.array([*(est.centre[:2] + est.rim_radius * np.array([np.cos(a), np.sin(a)])), z])
+        poses.append((top_down_tcp(position, a), a, 0.0))
+    for tilt in config.rim_tilt_deg:
+        for tcp, a, _ in poses[: len(offsets)]:
+            if abs(np.sin(a - base_angle)) >= 0.5:
+                poses.append((tilted_tcp(tcp, np.deg2rad(tilt), away), a, tilt))
+    return [
+        Grasp(
+            tcp,
+            "rim",
+            config.rim_wall,
+            est.centre,
+            np.array([d, d, est.top - est.bottom]),
+            est.top,
+            est.bottom,
+            {"rank": rank, "rim_radius": est.rim_radius, "rim_angle": a, "tilt_deg": tilt},
         )
-    return out
+        for rank, (tcp, a, tilt) in enumerate(poses)
+    ]
 
 
 DISH_CLASSES = ("plate", "bowl", "cup")

@@ -30,6 +30,7 @@ import numpy as np
 
 from spot_maniskill.execution.closed_loop import (
     DEFAULT_DEVIATION_THRESHOLD,
+    DEFAULT_MAX_REPLANS,
     ExecutionResult,
     PlannerFn,
     _evaluate,
@@ -49,7 +50,7 @@ class SpotPolicy:
         planner_fn: PlannerFn | None = None,
         plan: Plan | None = None,
         closed_loop: bool = True,
-        max_replans: int = 3,
+        max_replans: int = DEFAULT_MAX_REPLANS,
         deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
         config: ExecutorConfig | None = None,
     ):
