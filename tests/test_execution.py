@@ -190,26 +190,6 @@ def test_leaned_rim_grasps_come_last_pinch_radially_and_bring_the_wrist_closer()
         np.testing.assert_allclose(held[:3, 3], g.object_centre, atol=1e-9)
 
 
-def test_rim_closing_ramps_the_fingers_and_holds_the_commanded_arm(env):
-    from spot_maniskill.execution.executor import CLOSED, OPEN, width_command
-
-    assert width_command(0.08) == OPEN and width_command(0.0) == pytest.approx(-0.6)
-    env.reset(seed=0)
-    ex = StepExecutor(env)
-    start = width_command(ex.gripper_width())
-    actions = np.array(list(ex.set_gripper(CLOSED, steps=3, ramp=5)))
-    assert actions.shape == (8, 8)
-    np.testing.assert_allclose(actions[:5, 7], start + (CLOSED - start) * np.arange(1, 6) / 5)
-    np.testing.assert_allclose(actions[5:, 7], CLOSED)
-    np.testing.assert_allclose(
-        actions[:, :7], np.broadcast_to(ex.qpos()[:7], (8, 7)), atol=1e-6
-    )  # no target yet
-    target = ex.qpos()[:7] + 0.01  # a commanded target the measured joints lag behind
-    list(ex.follow({"position": target[None]}))
-    held = np.array(list(ex.set_gripper(OPEN)))
-    np.testing.assert_allclose(held[:, :7], np.broadcast_to(target, (len(held), 7)))
-
-
 def test_task_executor_overrides_and_release_margin(packing):
     from types import SimpleNamespace
 

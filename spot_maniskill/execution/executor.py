@@ -54,11 +54,6 @@ OPEN, CLOSED = 1.0, -1.0
 """Normalised gripper commands of ``pd_joint_pos`` (finger targets 0.04 m and -0.01 m)."""
 
 
-def width_command(width: float) -> float:
-    """The normalised gripper command whose finger targets give this opening (m, both fingers)."""
-    return float(np.clip(2 * (width / 2 + 0.01) / 0.05 - 1, -1.0, 1.0))
-
-
 @dataclass(frozen=True)
 class ExecutorConfig:
     pregrasp_height: float = 0.06
@@ -76,10 +71,6 @@ class ExecutorConfig:
     joint_acc_limits: float = 0.9
     """Fractions of the Panda's limits for mplib's time parameterisation (0.5 for dishes, maniskill.md §4)."""
     gripper_steps: int = 10
-    rim_close_ramp_steps: int = 20
-    """Closing on a rim pinch ramps the finger target over this many control steps before the
-    ``gripper_steps`` hold: the stock command closes the fingers ~4 cm in one step, and that impact tipped
-    a 47 g cup over before the pads met its lip (the grasp then closed on nothing)."""
     settle_steps: int = 3
     """Extra steps holding a segment's last waypoint so the PD controller catches up."""
     min_grasp_width: float = 0.004
@@ -289,8 +280,6 @@ class StepExecutor:
         self.mp = self.solver.planner
         self._attached = False
         self.gripper = OPEN
-        self.arm_target: np.ndarray | None = None
-        """The last commanded arm joints (held while the gripper moves)."""
         self.planning_time = 0.0
         self.observe_time = 0.0
 
@@ -432,24 +421,10 @@ class StepExecutor:
             yield np.hstack([q, self.gripper])
         for _ in range(self.config.settle_steps):
             yield np.hstack([path[-1], self.gripper])
-        self.arm_target = np.asarray(path[-1], dtype=np.float64)
 
-    def set_gripper(self, command: float, steps: int | None = None, ramp: int = 0) -> Actions:
-        """Command the gripper and hold the arm; with ``ramp`` the command moves linearly from the current
-        opening to ``command`` over that many steps first. The arm holds its last commanded joints (the
-        measured ones lag a few mm behind, and switching the PD target to them jerked the hand into a cup's
-        lip), unless it is stuck away from them."""
-        hold = self.qpos()[:7]
-        if (
-            self.arm_target is not None
-            and np.max(np.abs(self.arm_target - hold)) < self.config.reuse_tolerance
-        ):
-            hold = self.arm_target
-        start = width_command(self.gripper_width())
-        for i in range(1, ramp + 1):
-            self.gripper = float(start + (command - start) * i / ramp)
-            yield np.hstack([hold, self.gripper])
+    def set_gripper(self, command: float, steps: int | None = None) -> Actions:
         self.gripper = float(command)
+        hold = self.qpos()[:7]
         for _ in range(self.config.gripper_steps if steps is None else steps):
             yield np.hstack([hold, self.gripper])
 
@@ -457,7 +432,9 @@ class StepExecutor:
         w = self.config.release_opening
         if self.config.release_margin is not None and grasp_width is not None:
             w = grasp_width + self.config.release_margin
-        return OPEN if w is None else width_command(w)
+        if w is None:
+            return OPEN
+        return float(np.clip(2 * (w / 2 + 0.01) / 0.05 - 1, -1.0, 1.0))
 
     def recover(self, obstacles: np.ndarray | None = None) -> Actions:
         """After a failure: open the gripper, move up a little, return to the observation pose (best effort)."""
@@ -576,9 +553,7 @@ class StepExecutor:
                 n_steps += 1
                 yield a
             if seg.gripper_after is not None:
-                closing_rim = seg.gripper_after == CLOSED and chosen.kind == "rim"
-                ramp = cfg.rim_close_ramp_steps if closing_rim else 0
-                for a in self.set_gripper(seg.gripper_after, ramp=ramp):
+                for a in self.set_gripper(seg.gripper_after):
                     n_steps += 1
                     yield a
             if seg.name in ("approach", "lift", "transit"):
