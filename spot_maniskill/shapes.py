@@ -4,6 +4,9 @@ A camera sees at most the top and the faces turned towards it, so an axis-aligne
 points of a yawed block is biased towards the cameras (measured: 1.6 cm for a 40°-yawed cube under
 another one). Each visible side face spans the object's full extent along its own horizontal axis, so a
 box aligned with the object's yaw is complete once one face of each orientation (or the top) is seen.
+A revolved object (a dish) is boxed from the circle through its rim instead: occlusion by a cup in it or a
+neighbour clips the box of its points (measured on the 16 bussing scenes: bowl box centres off by 8.5 mm
+on average and up to 42 mm, rim-circle centres by at most 3.2 mm).
 """
 
 from __future__ import annotations
@@ -41,16 +44,54 @@ class OrientedBox:
         return local @ se3.rot_z(self.yaw).T + self.centre
 
 
+def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algebraic (Kasa) least-squares circle: (centre (2,), radius)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    A = np.column_stack([2 * xy, np.ones(len(xy))])
+    b = (xy**2).sum(1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    centre = sol[:2]
+    return centre, float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
+
+
+RIM_BAND = 0.012
+"""Points within this (m) of a revolved object's top are its rim (the circle fit of `oriented_box`)."""
+
+
+def rim_circle(
+    points: np.ndarray, band: float = RIM_BAND, max_residual: float = 0.004
+) -> tuple[np.ndarray, float] | None:
+    """Centre (2,) and radius of the circle through the top band of an upright revolved object's points,
+    or None when the fit is implausible: fewer than 10 rim points, rim points off the circle by more
+    than ``max_residual`` (RMS), or a radius that does not match the points' extent (a fallen dish).
+    Half a rim is enough (a bowl under a plate, seen only by the low camera)."""
+    points = np.asarray(points, dtype=np.float64)
+    top = float(np.percentile(points[:, 2], 99.5))
+    rim = points[points[:, 2] > top - band]
+    if len(rim) < 10:
+        return None
+    centre, r = fit_circle(rim[:, :2])
+    half = 0.5 * float(np.max(points[:, :2].max(axis=0) - points[:, :2].min(axis=0)))
+    residual = np.sqrt(np.mean((np.linalg.norm(rim[:, :2] - centre, axis=1) - r) ** 2))
+    if not (0.8 * half <= r <= 1.5 * half) or residual > max_residual:
+        return None
+    return centre, r
+
+
 def oriented_box(points: np.ndarray, revolved: bool = False) -> OrientedBox:
-    """Yaw-aligned bounding box of an object's points (yaw from `footprint_yaw`; 0 for a ``revolved``
-    object such as a dish, whose 4-fold moment is noise: a partial rim ring boxed at 45 deg came out
-    sqrt(2) too wide)."""
+    """Yaw-aligned bounding box of an object's points (yaw from `footprint_yaw`). A ``revolved`` object
+    such as a dish gets yaw 0 (its 4-fold moment is noise: a partial rim ring boxed at 45 deg came out
+    sqrt(2) too wide) and, when `rim_circle` fits, the xy square circumscribing its rim circle."""
     points = np.asarray(points, dtype=np.float64)
     yaw = 0.0 if revolved else footprint_yaw(points)
     local = points @ se3.rot_z(yaw)  # rows: R^T p
     lo, hi = local.min(axis=0), local.max(axis=0)
     centre = se3.rot_z(yaw) @ ((lo + hi) / 2)
-    return OrientedBox(centre, yaw, hi - lo)
+    extents = hi - lo
+    circle = rim_circle(points) if revolved else None
+    if circle is not None:
+        centre[:2], extents[:2] = circle[0], 2 * circle[1]
+    return OrientedBox(centre, yaw, extents)
 
 
 def object_corners(cloud, ids: list[int]) -> np.ndarray:

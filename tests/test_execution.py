@@ -190,6 +190,22 @@ def test_leaned_rim_grasps_come_last_pinch_radially_and_bring_the_wrist_closer()
         np.testing.assert_allclose(held[:3, 3], g.object_centre, atol=1e-9)
 
 
+def test_grasps_near_a_failed_one_are_tried_last():
+    from spot_maniskill.execution.grasps import order_after_failures
+
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    pts = np.column_stack([0.075 * np.cos(a), 0.075 * np.sin(a), np.full(400, 0.06)])
+    cands = grasp_candidates("bowl", np.concatenate([pts, pts * [1, 1, 0]]))
+    assert order_after_failures(cands, [], 0.015) == cands
+    failed = cands[0].tcp[:3, 3]
+    reordered = order_after_failures(cands, [failed], 0.015)
+    assert sorted(map(id, reordered)) == sorted(map(id, cands))  # a permutation
+    assert np.linalg.norm(reordered[0].tcp[:3, 3] - failed) > 0.03  # the next pinch is round the lip
+    assert reordered[0] is cands[2]  # the best remaining candidate keeps its rank
+    last_two = reordered[-2:]  # the failed pinch and its 180-degree twin: same fingertip spot
+    assert all(np.linalg.norm(g.tcp[:3, 3] - failed) < 1e-9 for g in last_two)
+
+
 def test_task_executor_overrides_and_release_margin(packing):
     from types import SimpleNamespace
 

@@ -181,9 +181,28 @@ def test_revolved_objects_get_axis_aligned_boxes():
     ring = np.column_stack([0.11 * np.cos(a), 0.11 * np.sin(a), np.full(120, 0.03)])
     ring = np.concatenate([ring, ring * [1, 1, 0]])
     box = lambda cls: object_boxes(SegmentedCloud(ring, np.zeros(len(ring), int), {0: cls}), [0])[0]  # noqa: E731
-    np.testing.assert_allclose(box("plate")[0, :2], ring[:, :2].min(0), atol=1e-9)
-    np.testing.assert_allclose(box("plate")[1, :2], ring[:, :2].max(0), atol=1e-9)
+    # the square around the rim circle: the whole plate, not the seen half (its box would be off 5.5 cm)
+    np.testing.assert_allclose(box("plate")[:, :2], [[-0.11, -0.11], [0.11, 0.11]], atol=1e-6)
     assert np.ptp(box("crate")[:, :2], axis=0).max() > np.ptp(ring[:, :2], axis=0).max() + 0.01  # yawed box
+
+
+def test_rim_circle_needs_points_on_a_circle_else_dishes_keep_their_point_box():
+    from spot_maniskill.shapes import oriented_box, rim_circle
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-np.pi / 2, np.pi / 2, 300)  # the half of a bowl rim a low camera sees
+    z = rng.uniform(0.0, 0.065, 300)
+    r = 0.045 + (0.075 - 0.045) * z / 0.065
+    bowl = np.column_stack([0.2 + r * np.cos(a), -0.1 + r * np.sin(a), z])
+    centre, radius = rim_circle(bowl)
+    np.testing.assert_allclose(centre, [0.2, -0.1], atol=2e-3)
+    assert abs(radius - 0.073) < 3e-3
+    # a cup lying on its side: its top band is a line along the cup, not a circle
+    t, phi = rng.uniform(0, 0.085, 400), rng.uniform(0, np.pi, 400)
+    fallen = np.column_stack([t, 0.038 * np.cos(phi), 0.038 + 0.038 * np.sin(phi)])
+    assert rim_circle(fallen) is None
+    box = oriented_box(fallen, revolved=True)
+    np.testing.assert_allclose(box.centre, 0.5 * (fallen.min(0) + fallen.max(0)), atol=1e-9)
 
 
 def test_closed_loop_remembers_an_object_hidden_under_a_lid():

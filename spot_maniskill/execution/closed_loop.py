@@ -153,6 +153,7 @@ def plan_actions(
     t0 = time.perf_counter()
     env = executor.env
     out = ExecutionResult(False, "", closed_loop)
+    executor.failed_grasps.clear()  # a new episode: grasps that failed in an earlier one say nothing
     t_replan = 0.0
     if plan is None or not plan.found:
         out.reason = "no_plan"

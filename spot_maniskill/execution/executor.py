@@ -44,7 +44,14 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
-from spot_maniskill.execution.grasps import Grasp, GraspConfig, GraspError, grasp_candidates, upright_frame
+from spot_maniskill.execution.grasps import (
+    Grasp,
+    GraspConfig,
+    GraspError,
+    grasp_candidates,
+    order_after_failures,
+    upright_frame,
+)
 from spot_maniskill.observation import CloudConfig, cloud_from_observation, voxel_subsample
 from spot_maniskill.tasks.base import OBSERVE_QPOS
 
@@ -87,6 +94,9 @@ class ExecutorConfig:
     """How far (m) the fingers reach below the TCP (for the held-object box of a rim pinch)."""
     grasp_retries: int = 1
     """Times a step whose grasp closed on nothing ("not_grasped") is retried from a fresh observation."""
+    failed_grasp_radius: float = 0.015
+    """Grasps of an object within this (m, TCP position) of one that closed on nothing or dropped it earlier
+    in the episode are tried last (`order_after_failures`); the memory is cleared per plan execution."""
     unchecked_descents: bool = False
     """Plan the approach, place and retreat (the straight vertical moves at the grasp and the place) without
     the obstacle points: voxelised and inflated, they close the 2 cm finger gaps between packed blocks.
@@ -282,6 +292,8 @@ class StepExecutor:
         self.gripper = OPEN
         self.planning_time = 0.0
         self.observe_time = 0.0
+        self.failed_grasps: dict[int, list[np.ndarray]] = {}
+        """TCP positions of this episode's grasps that closed on nothing or dropped the object, per object."""
 
     # --- robot state (proprioception) ------------------------------------------------------------------
     def qpos(self) -> np.ndarray:
@@ -501,6 +513,9 @@ class StepExecutor:
             return finish(False, "no_points")
         try:
             candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
+            candidates = order_after_failures(
+                candidates, self.failed_grasps.get(int(object_id), []), cfg.failed_grasp_radius
+            )
         except GraspError as e:
             result.grasp = {"error": str(e)}
             return finish(False, "no_grasp")
@@ -561,6 +576,7 @@ class StepExecutor:
                 result.gripper_width = width
                 if width < max(0.0015, min(cfg.min_grasp_width, 0.5 * chosen.width)):
                     failure = "not_grasped" if seg.name == "approach" else "dropped"
+                    self.failed_grasps.setdefault(int(object_id), []).append(chosen.tcp[:3, 3].copy())
                     break
         if failure is not None:
             # put down whatever is held where it is and get the arm out of the cameras' view

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from spot_maniskill import se3
+from spot_maniskill.shapes import fit_circle
 from spot_maniskill.tasks.base import PANDA_BASE
 
 GRIPPER_MAX_OPENING = 0.08
@@ -185,16 +186,6 @@ class DishEstimate:
     """Radius of the circle through the top band (about the middle of the lip wall)."""
     top: float
     bottom: float
-
-
-def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic (Kasa) least-squares circle: (centre (2,), radius)."""
-    xy = np.asarray(xy, dtype=np.float64)
-    A = np.column_stack([2 * xy, np.ones(len(xy))])
-    b = (xy**2).sum(1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    centre = sol[:2]
-    return centre, float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
 
 
 def estimate_dish(points: np.ndarray, config: GraspConfig = GraspConfig()) -> DishEstimate:
@@ -353,3 +344,19 @@ def grasp_candidates(
     ref = closing_yaw(current_tcp) if current_tcp is not None else 0.0
     out = [t for g in base for t in (g, g.flipped())]
     return sorted(out, key=lambda t: (t.info.get("rank", 0), abs(float(se3.wrap_angle(t.closing_yaw - ref)))))
+
+
+def order_after_failures(
+    candidates: list[Grasp], failed_tcps: list[np.ndarray], radius: float
+) -> list[Grasp]:
+    """``candidates`` with those whose TCP lies within ``radius`` of a failed grasp's TCP position moved
+    to the end (order otherwise kept): a pinch that closed on nothing (say on a dish's collision seam,
+    which the cloud cannot show) would fail again at the same spot."""
+    if not failed_tcps:
+        return list(candidates)
+    failed = np.asarray(failed_tcps, dtype=np.float64).reshape(-1, 3)
+
+    def near(g: Grasp) -> bool:
+        return bool(np.min(np.linalg.norm(failed - g.tcp[:3, 3], axis=1)) < radius)
+
+    return sorted(candidates, key=near)
