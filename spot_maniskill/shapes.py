@@ -58,6 +58,13 @@ RIM_BAND = 0.012
 """Points within this (m) of a revolved object's top are its rim (the circle fit of `oriented_box`)."""
 
 
+def rim_points(points: np.ndarray, band: float = RIM_BAND) -> tuple[float, np.ndarray]:
+    """(top, rim points): the top of an object's points (99.5th height percentile, robust to stray
+    points) and the points within ``band`` of it."""
+    top = float(np.percentile(points[:, 2], 99.5))
+    return top, points[points[:, 2] > top - band]
+
+
 def rim_circle(
     points: np.ndarray, band: float = RIM_BAND, max_residual: float = 0.004
 ) -> tuple[np.ndarray, float] | None:
@@ -66,8 +73,7 @@ def rim_circle(
     than ``max_residual`` (RMS), or a radius that does not match the points' extent (a fallen dish).
     Half a rim is enough (a bowl under a plate, seen only by the low camera)."""
     points = np.asarray(points, dtype=np.float64)
-    top = float(np.percentile(points[:, 2], 99.5))
-    rim = points[points[:, 2] > top - band]
+    _, rim = rim_points(points, band)
     if len(rim) < 10:
         return None
     centre, r = fit_circle(rim[:, :2])

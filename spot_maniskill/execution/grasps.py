@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from spot_maniskill import se3
-from spot_maniskill.shapes import fit_circle
+from spot_maniskill.shapes import RIM_BAND, fit_circle, rim_points
 from spot_maniskill.tasks.base import PANDA_BASE
 
 GRIPPER_MAX_OPENING = 0.08
@@ -54,7 +54,7 @@ class GraspConfig:
     """Widest object side the fingers can close on (with clearance)."""
     rim_depth: float = 0.01
     """TCP depth below a dish's rim top (maniskill.md §4: 1 cm below the top of a >= 2 cm lip)."""
-    rim_band: float = 0.012
+    rim_band: float = RIM_BAND
     """Points within this of a dish's rim top are used for the circle fit."""
     rim_wall: float = 0.004
     """Expected lip thickness (m): the finger opening of a rim pinch."""
@@ -191,8 +191,7 @@ class DishEstimate:
 def estimate_dish(points: np.ndarray, config: GraspConfig = GraspConfig()) -> DishEstimate:
     """Centre, rim radius and rim height of an upright revolved dish from its (partial) points."""
     points = _check_points(points, config)
-    top = float(np.percentile(points[:, 2], 99.5))
-    band = points[points[:, 2] > top - config.rim_band]
+    top, band = rim_points(points, config.rim_band)
     if len(band) < config.min_points:
         band = points
     centre, r = fit_circle(band[:, :2])
