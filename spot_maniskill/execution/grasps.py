@@ -111,7 +111,8 @@ class Grasp:
 
     def object_in_tcp(self) -> np.ndarray:
         """Assumed pose (4x4) of the object's estimated centre frame in the TCP frame once grasped: the
-        grasp frame's axes, at the estimated centre."""
+        upright grasp frame's axes (`upright_frame`: a leaned grasp does not tilt the held dish), at the
+        estimated centre."""
         return se3.invert(self.tcp) @ upright_frame(self.tcp, self.object_centre)
 
 
@@ -284,16 +285,18 @@ def rim_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) ->
     base_angle = float(np.arctan2(away[1], away[0]))
     z = est.top - config.rim_depth
     d = 2 * est.rim_radius
-    offsets = (0.0, *config.rim_fallback_deg)
-    poses = []  # (tcp, rim angle, tilt)
-    for offset in offsets:
+    upright = []  # (tcp, rim angle, tilt)
+    for offset in (0.0, *config.rim_fallback_deg):
         a = base_angle + np.deg2rad(offset)
         position = np.array([*(est.centre[:2] + est.rim_radius * np.array([np.cos(a), np.sin(a)])), z])
-        poses.append((top_down_tcp(position, a), a, 0.0))
-    for tilt in config.rim_tilt_deg:
-        for tcp, a, _ in poses[: len(offsets)]:
-            if abs(np.sin(a - base_angle)) >= 0.5:
-                poses.append((tilted_tcp(tcp, np.deg2rad(tilt), away), a, tilt))
+        upright.append((top_down_tcp(position, a), a, 0.0))
+    leaned = [
+        (tilted_tcp(tcp, np.deg2rad(tilt), away), a, tilt)
+        for tilt in config.rim_tilt_deg
+        for tcp, a, _ in upright
+        if abs(np.sin(a - base_angle)) >= 0.5
+    ]
+    poses = upright + leaned
     return [
         Grasp(
             tcp,
