@@ -110,7 +110,9 @@ class Plan:
             qp = cloud.object_points(q)
             qlo, qhi = qp.min(axis=0), qp.max(axis=0)
             inside = np.all((c[:2] >= qlo[:2]) & (c[:2] <= qhi[:2]))
-            if inside and abs(lo[2] - qhi[2]) < 0.02 and (best is None or qhi[2] > best[1]):
+            # a host starts below the object and reaches its foot: stacked on top, or nested inside a dish
+            under = qlo[2] < lo[2] - 0.003 and lo[2] - 0.02 < qhi[2] < hi[2]
+            if inside and under and (best is None or qhi[2] > best[1]):
                 best = (q, qhi[2])
         if best is not None:
             return f"move {name} onto {cloud.classes[best[0]]}#{best[0]}"

@@ -251,3 +251,39 @@ def test_planner_factory_loads_learned_checkpoints(tmp_path):
     sugg = factories.load_learned("placement", "SynthStacking", checkpoint_dir=tmp_path)
     assert isinstance(sugg, LearnedPlacementSuggester)
     assert path.is_file()
+
+
+def test_dense_head_gives_each_heavy_segment_its_own_mode(monkeypatch):
+    """A wide table spreads its mass thinly; a small host with 10 % of the mass still gets a pick."""
+    from spot_maniskill.learning.placement import PlacementBatch
+
+    model = small_dense().eval()
+    g = torch.Generator().manual_seed(0)
+    table = torch.cat([torch.rand(300, 2, generator=g) * 0.6 - 0.3, torch.zeros(300, 1)], 1)
+    host = torch.tensor([0.5, 0.5, 0.05]) + 0.01 * torch.rand(50, 3, generator=g)
+    crumb = torch.tensor([-0.5, 0.5, 0.05]) + 0.01 * torch.rand(4, 3, generator=g)
+    anchor = torch.cat([table, host, crumb])[None]
+    ids = torch.cat([torch.full((300,), -1), torch.full((50,), 1), torch.full((4,), 2)])[None]
+    prob = torch.cat(
+        [torch.full((300,), 0.895 / 300), torch.full((50,), 0.1 / 50), torch.full((4,), 0.005 / 4)]
+    )
+    logits = prob.log()[None]
+    N = anchor.shape[1]
+    out = (logits, torch.zeros(1, N, 3), torch.zeros(1, N, model.cfg.yaw_bins))
+    monkeypatch.setattr(model, "forward", lambda batch: out)
+    batch = PlacementBatch(
+        action=torch.zeros(1, 8, 3),
+        anchor=anchor,
+        anchor_is_object=ids >= 0,
+        frame=torch.eye(4)[None],
+        order=torch.tensor([0]),
+        anchor_ids=ids,
+    )
+    plain = ids[0, model.sample(batch, 3)["anchor_index"][0]]
+    assert (plain == -1).all()  # every pick on the table
+    res = model.sample(batch, 3, min_segment_mass=0.05)
+    seg = ids[0, res["anchor_index"][0]]
+    assert seg[0] == -1 and seg[1] == 1  # heaviest segment first, then the host
+    assert 2 not in seg.tolist()  # the 0.5 % crumb gets no mode of its own
+    assert int(res["prob"][0].argmax()) == 1  # all of the host's mass lies in one mode, the table's is spread
+    assert abs(float(res["prob"][0].sum()) - 1) < 1e-6

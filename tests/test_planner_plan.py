@@ -64,3 +64,25 @@ def test_graphs_and_strip(tmp_path):
     assert out.exists() and out.stat().st_size > 1000 and (tmp_path / "search.dot").exists()
     strip = plot_plan_strip(plan, tmp_path / "strip.png")
     assert strip.exists() and strip.stat().st_size > 1000
+
+
+def test_describe_names_the_dish_an_object_nests_in():
+    """A cup dropped inside a bowl has its foot below the bowl's rim: the bowl is still its host."""
+    from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
+    from spot_maniskill.planners.plan import PlanStep, SearchStats
+
+    def ring(centre, radius, z0, z1, n=200):
+        a = np.linspace(0, 2 * np.pi, n)
+        z = np.linspace(z0, z1, n)
+        return np.c_[centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), z]
+
+    table = np.c_[np.random.default_rng(0).uniform(-0.4, 0.4, (300, 2)), np.zeros(300)]
+    bowl, cup = ring((0.0, 0.0), 0.07, 0.0, 0.065), ring((0.25, 0.0), 0.035, 0.0, 0.085)
+    points = np.concatenate([table, bowl, cup])
+    ids = np.r_[np.full(300, TABLE_ID), np.zeros(200, int), np.ones(200, int)]
+    initial = SegmentedCloud(points, ids, {TABLE_ID: "table", 0: "bowl", 1: "cup"})
+    T = np.eye(4)
+    T[:3, 3] = [-0.25, 0.0, 0.012]  # into the bowl, resting on its floor
+    after = initial.transform_object(1, T).points
+    plan = Plan("t", "spot", [PlanStep(1, "cup", T)], SearchStats(found=True), initial, [after])
+    assert plan.describe_step(0) == "move cup#1 onto bowl#0"

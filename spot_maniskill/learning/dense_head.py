@@ -135,16 +135,28 @@ class DenseHead(nn.Module):
         }
 
     @torch.no_grad()
-    def sample(self, batch: PlacementBatch, k: int) -> dict[str, torch.Tensor]:
-        """k placements per element: T (B, k, 4, 4) canonical frame and mode probabilities (B, k)."""
+    def sample(self, batch: PlacementBatch, k: int, min_segment_mass: float = 0.0) -> dict[str, torch.Tensor]:
+        """k placements per element: T (B, k, 4, 4) canonical frame and mode probabilities (B, k).
+
+        Modes are picked greedily by point probability with radius suppression. With ``min_segment_mass``
+        > 0 (needs ``batch.anchor_ids``), every support segment (an object, the table) holding at least that
+        much of the probability first gets its own mode, heaviest first: the softmax spreads a segment's
+        mass over its visible points, so a large table or a fully visible plate otherwise takes all k
+        picks from a small, half-hidden host that still carries real mass."""
         c = self.cfg
         logits, off, yl = self(batch)
         prob = torch.softmax(logits, -1)
         B, N = prob.shape
         cur = prob.clone()
+        seeds = self._segment_seeds(prob, batch.anchor_ids, min_segment_mass, k)
         picks, masses = [], []
-        for _ in range(k):
+        for i in range(k):
             j = cur.argmax(-1)
+            if seeds is not None and i < seeds.shape[1]:
+                seg = seeds[:, i]  # (B,) a segment id to take the mode from, or -100 for none
+                inside = batch.anchor_ids == seg[:, None]
+                val, jj = cur.masked_fill(~inside, -2.0).max(-1)
+                j = torch.where((seg > -100) & (val >= 0), jj, j)
             p = batch.anchor[torch.arange(B), j]
             near = (batch.anchor - p.unsqueeze(1)).norm(dim=-1) < c.nms_radius
             masses.append((prob * near).sum(-1))
@@ -164,6 +176,24 @@ class DenseHead(nn.Module):
         t = centre - torch.einsum("bkij,bkj->bki", R, a_c)
         p = mass / mass.sum(-1, keepdim=True).clamp_min(1e-12)
         return {"T": to_transform(R, t), "prob": p, "anchor_index": idx}
+
+    @staticmethod
+    def _segment_seeds(
+        prob: torch.Tensor, ids: torch.Tensor | None, min_mass: float, k: int
+    ) -> torch.Tensor | None:
+        """(B, <=k) segment ids with mass >= min_mass, heaviest first; -100 pads."""
+        if min_mass <= 0 or ids is None:
+            return None
+        rows = []
+        for b in range(prob.shape[0]):
+            segs = torch.unique(ids[b])
+            mass = torch.stack([prob[b, ids[b] == s].sum() for s in segs])
+            order = mass.argsort(descending=True)
+            rows.append([int(segs[o]) for o in order if mass[o] >= min_mass][:k])
+        width = max(len(r) for r in rows)
+        if width == 0:
+            return None
+        return torch.tensor([r + [-100] * (width - len(r)) for r in rows], dtype=torch.long)
 
 
 def _segment_max(f: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:

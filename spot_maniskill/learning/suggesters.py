@@ -155,6 +155,10 @@ def _hosts_under(centre: np.ndarray, corners: dict[int, np.ndarray], oid: int):
 
 # --- shelf packing: compaction of board placements -----------------------------------------------------
 COMPACTION_ENVS = ("SpotConstrainedPacking-v1",)
+SEGMENT_MODE_MASS = {"SpotTableBussing-v1": 0.05}
+"""Per env: the dense head gives every support holding at least this share of the probability its own mode
+(`DenseHead.sample`'s ``min_segment_mass``). Bussing needs it: a plate onto the cup topping a half-hidden
+stack, or the reference plate back onto the table, carry 5-20 % of the mass but lost all k picks."""
 """Envs whose learned placement suggester compacts shelf placements by default (`_loader`)."""
 
 
@@ -435,7 +439,8 @@ class _BoardCache:
 
 class LearnedPlacementSuggester:
     """``compaction``: a `ShelfCompaction` (True: the defaults) to pack block placements that land over a
-    shelf board (`compact_on_board`), or None/False (off; the loader turns it on for `COMPACTION_ENVS`)."""
+    shelf board (`compact_on_board`), or None/False (off; the loader turns it on for `COMPACTION_ENVS`).
+    ``min_segment_mass``: a mode per support with that much mass (dense head only; `SEGMENT_MODE_MASS`)."""
 
     def __init__(
         self,
@@ -443,7 +448,9 @@ class LearnedPlacementSuggester:
         snap: bool = True,
         max_yaw_deg: float | None = None,
         compaction: ShelfCompaction | bool | None = None,
+        min_segment_mass: float = 0.0,
     ):
+        self.min_segment_mass = min_segment_mass
         self.model, self.snap, self.max_yaw = (
             model,
             snap,
@@ -466,7 +473,10 @@ class LearnedPlacementSuggester:
         cfg = self.model.cfg
         with torch.no_grad():
             b = build_batch(items, cfg.n_action, cfg.n_anchor, nrng, gen, augment=False)
-            out = self.model.sample(b, k)
+            if self.min_segment_mass > 0:
+                out = self.model.sample(b, k, min_segment_mass=self.min_segment_mass)
+            else:
+                out = self.model.sample(b, k)
         Tw = to_world(out["T"], b.frame)  # (B, k, 4, 4)
         probs = out["prob"].double().numpy()
         need = self.snap or self.compaction is not None
@@ -535,7 +545,9 @@ def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path |
     scaler = LabelScaler(**man["scaler"]) if man.get("scaler") else None
     return (
         LearnedObjectSuggester(obj),
-        LearnedPlacementSuggester(pl, compaction=env in COMPACTION_ENVS),
+        LearnedPlacementSuggester(
+            pl, compaction=env in COMPACTION_ENVS, min_segment_mass=SEGMENT_MODE_MASS.get(env, 0.0)
+        ),
         LearnedDeviationEstimator(mde, scaler),
     )
 
@@ -546,7 +558,9 @@ def _loader(env_id: str, path: Path):
     kind = read_checkpoint(path, None, env_id)["kind"]
     model, manifest = load_checkpoint(path, kind, env_id)
     if kind in ("taxposed", "dense_head"):
-        return LearnedPlacementSuggester(model, compaction=env_id in COMPACTION_ENVS)
+        return LearnedPlacementSuggester(
+            model, compaction=env_id in COMPACTION_ENVS, min_segment_mass=SEGMENT_MODE_MASS.get(env_id, 0.0)
+        )
     if kind == "object_suggester":
         return LearnedObjectSuggester(model)
     from spot_maniskill.learning.mde import LabelScaler
