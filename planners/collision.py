@@ -52,6 +52,15 @@ class CollisionConfig:
     one voxel); but one voxel also cuts the cost of shallow overlapping drops below what keeps plans
     collision-free (a synthetic 4-step problem was then "solved" in 2 colliding steps), so it stays 0."""
 
+    max_overhang: float | None = None
+    """Top-down placement feasibility (m): a placement is dropped, not just costed, when its box reaches more
+    than this far, in both x and y, under the box of another object whose bottom is ``overhang_gap`` above
+    its own, i.e. it would be lowered into or under that object (a plate slid under the rim of a plate
+    lying on a bowl tips it over). Boxes, not voxels: a lifted dish shows few points on its underside.
+    None: off (the reference has only the soft ratio)."""
+    overhang_gap: float = 0.01
+    """Objects whose bottom is less than this above the placed object's bottom stand beside it, not over it."""
+
     @property
     def voxel(self) -> float:
         return self.voxel_size
@@ -132,3 +141,17 @@ class VoxelCollision:
         hits = anchor_cum[ixc, iyc, hi] - anchor_cum[ixc, iyc, lo]
         hits = np.where(inside & (hi > lo), hits, 0).sum(axis=1)
         return (hits / (P * n)).reshape(batch)
+
+
+def lowered_under(boxes: np.ndarray, j: int, depth: float, gap: float) -> np.ndarray:
+    """(B,) whether object ``j``'s box in each candidate arrangement (B, M, 2, 3) reaches more than
+    ``depth`` in x and y under the box of another object whose bottom is more than ``gap`` above its own
+    (`CollisionConfig.max_overhang`)."""
+    placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
+    overlap = np.minimum(placed[:, :, 1, :2], boxes[:, :, 1, :2]) - np.maximum(
+        placed[:, :, 0, :2], boxes[:, :, 0, :2]
+    )
+    above = boxes[:, :, 0, 2] > placed[:, :, 0, 2] + gap  # (B, M)
+    hit = (overlap > depth).all(-1) & above
+    hit[:, j] = False
+    return hit.any(-1)

@@ -44,6 +44,8 @@ class SearchStats:
     suggester_calls: int = 0
     deviation_calls: int = 0
     objects_pruned: int = 0
+    overhang_pruned: int = 0
+    """Placements dropped as lowered into or under another object (`CollisionConfig.max_overhang`)."""
     move_cost: float | None = None
     """The measured cost of one move that scaled h (``PlannerConfig.move_cost=None``)."""
     """Objects skipped at an expansion because the object suggester gave them too little probability."""
@@ -111,7 +113,7 @@ class Plan:
             qlo, qhi = qp.min(axis=0), qp.max(axis=0)
             inside = np.all((c[:2] >= qlo[:2]) & (c[:2] <= qhi[:2]))
             # a host starts below the object and reaches its foot: stacked on top, or nested inside a dish
-            under = qlo[2] < lo[2] - 0.003 and lo[2] - 0.02 < qhi[2] < hi[2]
+            under = qlo[2] <= lo[2] and lo[2] - 0.02 < qhi[2] < hi[2]
             if inside and under and (best is None or qhi[2] > best[1]):
                 best = (q, qhi[2])
         if best is not None:

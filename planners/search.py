@@ -38,7 +38,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.planners.collision import VoxelCollision
+from spot_maniskill.planners.collision import VoxelCollision, lowered_under
 from spot_maniskill.planners.configs import PlannerConfig
 from spot_maniskill.planners.heuristics import TaskSpec
 from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
@@ -205,7 +205,10 @@ class Planner:
             self.stats.objects_pruned += len(cols) - len(keep)
             cols = keep
         t = time.perf_counter()
-        sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], self.k, rng)
+        # with top-down feasibility pruning, ask for twice as many and keep the first k feasible ones
+        limit = self.collision.config.max_overhang if cfg.use_collision else None
+        n_ask = self.k if limit is None else 2 * self.k
+        sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], n_ask, rng)
         tm["suggester"] += time.perf_counter() - t
         self.stats.suggester_calls += 1
         if len(sugg) != len(cols):
@@ -234,10 +237,18 @@ class Planner:
                 drop = self.collision.ratio(new, grid)
             else:
                 pick, drop = 0.0, np.zeros(len(Ts))
-            tm["collision"] += time.perf_counter() - t
             corners = se3.apply(Ts, se3.apply(node.cum[j], self.corners0[j]))  # (k, 8, 3)
             boxes = np.repeat(node.boxes[None], len(Ts), axis=0)
             boxes[:, j] = corner_bounds(corners)
+            if limit is not None:
+                ok = ~lowered_under(boxes, j, limit, self.collision.config.overhang_gap)
+                self.stats.overhang_pruned += int((~ok[: self.k]).sum())
+                keep = np.flatnonzero(ok)[: self.k]
+                Ts, ps, drop, boxes = Ts[keep], ps[keep], drop[keep], boxes[keep]
+                ps = ps / max(ps.sum(), 1e-12)
+            tm["collision"] += time.perf_counter() - t
+            if len(Ts) == 0:
+                continue
             out["cols"].append(np.full(len(Ts), j))
             out["T"].append(Ts)
             out["cum"].append(Ts @ node.cum[j])

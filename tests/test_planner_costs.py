@@ -246,3 +246,68 @@ def test_packing_footprint_must_lie_on_the_board():
     assert not ConstrainedPackingTask().goal(edge)
     assert ConstrainedPackingTask(footprint=False).goal(edge)
     assert ConstrainedPackingTask().goal(packing_scene({0: (0.22, 0.0)}, {}))
+
+
+def test_lowered_under_flags_placements_into_or_under_a_raised_object():
+    from spot_maniskill.planners.collision import lowered_under
+
+    raised = np.array([[-0.1, -0.1, 0.06], [0.1, 0.1, 0.09]])  # a plate lying on a bowl's rim
+    candidates = {
+        "under its rim": ([0.05, -0.1, 0.0], [0.25, 0.1, 0.03]),
+        "beside it": ([0.12, -0.1, 0.0], [0.32, 0.1, 0.03]),
+        "touching its edge": ([0.095, -0.1, 0.0], [0.295, 0.1, 0.03]),
+        "on top of it": ([-0.1, -0.1, 0.09], [0.1, 0.1, 0.12]),
+    }
+    boxes = np.stack([np.stack([np.array(c), raised]) for c in candidates.values()])  # (4, 2, 2, 3)
+    hit = lowered_under(boxes, 0, depth=0.01, gap=0.01)
+    assert dict(zip(candidates, hit.tolist(), strict=True)) == {
+        "under its rim": True,
+        "beside it": False,
+        "touching its edge": False,
+        "on top of it": False,
+    }
+
+
+class _UnderThenBeside:
+    """Fixture: proposes the cup first under the raised plate's rim, then on free table."""
+
+    def suggest(self, cloud, object_ids, k, rng):
+        out = []
+        for oid in object_ids:
+            c = cloud.object_bounds([oid])[0].mean(axis=0)
+            spots = [(0.16, 0.0), (-0.2, -0.2), (-0.25, 0.05)] if oid == 2 else []
+            Ts = [se3.make_transform(translation=[x - c[0], y - c[1], 0.0]) for x, y in spots][:k]
+            out.append((np.array(Ts).reshape(-1, 4, 4), np.full(len(Ts), 1.0 / max(len(Ts), 1))))
+        return out
+
+
+def test_bussing_planner_drops_placements_under_a_raised_plate_and_keeps_k_feasible():
+    from spot_maniskill.planners.configs import make_planner
+    from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+
+    cloud = make_cloud(
+        [
+            ("bowl", tableware("bowl", 0.25, 0.0)),
+            ("plate", tableware("plate", 0.25, 0.0, z0=0.06)),
+            ("cup", tableware("cup", -0.2, 0.2)),
+        ]
+    )
+    for max_overhang, expect in ((0.01, 2), (None, 2)):
+        grid = {"size_xy": 0.8, "max_overhang": max_overhang}
+        planner = make_planner(
+            "spot",
+            "SpotTableBussing-v1",
+            _UnderThenBeside(),
+            UniformObjectSuggester(),
+            ZeroDeviation(),
+            k=2,
+            collision=CollisionConfig(**grid),
+        )
+        cups = [n for n in planner.expand_root(cloud) if n.moved == 2]
+        xs = sorted(round(float(n.T[0, 3]), 3) for n in cups)
+        assert len(cups) == expect
+        if max_overhang is None:  # the first two as proposed, the one under the rim included
+            assert xs == [round(-0.2 - (-0.2), 3), round(0.16 + 0.2, 3)]
+        else:  # the one under the rim dropped, the next feasible one taken instead
+            assert xs == [round(-0.25 + 0.2, 3), round(-0.2 + 0.2, 3)]
+            assert planner.stats.overhang_pruned == 1

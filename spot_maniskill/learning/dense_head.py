@@ -135,10 +135,15 @@ class DenseHead(nn.Module):
         }
 
     @torch.no_grad()
-    def sample(self, batch: PlacementBatch, k: int, min_segment_mass: float = 0.0) -> dict[str, torch.Tensor]:
+    def sample(
+        self, batch: PlacementBatch, k: int, min_segment_mass: float = 0.0, radius_scale: float = 0.0
+    ) -> dict[str, torch.Tensor]:
         """k placements per element: T (B, k, 4, 4) canonical frame and mode probabilities (B, k).
 
-        Modes are picked greedily by point probability with radius suppression. With ``min_segment_mass``
+        Modes are picked greedily by point probability with radius suppression: ``cfg.nms_radius``, or
+        ``radius_scale`` times the moved object's xy radius if larger (placements of a 22 cm plate 3 cm
+        apart are one placement; with the fixed radius all k landed in one corner of the table). With
+        ``min_segment_mass``
         > 0 (needs ``batch.anchor_ids``), every support segment (an object, the table) holding at least that
         much of the probability first gets its own mode, heaviest first: the softmax spreads a segment's
         mass over its visible points, so a large table or a fully visible plate otherwise takes all k
@@ -149,6 +154,8 @@ class DenseHead(nn.Module):
         B, N = prob.shape
         cur = prob.clone()
         seeds = self._segment_seeds(prob, batch.anchor_ids, min_segment_mass, k)
+        a_xy = batch.action[..., :2] - batch.action[..., :2].mean(1, keepdim=True)
+        radius = (radius_scale * a_xy.norm(dim=-1).max(-1).values).clamp_min(c.nms_radius)[:, None]  # (B, 1)
         picks, masses = [], []
         for i in range(k):
             j = cur.argmax(-1)
@@ -158,7 +165,7 @@ class DenseHead(nn.Module):
                 val, jj = cur.masked_fill(~inside, -2.0).max(-1)
                 j = torch.where((seg > -100) & (val >= 0), jj, j)
             p = batch.anchor[torch.arange(B), j]
-            near = (batch.anchor - p.unsqueeze(1)).norm(dim=-1) < c.nms_radius
+            near = (batch.anchor - p.unsqueeze(1)).norm(dim=-1) < radius
             masses.append((prob * near).sum(-1))
             picks.append(j)
             nxt = cur.masked_fill(near, -1.0)

@@ -19,7 +19,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -153,12 +153,24 @@ def _hosts_under(centre: np.ndarray, corners: dict[int, np.ndarray], oid: int):
             yield oxy, oc
 
 
+@dataclass(frozen=True)
+class ModeSampling:
+    """How the dense head turns its per-point distribution into k modes (`DenseHead.sample`)."""
+
+    min_segment_mass: float = 0.0
+    """Every support with at least this share of the probability gets its own mode (0: off)."""
+    radius_scale: float = 0.0
+    """Suppression radius in units of the moved object's xy radius (0: the checkpoint's fixed radius)."""
+
+
+MODE_SAMPLING = {"SpotTableBussing-v1": ModeSampling(min_segment_mass=0.05, radius_scale=1.0)}
+"""Per env. Bussing needs both: a plate onto the cup topping a half-hidden stack, or the reference plate
+back onto the table, carry 5-20 % of the mass but lost all k picks to the table / the fully visible plate,
+and the table picks of a plate bunched within 3 cm of each other."""
+
+
 # --- shelf packing: compaction of board placements -----------------------------------------------------
 COMPACTION_ENVS = ("SpotConstrainedPacking-v1",)
-SEGMENT_MODE_MASS = {"SpotTableBussing-v1": 0.05}
-"""Per env: the dense head gives every support holding at least this share of the probability its own mode
-(`DenseHead.sample`'s ``min_segment_mass``). Bussing needs it: a plate onto the cup topping a half-hidden
-stack, or the reference plate back onto the table, carry 5-20 % of the mass but lost all k picks."""
 """Envs whose learned placement suggester compacts shelf placements by default (`_loader`)."""
 
 
@@ -440,7 +452,7 @@ class _BoardCache:
 class LearnedPlacementSuggester:
     """``compaction``: a `ShelfCompaction` (True: the defaults) to pack block placements that land over a
     shelf board (`compact_on_board`), or None/False (off; the loader turns it on for `COMPACTION_ENVS`).
-    ``min_segment_mass``: a mode per support with that much mass (dense head only; `SEGMENT_MODE_MASS`)."""
+    ``modes``: how the dense head picks its k modes (`ModeSampling`; the loader uses `MODE_SAMPLING`)."""
 
     def __init__(
         self,
@@ -448,9 +460,9 @@ class LearnedPlacementSuggester:
         snap: bool = True,
         max_yaw_deg: float | None = None,
         compaction: ShelfCompaction | bool | None = None,
-        min_segment_mass: float = 0.0,
+        modes: ModeSampling | None = None,
     ):
-        self.min_segment_mass = min_segment_mass
+        self.modes = modes or ModeSampling()
         self.model, self.snap, self.max_yaw = (
             model,
             snap,
@@ -473,8 +485,8 @@ class LearnedPlacementSuggester:
         cfg = self.model.cfg
         with torch.no_grad():
             b = build_batch(items, cfg.n_action, cfg.n_anchor, nrng, gen, augment=False)
-            if self.min_segment_mass > 0:
-                out = self.model.sample(b, k, min_segment_mass=self.min_segment_mass)
+            if self.modes != ModeSampling():
+                out = self.model.sample(b, k, **asdict(self.modes))
             else:
                 out = self.model.sample(b, k)
         Tw = to_world(out["T"], b.frame)  # (B, k, 4, 4)
@@ -545,9 +557,7 @@ def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path |
     scaler = LabelScaler(**man["scaler"]) if man.get("scaler") else None
     return (
         LearnedObjectSuggester(obj),
-        LearnedPlacementSuggester(
-            pl, compaction=env in COMPACTION_ENVS, min_segment_mass=SEGMENT_MODE_MASS.get(env, 0.0)
-        ),
+        LearnedPlacementSuggester(pl, compaction=env in COMPACTION_ENVS, modes=MODE_SAMPLING.get(env)),
         LearnedDeviationEstimator(mde, scaler),
     )
 
@@ -559,7 +569,7 @@ def _loader(env_id: str, path: Path):
     model, manifest = load_checkpoint(path, kind, env_id)
     if kind in ("taxposed", "dense_head"):
         return LearnedPlacementSuggester(
-            model, compaction=env_id in COMPACTION_ENVS, min_segment_mass=SEGMENT_MODE_MASS.get(env_id, 0.0)
+            model, compaction=env_id in COMPACTION_ENVS, modes=MODE_SAMPLING.get(env_id)
         )
     if kind == "object_suggester":
         return LearnedObjectSuggester(model)
