@@ -97,6 +97,10 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
     object_classes = tuple(TABLEWARE)
     default_env_id = ENV_ID
     cameras = DEFAULT_CAMERAS + (LOW_CAMERA,)
+    executor_overrides = {"rim_opening": 0.9}
+    """`ExecutorConfig` fields for this task: rim pinches pre-shape the fingers to 0.9 x the rim radius (a
+    cup 3 cm, a bowl 6.5 cm, a plate fully open) and close from there slowly, instead of closing 8 cm in one
+    control step."""
 
     def __init__(self, *args, variant="two_plates", sampler="random", plan_length=None, **kwargs):
         if variant not in VARIANTS:

@@ -221,6 +221,51 @@ def test_task_executor_overrides_and_release_margin(packing):
     assert ex.release_command(0.05) < OPEN and ex.release_command(None) == OPEN
 
 
+def test_rim_pinches_preshape_the_fingers_and_close_on_a_ramp(packing):
+    """With ``rim_opening`` (table bussing's default) a rim pinch opens only in proportion to the dish's
+    rim radius at the pre-grasp, and its close ramps down from there; blocks keep the one-step close."""
+    import dataclasses
+
+    from spot_maniskill.execution.executor import CLOSED, ExecutorConfig, width_command
+    from spot_maniskill.execution.grasps import Grasp
+
+    assert executor_config_for_bussing().rim_opening == pytest.approx(0.9)
+    cfg = ExecutorConfig(rim_opening=0.9, soft_close_steps=8)
+    ex = StepExecutor(packing, cfg)
+    commands = [a[-1] for a in ex.set_gripper(CLOSED, ramp_from=0.03)]
+    assert len(commands) == 8 + cfg.gripper_steps
+    ramp = np.array(commands[:8])
+    assert np.all(np.diff(ramp) < 0) and ramp[0] < width_command(0.03) and ramp[-1] == pytest.approx(CLOSED)
+    assert all(c == CLOSED for c in commands[8:])
+    tcp = np.eye(4)
+    tcp[:3, 3] = [0.1, 0.0, 0.05]
+    pts = np.zeros((20, 3))
+
+    def segments(executor, kind, radius):
+        g = Grasp(tcp, kind, 0.004, np.zeros(3), np.full(3, 0.05), 0.06, 0.0, {"rim_radius": radius})
+        return {s.name: s for s in executor._segments(g, np.eye(4), pts, pts, np.zeros((0, 3)))}
+
+    for radius, opening in ((0.034, 0.9 * 0.034), (0.107, 0.08)):  # a cup; a plate: capped at fully open
+        segs = segments(ex, "rim", radius)
+        assert segs["pregrasp"].gripper_after == pytest.approx(width_command(opening))
+        assert segs["approach"].close_from == pytest.approx(opening)
+    for executor, kind in (
+        (ex, "top_down"),
+        (StepExecutor(packing, dataclasses.replace(cfg, rim_opening=None)), "rim"),
+    ):
+        segs = segments(executor, kind, 0.034)
+        assert segs["pregrasp"].gripper_after is None and segs["approach"].close_from is None
+
+
+def executor_config_for_bussing():
+    from types import SimpleNamespace
+
+    from spot_maniskill.execution.executor import executor_config_for
+    from spot_maniskill.tasks.table_bussing import SpotTableBussingEnv
+
+    return executor_config_for(SimpleNamespace(unwrapped=SpotTableBussingEnv))
+
+
 def test_shelf_placement_lifts_over_the_wall_and_lands_on_target(packing):
     """A block carried from beside the shelf onto the board next to its side wall: the lift clears the wall
     (a straight lift of min_lift left the held block to scrape it, slip ~8 mm along the fingers and land
@@ -331,7 +376,9 @@ def test_policy_runs_spot_in_a_plain_loop(env):
 
 
 def test_rim_pick_and_place_of_a_bowl_on_the_bussing_table():
-    from spot_maniskill.execution import ExecutorConfig
+    import dataclasses
+
+    from spot_maniskill.execution.executor import executor_config_for
     from spot_maniskill.execution.grasps import estimate_dish
 
     env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
@@ -362,7 +409,9 @@ def test_rim_pick_and_place_of_a_bowl_on_the_bussing_table():
         assert target is not None
         T = se3.yaw_about(est.centre, np.deg2rad(20.0), [*(target - est.centre[:2]), 0.0])
         goal = T @ _pose(env, oid)
-        executor = StepExecutor(env, ExecutorConfig(joint_vel_limits=0.5, joint_acc_limits=0.5))
+        config = dataclasses.replace(executor_config_for(env), joint_vel_limits=0.5, joint_acc_limits=0.5)
+        assert config.rim_opening is not None  # the task's pre-shaped, ramped rim pinch
+        executor = StepExecutor(env, config)
         r = execute_step(env, cloud, oid, T, executor=executor)
         assert r.ok, r.to_dict()
         assert r.grasp["kind"] == "rim" and r.gripper_width > 0.002

@@ -45,6 +45,7 @@ import numpy as np
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 from spot_maniskill.execution.grasps import (
+    GRIPPER_MAX_OPENING,
     Grasp,
     GraspConfig,
     GraspError,
@@ -59,6 +60,11 @@ Actions = Generator[np.ndarray, None, Any]
 
 OPEN, CLOSED = 1.0, -1.0
 """Normalised gripper commands of ``pd_joint_pos`` (finger targets 0.04 m and -0.01 m)."""
+
+
+def width_command(width: float) -> float:
+    """The normalised gripper command whose finger targets give this opening (m, both fingers)."""
+    return float(np.clip(2 * (width / 2 + 0.01) / 0.05 - 1, -1.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,14 @@ class ExecutorConfig:
     joint_acc_limits: float = 0.9
     """Fractions of the Panda's limits for mplib's time parameterisation (0.5 for dishes, maniskill.md §4)."""
     gripper_steps: int = 10
+    rim_opening: float | None = None
+    """Rim pinches: the fingers pre-shape to this many times the dish's estimated rim radius (capped at the
+    full opening) at the pre-grasp pose and close from there, the command ramping to closed over
+    ``soft_close_steps``. Fully open (8 cm) and closed in one control step, the inner finger of a cup pinch
+    hit the lip with ~0.04 N s (the 47 g cup jumped 5 mm and its foot shoved the plate under it 6 cm
+    sideways). Relative to the radius because the rim estimate of a large, partly seen plate is less
+    exact: a fixed 3 cm made plate pinches miss the lip. None: fully open, one-step close."""
+    soft_close_steps: int = 8
     settle_steps: int = 3
     """Extra steps holding a segment's last waypoint so the PD controller catches up."""
     min_grasp_width: float = 0.004
@@ -258,6 +272,8 @@ class _Segment:
     methods: tuple[str, ...] = ("screw",)
     attach: bool = False
     gripper_after: float | None = None
+    close_from: float | None = None
+    """Ramp the close from this opening (`ExecutorConfig.rim_opening`)."""
     check_obstacles: bool = True
     result: dict | None = None
     start: np.ndarray | None = None
@@ -434,9 +450,18 @@ class StepExecutor:
         for _ in range(self.config.settle_steps):
             yield np.hstack([path[-1], self.gripper])
 
-    def set_gripper(self, command: float, steps: int | None = None) -> Actions:
-        self.gripper = float(command)
+    def set_gripper(
+        self, command: float, steps: int | None = None, ramp_from: float | None = None
+    ) -> Actions:
+        """Command the gripper with the arm held; ``ramp_from`` (m): ramp the command from that opening to
+        ``command`` over ``soft_close_steps`` first."""
         hold = self.qpos()[:7]
+        if ramp_from is not None:
+            start, n = width_command(ramp_from), self.config.soft_close_steps
+            for i in range(1, n + 1):
+                self.gripper = start + (float(command) - start) * i / n
+                yield np.hstack([hold, self.gripper])
+        self.gripper = float(command)
         for _ in range(self.config.gripper_steps if steps is None else steps):
             yield np.hstack([hold, self.gripper])
 
@@ -446,7 +471,7 @@ class StepExecutor:
             w = grasp_width + self.config.release_margin
         if w is None:
             return OPEN
-        return float(np.clip(2 * (w / 2 + 0.01) / 0.05 - 1, -1.0, 1.0))
+        return width_command(w)
 
     def recover(self, obstacles: np.ndarray | None = None) -> Actions:
         """After a failure: open the gripper, move up a little, return to the observation pose (best effort)."""
@@ -568,7 +593,7 @@ class StepExecutor:
                 n_steps += 1
                 yield a
             if seg.gripper_after is not None:
-                for a in self.set_gripper(seg.gripper_after):
+                for a in self.set_gripper(seg.gripper_after, ramp_from=seg.close_from):
                     n_steps += 1
                     yield a
             if seg.name in ("approach", "lift", "transit"):
@@ -617,9 +642,22 @@ class StepExecutor:
         lift_z = max(g.tcp[2, 3] + cfg.min_lift, clear_z)
         transit_z = max(place[2, 3] + cfg.pregrasp_height, lift_z)
         checked = not cfg.unchecked_descents
+        soft = g.kind == "rim" and cfg.rim_opening is not None and "rim_radius" in g.info
+        opening = min(GRIPPER_MAX_OPENING, cfg.rim_opening * g.info["rim_radius"]) if soft else None
         segs = [
-            _Segment("pregrasp", _raise(g.tcp, cfg.pregrasp_height), methods=("screw", "rrt")),
-            _Segment("approach", g.tcp, gripper_after=CLOSED, check_obstacles=checked),
+            _Segment(
+                "pregrasp",
+                _raise(g.tcp, cfg.pregrasp_height),
+                methods=("screw", "rrt"),
+                gripper_after=width_command(opening) if soft else None,
+            ),
+            _Segment(
+                "approach",
+                g.tcp,
+                gripper_after=CLOSED,
+                check_obstacles=checked,
+                close_from=opening,
+            ),
             _Segment("lift", _raise(g.tcp, lift_z - g.tcp[2, 3])),
             _Segment(
                 "transit", _raise(place, transit_z - place[2, 3]), methods=("screw", "rrt"), attach=True
