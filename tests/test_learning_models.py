@@ -287,3 +287,29 @@ def test_dense_head_gives_each_heavy_segment_its_own_mode(monkeypatch):
     assert 2 not in seg.tolist()  # the 0.5 % crumb gets no mode of its own
     assert int(res["prob"][0].argmax()) == 1  # all of the host's mass lies in one mode, the table's is spread
     assert abs(float(res["prob"][0].sum()) - 1) < 1e-6
+
+
+def test_dense_head_suppresses_modes_within_the_moved_objects_radius(monkeypatch):
+    """With ``radius_scale`` the k table picks of a 20 cm wide object lie at least its radius apart."""
+    from spot_maniskill.learning.placement import PlacementBatch
+
+    model = small_dense().eval()
+    g = torch.Generator().manual_seed(1)
+    table = torch.cat([torch.rand(400, 2, generator=g) * 0.6 - 0.3, torch.zeros(400, 1)], 1)[None]
+    peak = -((table[0, :, :2] - torch.tensor([0.1, 0.0])) ** 2).sum(-1) / 0.01  # one smooth peak
+    N = table.shape[1]
+    out = (peak[None], torch.zeros(1, N, 3), torch.zeros(1, N, model.cfg.yaw_bins))
+    monkeypatch.setattr(model, "forward", lambda batch: out)
+    a = torch.linspace(0, 2 * math.pi, 32)
+    action = torch.stack([0.1 * torch.cos(a), 0.1 * torch.sin(a), torch.zeros(32)], -1)[None]  # radius 10 cm
+    batch = PlacementBatch(
+        action, table, torch.zeros(1, N, dtype=torch.bool), torch.eye(4)[None], torch.tensor([0])
+    )
+
+    def min_gap(res):
+        c = table[0, res["anchor_index"][0], :2]
+        d = (c[:, None] - c[None]).norm(dim=-1) + torch.eye(len(c)) * 9
+        return float(d.min())
+
+    assert min_gap(model.sample(batch, 4)) < 0.1  # the fixed 3 cm radius bunches them on the peak
+    assert min_gap(model.sample(batch, 4, radius_scale=1.0)) >= 0.1 - 1e-6
