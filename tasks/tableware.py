@@ -69,6 +69,11 @@ class TablewareSpec:
     table; at 600-700 it tilts <= 9 deg and lands within 3 mm."""
     static_friction: float = 0.8
     dynamic_friction: float = 0.6
+    max_depenetration_velocity: float = 1.0
+    """m/s, PhysX's cap on how fast contacts push the dish out of a penetration (unlimited by default). A rim
+    pinch on a seam between two wedge hulls threw a bowl 2.6-2.8 m off the table on closing (2 / 2); with
+    1 m/s every pinch of a sweep over the wedge (seam, 5 %, 10 %, 25 %, centre, 95 %) held and placed the
+    bowl within 3 mm. 0.3 m/s was too low: the lip slipped out of the fingers even at a wedge centre."""
 
     @property
     def size(self) -> tuple[float, float, float]:
@@ -280,7 +285,7 @@ def _spec_record(spec: TablewareSpec) -> dict:
     return {
         k: v
         for k, v in asdict(spec).items()
-        if k not in ("color", "density", "static_friction", "dynamic_friction")
+        if k not in ("color", "density", "static_friction", "dynamic_friction", "max_depenetration_velocity")
     }
 
 
@@ -325,7 +330,12 @@ def build_tableware(scene, spec: TablewareSpec, name: str, initial_pose: sapien.
         str(visual), material=sapien.render.RenderMaterial(base_color=list(spec.color), roughness=0.4)
     )
     builder.initial_pose = initial_pose
-    return builder.build(name=name)
+    actor = builder.build(name=name)
+    for obj in actor._objs:
+        obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).set_max_depenetration_velocity(
+            spec.max_depenetration_velocity
+        )
+    return actor
 
 
 def main() -> None:

@@ -65,6 +65,20 @@ def test_env_creates(env):
     assert base.episode_scene().meta["plan_length"] in (2, 3, 4, 5)
 
 
+def test_dishes_cap_their_depenetration_velocity(env):
+    """A pinch on a seam between two wedge hulls threw a bowl off the table unless PhysX's depenetration
+    velocity is capped (`TablewareSpec.max_depenetration_velocity`)."""
+    import sapien
+
+    base = env.unwrapped
+    for i, actor in enumerate(base.objects):
+        spec = tableware.TABLEWARE[base.object_class_names[i]]
+        for obj in actor._objs:
+            body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+            assert body.max_depenetration_velocity == pytest.approx(spec.max_depenetration_velocity)
+            assert spec.max_depenetration_velocity < 10.0
+
+
 def test_reset_is_deterministic_by_seed(env):
     base = env.unwrapped
     env.reset(seed=11)
