@@ -206,8 +206,9 @@ class Planner:
             cols = keep
         t = time.perf_counter()
         # with top-down feasibility pruning, ask for twice as many and keep the first k feasible ones
+        # (random rollouts draw from the k proposals as usual; a pruned draw ends the rollout)
         limit = self.collision.config.max_overhang if cfg.use_collision else None
-        n_ask = self.k if limit is None else 2 * self.k
+        n_ask = self.k if limit is None or choose_one else 2 * self.k
         sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], n_ask, rng)
         tm["suggester"] += time.perf_counter() - t
         self.stats.suggester_calls += 1
