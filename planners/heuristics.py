@@ -125,7 +125,8 @@ class TaskSpec:
     env_id: ClassVar[str] = ""
     default_k: ClassVar[int] = 10
     collision_grid: ClassVar[dict[str, Any]] = {}
-    """`CollisionConfig` fields that size the voxel grid to this task's workspace."""
+    """`CollisionConfig` fields for this task: the voxel grid's size for its workspace, and the top-down
+    feasibility pruning (``max_overhang``)."""
     uses_deviation: ClassVar[bool] = True
     """Whether SPOT's default config loads a learned deviation estimator for this task."""
     heuristic_kinds: ClassVar[tuple[str, ...]] = ()

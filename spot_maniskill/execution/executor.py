@@ -649,7 +649,7 @@ class StepExecutor:
                 "pregrasp",
                 _raise(g.tcp, cfg.pregrasp_height),
                 methods=("screw", "rrt"),
-                gripper_after=width_command(opening) if soft else None,
+                gripper_after=None if opening is None else width_command(opening),
             ),
             _Segment(
                 "approach",

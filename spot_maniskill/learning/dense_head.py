@@ -143,11 +143,10 @@ class DenseHead(nn.Module):
         Modes are picked greedily by point probability with radius suppression: ``cfg.nms_radius``, or
         ``radius_scale`` times the moved object's xy radius if larger (placements of a 22 cm plate 3 cm
         apart are one placement; with the fixed radius all k landed in one corner of the table). With
-        ``min_segment_mass``
-        > 0 (needs ``batch.anchor_ids``), every support segment (an object, the table) holding at least that
-        much of the probability first gets its own mode, heaviest first: the softmax spreads a segment's
-        mass over its visible points, so a large table or a fully visible plate otherwise takes all k
-        picks from a small, half-hidden host that still carries real mass."""
+        ``min_segment_mass`` > 0 (needs ``batch.anchor_ids``), every support segment (an object, the table)
+        holding at least that much of the probability first gets its own mode, heaviest first: the softmax
+        spreads a segment's mass over its visible points, so a large table or a fully visible plate
+        otherwise takes all k picks from a small, half-hidden host that still carries real mass."""
         c = self.cfg
         logits, off, yl = self(batch)
         prob = torch.softmax(logits, -1)
@@ -191,16 +190,12 @@ class DenseHead(nn.Module):
         """(B, <=k) segment ids with mass >= min_mass, heaviest first; -100 pads."""
         if min_mass <= 0 or ids is None:
             return None
-        rows = []
-        for b in range(prob.shape[0]):
-            segs = torch.unique(ids[b])
-            mass = torch.stack([prob[b, ids[b] == s].sum() for s in segs])
-            order = mass.argsort(descending=True)
-            rows.append([int(segs[o]) for o in order if mass[o] >= min_mass][:k])
-        width = max(len(r) for r in rows)
-        if width == 0:
-            return None
-        return torch.tensor([r + [-100] * (width - len(r)) for r in rows], dtype=torch.long)
+        segs, inv = torch.unique(ids, return_inverse=True)  # shared over the batch
+        mass = torch.zeros(prob.shape[0], len(segs), dtype=prob.dtype).scatter_add_(1, inv, prob)  # (B, S)
+        mass, order = mass.sort(-1, descending=True)
+        chosen = torch.where(mass >= min_mass, segs[order], torch.full_like(order, -100))[:, :k]
+        width = int((mass >= min_mass).sum(-1).max())
+        return chosen[:, :width] if width else None
 
 
 def _segment_max(f: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:

@@ -485,10 +485,9 @@ class LearnedPlacementSuggester:
         cfg = self.model.cfg
         with torch.no_grad():
             b = build_batch(items, cfg.n_action, cfg.n_anchor, nrng, gen, augment=False)
-            if self.modes != ModeSampling():
-                out = self.model.sample(b, k, **asdict(self.modes))
-            else:
-                out = self.model.sample(b, k)
+            # only the dense head takes mode-sampling options; the defaults leave any model's call as it was
+            options = asdict(self.modes) if self.modes != ModeSampling() else {}
+            out = self.model.sample(b, k, **options)
         Tw = to_world(out["T"], b.frame)  # (B, k, 4, 4)
         probs = out["prob"].double().numpy()
         need = self.snap or self.compaction is not None
