@@ -60,6 +60,10 @@ class CollisionConfig:
     None: off (the reference has only the soft ratio)."""
     overhang_gap: float = 0.01
     """Objects whose bottom is less than this above the placed object's bottom stand beside it, not over it."""
+    accepts: frozenset[tuple[str, str]] | None = None
+    """Class feasibility: (host class, placed class) pairs. A placement that would rest on or in an object
+    (`rests_on`) of a pair not listed is dropped (table bussing, `tableware_rules.ACCEPTS`: a cup carries
+    nothing). A task rule on class names, which the planner sees; None: off."""
 
     @property
     def voxel(self) -> float:
@@ -141,6 +145,26 @@ class VoxelCollision:
         hits = anchor_cum[ixc, iyc, hi] - anchor_cum[ixc, iyc, lo]
         hits = np.where(inside & (hi > lo), hits, 0).sum(axis=1)
         return (hits / (P * n)).reshape(batch)
+
+
+def rests_on(boxes: np.ndarray, j: int, gap: float = 0.02) -> np.ndarray:
+    """(B,) column of the object that object ``j`` rests on or in, per arrangement of boxes (B, M, 2, 3), or
+    -1 (table, shelf, mid-air): of the boxes whose xy contains ``j``'s box centre, whose bottom is not above
+    ``j``'s and whose top lies between ``j``'s bottom − ``gap`` and ``j``'s top (stacked on it, or nested in
+    it: a bowl in a bowl rests on the lower one's rim, below its top), the one with the highest top."""
+    placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
+    c = 0.5 * (placed[:, :, 0, :2] + placed[:, :, 1, :2])
+    inside = ((c >= boxes[:, :, 0, :2]) & (c <= boxes[:, :, 1, :2])).all(-1)
+    top = boxes[:, :, 1, 2]
+    under = (
+        (boxes[:, :, 0, 2] <= placed[:, :, 0, 2])
+        & (top > placed[:, :, 0, 2] - gap)
+        & (top < placed[:, :, 1, 2])
+    )
+    host = inside & under
+    host[:, j] = False
+    best = np.where(host, top, -np.inf).argmax(-1)
+    return np.where(host.any(-1), best, -1)
 
 
 def lowered_under(boxes: np.ndarray, j: int, depth: float, gap: float) -> np.ndarray:

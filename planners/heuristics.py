@@ -18,6 +18,7 @@ import numpy as np
 from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
 from spot_maniskill.scene import Scene
 from spot_maniskill.shapes import object_boxes
+from spot_maniskill.tableware_rules import ACCEPTS
 
 
 @dataclass(frozen=True)
@@ -126,7 +127,7 @@ class TaskSpec:
     default_k: ClassVar[int] = 10
     collision_grid: ClassVar[dict[str, Any]] = {}
     """`CollisionConfig` fields for this task: the voxel grid's size for its workspace, and the top-down
-    feasibility pruning (``max_overhang``)."""
+    feasibility pruning (``max_overhang``, ``accepts``)."""
     uses_deviation: ClassVar[bool] = True
     """Whether SPOT's default config loads a learned deviation estimator for this task."""
     heuristic_kinds: ClassVar[tuple[str, ...]] = ()
@@ -250,7 +251,7 @@ class TableBussingTask(TaskSpec):
 
     env_id: ClassVar[str] = "SpotTableBussing-v1"
     default_k: ClassVar[int] = 3
-    collision_grid: ClassVar[dict[str, Any]] = {"size_xy": 0.8, "max_overhang": 0.01}
+    collision_grid: ClassVar[dict[str, Any]] = {"size_xy": 0.8, "max_overhang": 0.01, "accepts": ACCEPTS}
     reference_id: int | None = None
     stack_tol: float = 0.06
     cup_tol: float = 0.09

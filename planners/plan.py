@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
+from spot_maniskill.planners.collision import rests_on
+from spot_maniskill.shapes import object_boxes
 
 
 @dataclass
@@ -44,11 +46,13 @@ class SearchStats:
     suggester_calls: int = 0
     deviation_calls: int = 0
     objects_pruned: int = 0
+    """Objects skipped at an expansion because the object suggester gave them too little probability."""
     overhang_pruned: int = 0
     """Placements dropped as lowered into or under another object (`CollisionConfig.max_overhang`)."""
+    host_pruned: int = 0
+    """Placements dropped as resting on an object whose class does not accept them (`CollisionConfig.accepts`)."""
     move_cost: float | None = None
     """The measured cost of one move that scaled h (``PlannerConfig.move_cost=None``)."""
-    """Objects skipped at an expansion because the object suggester gave them too little probability."""
     deviations_scored: int = 0
     """Children whose deviation the MDE predicted (lazy scoring leaves most generated children unscored)."""
     rollouts: int = 0
@@ -102,22 +106,14 @@ class Plan:
         if self.initial is None:
             return f"move {name}"
         cloud = self.cloud_after(i + 1)
-        pts = cloud.object_points(step.object_id)
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        ids = [q for q in cloud.movable_ids if len(cloud.object_points(q))]
+        boxes = object_boxes(cloud, ids)
+        j = ids.index(step.object_id)
+        host = int(rests_on(boxes[None], j)[0])  # the planner's own rule (class feasibility)
+        if host >= 0:
+            return f"move {name} onto {cloud.classes[ids[host]]}#{ids[host]}"
+        lo, hi = boxes[j]
         c = 0.5 * (lo + hi)
-        best = None
-        for q in cloud.movable_ids:
-            if q == step.object_id:
-                continue
-            qp = cloud.object_points(q)
-            qlo, qhi = qp.min(axis=0), qp.max(axis=0)
-            inside = np.all((c[:2] >= qlo[:2]) & (c[:2] <= qhi[:2]))
-            # a host starts below the object and reaches its foot: stacked on top, or nested inside a dish
-            under = qlo[2] <= lo[2] and lo[2] - 0.02 < qhi[2] < hi[2]
-            if inside and under and (best is None or qhi[2] > best[1]):
-                best = (q, qhi[2])
-        if best is not None:
-            return f"move {name} onto {cloud.classes[best[0]]}#{best[0]}"
         for sid, word in ((SHELF_ID, "the shelf"), (TABLE_ID, "the table")):
             sp = cloud.object_points(sid)
             if len(sp) and abs(lo[2] - np.percentile(sp[:, 2], 90 if sid == SHELF_ID else 50)) < 0.03:

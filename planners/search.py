@@ -38,7 +38,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.planners.collision import VoxelCollision, lowered_under
+from spot_maniskill.planners.collision import VoxelCollision, lowered_under, rests_on
 from spot_maniskill.planners.configs import PlannerConfig
 from spot_maniskill.planners.heuristics import TaskSpec
 from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
@@ -121,6 +121,7 @@ class Planner:
         self.cloud = cloud
         self.ids = cloud.movable_ids
         self.M = len(self.ids)
+        self.classes = [cloud.classes.get(i, "") for i in self.ids]
         self.context = self.task.prepare(cloud, self.ids)
         self.index = [np.flatnonzero(cloud.object_ids == i) for i in self.ids]
         self.movable = np.flatnonzero(cloud.object_ids >= 0)
@@ -207,8 +208,11 @@ class Planner:
         t = time.perf_counter()
         # with top-down feasibility pruning, ask for twice as many and keep the first k feasible ones
         # (random rollouts draw from the k proposals as usual; a pruned draw ends the rollout)
-        limit = self.collision.config.max_overhang if cfg.use_collision else None
-        n_ask = self.k if limit is None or choose_one else 2 * self.k
+        ccfg = self.collision.config
+        limit = ccfg.max_overhang if cfg.use_collision else None
+        accepts = ccfg.accepts if cfg.use_collision else None
+        feasibility = limit is not None or accepts is not None
+        n_ask = 2 * self.k if feasibility and not choose_one else self.k
         sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], n_ask, rng)
         tm["suggester"] += time.perf_counter() - t
         self.stats.suggester_calls += 1
@@ -241,9 +245,17 @@ class Planner:
             corners = se3.apply(Ts, se3.apply(node.cum[j], self.corners0[j]))  # (k, 8, 3)
             boxes = np.repeat(node.boxes[None], len(Ts), axis=0)
             boxes[:, j] = corner_bounds(corners)
-            if limit is not None:
-                ok = ~lowered_under(boxes, j, limit, self.collision.config.overhang_gap)
-                self.stats.overhang_pruned += int((~ok[: self.k]).sum())
+            if feasibility:
+                ok = np.ones(len(Ts), dtype=bool)
+                if limit is not None:
+                    ok &= ~lowered_under(boxes, j, limit, ccfg.overhang_gap)
+                    self.stats.overhang_pruned += int((~ok[: self.k]).sum())
+                if accepts is not None:
+                    host = rests_on(boxes, j)
+                    placed = self.classes[j]
+                    fits = np.array([h < 0 or (self.classes[h], placed) in accepts for h in host])
+                    self.stats.host_pruned += int((ok & ~fits)[: self.k].sum())
+                    ok &= fits
                 keep = np.flatnonzero(ok)[: self.k]
                 Ts, ps, drop, boxes = Ts[keep], ps[keep], drop[keep], boxes[keep]
                 ps = ps / max(ps.sum(), 1e-12)

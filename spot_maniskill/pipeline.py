@@ -12,6 +12,7 @@ from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConf
 from spot_maniskill.planners.plan import Plan
 from spot_maniskill.planners.visualize import plot_plan_strip, render_graph
 from spot_maniskill.scene import Scene
+from spot_maniskill.tableware_rules import ACCEPTS
 
 PLACEMENTS = ("learned", "oracle")
 OBJECT_SUGGESTERS = ("learned", "uniform")
@@ -29,10 +30,8 @@ def oracle_config(scene: Scene) -> OracleConfig:
     tops only, and table spots over the env's whole spawn area (dish centres x in [-0.25, 0.15], y in
     [-0.25, 0.25]; the default +-0.2 m footprint region has no free spot for a 22 cm plate)."""
     if scene.env_id == "SpotTableBussing-v1":
-        from spot_maniskill.tasks.bussing_samplers import ACCEPTS
-
         return OracleConfig(
-            accepts=frozenset(ACCEPTS),
+            accepts=ACCEPTS,
             tops_only=True,
             workspace_min=(-0.36, -0.36),
             workspace_max=(0.26, 0.36),

@@ -2,15 +2,12 @@
 
 A symbolic state is a set of towers, each a tuple of object ids bottom -> top; a one-object tower stands on
 the table. Every object holds at most one object directly on or in it (a tower is a chain), and a pair
-(lower, upper) is allowed only if ``(class(lower), class(upper))`` is in ``ACCEPTS``:
-
-- a plate accepts a plate (stacked, resting on the lower plate's rim), a bowl or a cup (on its floor);
-- a bowl accepts a bowl (nested, resting on the lower bowl's rim), a cup (on its floor) or a plate (lying
-  on the bowl's rim like a lid: stable, since the plate's flat foot is wider than the bowl's rim);
-- a cup accepts nothing.
+(lower, upper) is allowed only if ``(class(lower), class(upper))`` is in ``ACCEPTS``
+(`spot_maniskill.tableware_rules`: plates and bowls carry plates, bowls and cups, a plate on a bowl lying
+on its rim like a lid; a cup carries nothing).
 
 The plate-on-bowl "lid" is what makes 5-step states exist in the one-plate/two-bowl variant (without it its
-longest optimal plan is 4); pass ``accepts=ACCEPTS_NO_LID`` to drop it.
+longest optimal plan is 4); pass ``accepts=tableware_rules.ACCEPTS_NO_LID`` to drop it.
 
 One move (one SPOT step) picks the top object of a tower and puts it on the table or on top of another
 tower whose top accepts it. The goal is one tower of all objects with the reference plate at the bottom.
@@ -25,15 +22,9 @@ from itertools import permutations
 
 import numpy as np
 
+from spot_maniskill.tableware_rules import ACCEPTS, Accepts
+
 Towers = frozenset[tuple[int, ...]]
-
-Accepts = frozenset[tuple[str, str]]
-"""Allowed (lower class, upper class) pairs."""
-
-ACCEPTS_NO_LID: Accepts = frozenset(
-    {("plate", "plate"), ("plate", "bowl"), ("plate", "cup"), ("bowl", "bowl"), ("bowl", "cup")}
-)
-ACCEPTS: Accepts = ACCEPTS_NO_LID | {("bowl", "plate")}
 
 
 def tower_valid(tower: tuple[int, ...], classes: tuple[str, ...], accepts: Accepts = ACCEPTS) -> bool:

@@ -13,6 +13,7 @@ from mani_skill.utils.structs.actor import Actor
 
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
+from spot_maniskill.tableware_rules import ACCEPTS
 from spot_maniskill.tasks import bussing_samplers
 from spot_maniskill.tasks.base import DEFAULT_CAMERAS, CameraSpec, SpotRearrangementEnv, boxes_overlap
 from spot_maniskill.tasks.tableware import (
@@ -266,11 +267,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         free = self.free_object_ids(env_index)
         oid = int(rng.integers(n)) if any_object else int(rng.choice(free))
         spec = specs[oid]
-        hosts = [
-            j
-            for j in free
-            if j != oid and (self._geometry[j].cls, self._geometry[oid].cls) in bussing_samplers.ACCEPTS
-        ]
+        hosts = [j for j in free if j != oid and (self._geometry[j].cls, self._geometry[oid].cls) in ACCEPTS]
         yaw, gap = rng.uniform(0, 2 * np.pi), 0.002
         if hosts and rng.random() < 0.6:
             j = int(rng.choice(hosts))

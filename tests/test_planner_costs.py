@@ -311,3 +311,63 @@ def test_bussing_planner_drops_placements_under_a_raised_plate_and_keeps_k_feasi
         else:  # the one under the rim dropped, the next feasible one taken instead
             assert xs == [round(-0.25 + 0.2, 3), round(-0.2 + 0.2, 3)]
             assert planner.stats.overhang_pruned == 1
+
+
+def test_rests_on_names_the_dish_underneath_stacked_or_nested():
+    from spot_maniskill.planners.collision import rests_on
+
+    boxes = np.array(
+        [
+            [[-0.11, -0.11, 0.0], [0.11, 0.11, 0.03]],  # 0 plate on the table
+            [[-0.075, -0.075, 0.01], [0.075, 0.075, 0.075]],  # 1 bowl on the plate's floor
+            [[-0.07, -0.07, 0.03], [0.07, 0.07, 0.095]],  # 2 bowl nested in bowl 1, on its wall
+            [[-0.038, -0.038, 0.04], [0.038, 0.038, 0.125]],  # 3 cup in bowl 2
+            [[0.2, 0.2, 0.0], [0.27, 0.27, 0.085]],  # 4 cup on the table
+            [[0.16, 0.16, 0.085], [0.31, 0.31, 0.15]],  # 5 bowl on cup 4
+        ]
+    )[None]
+    assert [int(rests_on(boxes, j)[0]) for j in range(6)] == [-1, 0, 1, 2, -1, 4]
+
+
+class _OntoCupThenPlate:
+    """Fixture: proposes the bowl first onto the cup's top, then into the plate, then onto free table."""
+
+    def suggest(self, cloud, object_ids, k, rng):
+        out = []
+        for oid in object_ids:
+            lo, hi = cloud.object_bounds([oid])[0]
+            spots = [(-0.2, 0.2, 0.09), (0.25, 0.0, 0.005), (-0.25, -0.25, 0.0)] if oid == 2 else []
+            c = 0.5 * (lo + hi)
+            Ts = [se3.make_transform(translation=[x - c[0], y - c[1], z - lo[2]]) for x, y, z in spots][:k]
+            out.append((np.array(Ts).reshape(-1, 4, 4), np.full(len(Ts), 1.0 / max(len(Ts), 1))))
+        return out
+
+
+def test_bussing_planner_drops_a_bowl_onto_a_cup_by_the_tasks_class_rule():
+    from spot_maniskill.planners.configs import make_planner
+    from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+    from spot_maniskill.tableware_rules import ACCEPTS
+
+    cloud = make_cloud(
+        [
+            ("plate", tableware("plate", 0.25, 0.0)),
+            ("cup", tableware("cup", -0.2, 0.2)),
+            ("bowl", tableware("bowl", -0.2, -0.2)),
+        ]
+    )
+    for accepts in (ACCEPTS, None):
+        planner = make_planner(
+            "spot",
+            "SpotTableBussing-v1",
+            _OntoCupThenPlate(),
+            UniformObjectSuggester(),
+            ZeroDeviation(),
+            k=2,
+            collision=CollisionConfig(size_xy=0.8, accepts=accepts),
+        )
+        bowls = [n for n in planner.expand_root(cloud) if n.moved == 2]
+        xs = sorted(round(float(n.T[0, 3]) - 0.2, 3) for n in bowls)  # target x of the bowl's centre
+        if accepts is None:  # onto the cup and into the plate, as proposed
+            assert xs == [-0.2, 0.25] and planner.stats.host_pruned == 0
+        else:  # the cup carries nothing: the next proposal, free table, instead
+            assert xs == [-0.25, 0.25] and planner.stats.host_pruned == 1

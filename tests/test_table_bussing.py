@@ -14,6 +14,7 @@ import spot_maniskill  # noqa: F401  (registers the environments)
 import spot_maniskill.assets
 from spot_maniskill.observation import observe
 from spot_maniskill.scene import Scene, SceneError, SceneObject
+from spot_maniskill.tableware_rules import ACCEPTS_NO_LID
 from spot_maniskill.tasks import bussing_samplers, tableware
 from spot_maniskill.tasks.table_bussing import ENV_ID, VARIANTS
 
@@ -214,7 +215,7 @@ def test_symbolic_model():
         plan = bussing_samplers.optimal_plan(state, classes, 0)
         assert len(plan) == 6 and bussing_samplers.is_goal(plan[-1], 0, len(classes))
     # without the plate-on-bowl "lid" the two-bowl variant has no 5-step state
-    no_lid = bussing_samplers.plan_lengths(VARIANTS["two_bowls"], 0, bussing_samplers.ACCEPTS_NO_LID)
+    no_lid = bussing_samplers.plan_lengths(VARIANTS["two_bowls"], 0, ACCEPTS_NO_LID)
     assert max(no_lid.values()) == 4
 
 
