@@ -207,10 +207,14 @@ class SpotRearrangementEnv(BaseEnv):
         may carry others (their load stays behind: deviation data). Simulator state: labelling only."""
         raise NotImplementedError
 
-    def free_object_ids(self, env_index: int = 0) -> list[int]:
-        """Objects with nothing resting on or in them (free to be picked), from simulator poses: for
-        demonstration labels only, never for planning."""
+    def load_on(self, object_id: int, env_index: int = 0) -> list[int]:
+        """Objects resting on or in ``object_id``, directly or higher up its tower, from simulator poses:
+        for demonstration and deviation labels only, never for planning."""
         raise NotImplementedError
+
+    def free_object_ids(self, env_index: int = 0) -> list[int]:
+        """Objects with nothing resting on or in them (free to be picked): labels only, never planning."""
+        return [i for i in range(len(self.objects)) if not self.load_on(i, env_index)]
 
     def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
         """Store per-episode goal data (batched tensors) from the scenes."""

@@ -113,18 +113,12 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
 
-    def free_object_ids(self, env_index: int = 0) -> list[int]:
+    def load_on(self, object_id: int, env_index: int = 0) -> list[int]:
         s = self.cfg.block_size
         pos = self.object_poses()[env_index, :, :3].cpu().numpy()
-        n = len(pos)
-
-        def covered(i: int) -> bool:
-            return any(
-                j != i and pos[j, 2] > pos[i, 2] + s / 2 and np.linalg.norm(pos[j, :2] - pos[i, :2]) < s
-                for j in range(n)
-            )
-
-        return [i for i in range(n) if not covered(i)]
+        near = np.linalg.norm(pos[:, :2] - pos[object_id, :2], axis=1) < s
+        above = pos[:, 2] > pos[object_id, 2] + s / 2
+        return [int(j) for j in np.flatnonzero(near & above) if j != object_id]
 
     def sample_demo_move(
         self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False

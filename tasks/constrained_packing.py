@@ -492,16 +492,14 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         poses = self.object_poses()[env_index].cpu().numpy().astype(float)
         return [SceneObject(o.id, o.cls, o.size, tuple(p)) for o, p in zip(self._geometry, poses)]
 
-    def free_object_ids(self, env_index: int = 0) -> list[int]:
+    def load_on(self, object_id: int, env_index: int = 0) -> list[int]:
         objs = self._object_states(env_index)
-
-        def carries(a: SceneObject) -> bool:
-            return any(
-                b.id != a.id and b.pose[2] > a.pose[2] + 0.01 and boxes_overlap(_flat_box(a), _flat_box(b))
-                for b in objs
-            )
-
-        return [o.id for o in objs if not carries(o)]
+        a = next(o for o in objs if o.id == object_id)
+        return [
+            b.id
+            for b in objs
+            if b.id != a.id and b.pose[2] > a.pose[2] + 0.01 and boxes_overlap(_flat_box(a), _flat_box(b))
+        ]
 
     def sample_demo_move(
         self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False

@@ -238,21 +238,13 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         T = se3.pose_to_matrix(np.array(o.pose))
         return T[:3, 3] - T[:3, 2] * o.size[2] / 2
 
-    def free_object_ids(self, env_index: int = 0) -> list[int]:
+    def load_on(self, object_id: int, env_index: int = 0) -> list[int]:
         pos = self.object_poses()[env_index, :, :3].cpu().numpy().astype(float)
         specs = [TABLEWARE[o.cls] for o in self._geometry]
         feet = pos[:, 2] - np.array([sp.height / 2 for sp in specs])
-        n = len(pos)
-
-        def carries(i: int) -> bool:
-            return any(
-                j != i
-                and feet[j] > feet[i] + 1e-3
-                and np.linalg.norm(pos[j, :2] - pos[i, :2]) < specs[i].outer_radius
-                for j in range(n)
-            )
-
-        return [i for i in range(n) if not carries(i)]
+        near = np.linalg.norm(pos[:, :2] - pos[object_id, :2], axis=1) < specs[object_id].outer_radius
+        above = feet > feet[object_id] + 1e-3
+        return [int(j) for j in np.flatnonzero(near & above) if j != object_id]
 
     def sample_demo_move(
         self, rng: np.random.Generator, env_index: int = 0, any_object: bool = False

@@ -51,3 +51,32 @@ def test_mde_samples_from_the_placement_suggesters_proposals(blocks_env):
             s.start.object_points(s.moved_id) @ s.transform[:3, :3].T + s.transform[:3, 3],
             atol=1e-5,
         )
+
+
+def test_bussing_deviation_labels_carry_the_load_of_a_moved_plate():
+    """A plate carrying a bowl and a cup, moved 30 cm: left behind, the load only drops by the plate's
+    thickness (a small label); carried along, as a rim grasp does, it deviates from the prediction (which
+    moves the plate only) by the whole move."""
+    from spot_maniskill import se3
+    from spot_maniskill.learning.mde_demos import _execute_and_label
+    from spot_maniskill.observation import observe
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.suites import SCENES_DIR
+
+    scene = Scene.load(SCENES_DIR / "table_bussing/two_plates/len4/001.json")  # towers (0,), (1, 2, 3)
+    env = make_env("SpotTableBussing-v1")
+    base = env.unwrapped
+    T = se3.make_transform(translation=[-0.3, 0.0, 0.002])
+    labels = {}
+    try:
+        for carry in (False, True):
+            env.reset(seed=0, options={"scene": scene})
+            assert base.load_on(1) == [2, 3] and base.load_on(0) == [] and base.free_object_ids() == [0, 3]
+            start = observe(env)
+            target = se3.matrix_to_pose(T @ se3.pose_to_matrix(base.object_poses()[0, 1].cpu().numpy()))
+            labels[carry] = _execute_and_label(env, start, 1, T, target, 0.01, 0, carry).deviation
+            moved = base.object_poses()[0, 3, 0].item() - scene.objects[3].pose[0]
+            assert abs(moved - (-0.3 if carry else 0.0)) < 0.03  # the cup rode along, or stayed
+    finally:
+        env.close()
+    assert labels[False] < 3.5 < 10 < labels[True]

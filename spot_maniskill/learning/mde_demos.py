@@ -3,9 +3,12 @@
 For each episode (env seed) and each of ``actions`` actions: reset to the seed's scene, observe the
 start cloud, draw a feasible single-object move (`sample_demo_move`) and, with probability
 ``p_perturb``, shift its target horizontally by up to ``max_offset`` (so that some placements overhang
-and fall: the deviations the MDE must learn); the *predicted* next cloud is the start cloud with the
-intended transform applied to the object; with probability ``p_any`` the moved object may be one that carries others. The *executed* next cloud is observed after teleporting the
-object there and letting physics settle (`demos.teleport` / `demos.settle`). The raw label is
+and fall: the deviations the MDE must learn); with probability ``p_any`` the moved object may be one that
+carries others (``p_loaded``: must, when one does). The *predicted* next cloud is the start cloud with the intended transform applied to the
+object; the *executed* next cloud is observed after teleporting the object there and letting physics
+settle (`demos.teleport` / `demos.settle`). With ``--carry-load`` what rests on the moved object is
+teleported along with it (a rim grasp carries the cup on a plate; left behind, the cup only drops by the
+plate's thickness, a deviation that table bussing's eps of 0.01 m² hides). The raw label is
 `mde.deviation_label(predicted, executed, start, eps)` with the env's eps from `mde.MDE_LABELS`.
 
     python -m spot_maniskill.learning.mde_demos --env SpotBlockStacking --episodes 100 --actions 5 \
@@ -37,7 +40,16 @@ GENERATOR = "spot-maniskill mde teleport-and-settle v1"
 
 
 def generate_episode(
-    env, seed: int, actions: int, rng, p_perturb: float, max_offset: float, eps: float, p_any: float = 0.3
+    env,
+    seed: int,
+    actions: int,
+    rng,
+    p_perturb: float,
+    max_offset: float,
+    eps: float,
+    p_any: float = 0.3,
+    carry: bool = False,
+    p_loaded: float = 0.0,
 ):
     from spot_maniskill.observation import observe
 
@@ -46,25 +58,40 @@ def generate_episode(
     for _ in range(actions):
         env.reset(seed=seed)
         start = observe(env)
-        # with probability p_any the moved object may carry others (a plate with a cup on it): their
-        # load stays where the prediction keeps it only if nothing falls, so these deviations are large
+        # with probability p_any the moved object may carry others (a plate with a cup on it); the
+        # prediction moves the plate only, so a load that rides along (carry) deviates by the whole move
         oid, target = base.sample_demo_move(rng, any_object=bool(rng.random() < p_any))
+        loaded = [i for i in range(len(base.objects)) if base.load_on(i)]
+        if loaded and rng.random() < p_loaded:  # a loaded object's move, by rejection (no physics run)
+            for _ in range(50):
+                if oid in loaded:
+                    break
+                oid, target = base.sample_demo_move(rng, any_object=True)
         target = np.array(target, dtype=np.float64)
         if rng.random() < p_perturb:
             a = rng.uniform(-np.pi, np.pi)
             target[:2] += rng.uniform(0, max_offset) * np.array([np.cos(a), np.sin(a)])
         pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
         T = se3.pose_to_matrix(target) @ se3.invert(pose0)
-        out.append(_execute_and_label(env, start, int(oid), T, target, eps, seed))
+        out.append(_execute_and_label(env, start, int(oid), T, target, eps, seed, carry))
     return out
 
 
-def _execute_and_label(env, start, oid: int, T: np.ndarray, target7: np.ndarray, eps: float, seed: int):
-    """Teleport ``oid`` to ``target7``, let physics settle, observe, and label against the prediction
-    (``start`` with ``T`` applied to the object)."""
+def _execute_and_label(
+    env, start, oid: int, T: np.ndarray, target7: np.ndarray, eps: float, seed: int, carry: bool = False
+):
+    """Teleport ``oid`` to ``target7`` (with ``carry``, its load too, by the same world motion, as it
+    rides along in a rim grasp), let physics settle, observe, and label against the prediction (``start``
+    with ``T`` applied to the object only)."""
     from spot_maniskill.learning.demos import settle, teleport
     from spot_maniskill.observation import observe
 
+    base = env.unwrapped
+    if carry:
+        poses = base.object_poses()[0].cpu().numpy().astype(np.float64)
+        motion = se3.pose_to_matrix(target7) @ se3.invert(se3.pose_to_matrix(poses[oid]))
+        for j in base.load_on(oid):
+            teleport(env, j, se3.matrix_to_pose(motion @ se3.pose_to_matrix(poses[j])))
     teleport(env, oid, target7)
     settle(env)
     executed = observe(env)
@@ -77,7 +104,9 @@ PROPOSAL_LIFT = 0.003
 suggestion resting exactly on its support does not start in penetration."""
 
 
-def generate_proposal_episode(env, seed: int, k: int, rng, proposer, eps: float) -> list[DeviationSample]:
+def generate_proposal_episode(
+    env, seed: int, k: int, rng, proposer, eps: float, carry: bool = False
+) -> list[DeviationSample]:
     """One-step rollouts of the placement suggester's k proposals for every visible object."""
     from spot_maniskill.observation import observe
 
@@ -92,13 +121,16 @@ def generate_proposal_episode(env, seed: int, k: int, rng, proposer, eps: float)
             pose0 = se3.pose_to_matrix(base.object_poses()[0, oid].cpu().numpy())
             target = np.asarray(T, dtype=np.float64) @ pose0
             target[2, 3] += PROPOSAL_LIFT
-            out.append(_execute_and_label(env, start, int(oid), T, se3.matrix_to_pose(target), eps, seed))
+            out.append(
+                _execute_and_label(env, start, int(oid), T, se3.matrix_to_pose(target), eps, seed, carry)
+            )
     return out
 
 
 def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p_perturb: float = 0.5,
              max_offset: float = 0.04, progress: bool = True, proposals: str = "random",
-             k: int = 5) -> list[Path]:  # fmt: skip
+             k: int = 5, p_any: float = 0.3, carry: bool = False,
+             p_loaded: float = 0.0) -> list[Path]:  # fmt: skip
     from spot_maniskill.envs import make_env, resolve_env_id
 
     env_id = resolve_env_id(env_name)
@@ -118,9 +150,11 @@ def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p
             ep_seed = seed * 100_000 + e
             rng = np.random.default_rng(ep_seed)
             if proposer is None:
-                samples = generate_episode(env, ep_seed, actions, rng, p_perturb, max_offset, eps)
+                samples = generate_episode(
+                    env, ep_seed, actions, rng, p_perturb, max_offset, eps, p_any, carry, p_loaded
+                )
             else:
-                samples = generate_proposal_episode(env, ep_seed, k, rng, proposer, eps)
+                samples = generate_proposal_episode(env, ep_seed, k, rng, proposer, eps, carry)
             meta = {
                 "generator": GENERATOR,
                 "proposals": proposals,
@@ -128,6 +162,9 @@ def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p
                 "k": k if proposer is not None else None,
                 "p_perturb": p_perturb,
                 "max_offset": max_offset,
+                "p_any": p_any if proposer is None else None,
+                "p_loaded": p_loaded if proposer is None else None,
+                "carry": carry,
             }
             paths.append(write_mde_episode(episode_path(out, env_id, ep_seed, "mde"), samples, meta))
     finally:
@@ -148,10 +185,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--proposals", choices=["random", "learned"], default="random",
                    help="random feasible moves, or the shipped placement suggester's k proposals")  # fmt: skip
     p.add_argument("--k", type=int, default=5, help="proposals per object with --proposals learned")
+    p.add_argument("--p-any", type=float, default=0.3,
+                   help="random moves: probability that the moved object may be one carrying others")  # fmt: skip
+    p.add_argument("--carry-load", action="store_true",
+                   help="teleport what rests on the moved object along with it (a rim grasp carries a cup "
+                        "on a plate), instead of leaving it to drop")  # fmt: skip
+    p.add_argument("--p-loaded", type=float, default=0.0,
+                   help="random moves: probability of moving an object that carries others, when there is one")  # fmt: skip
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset,
-                     proposals=a.proposals, k=a.k)  # fmt: skip
+                     proposals=a.proposals, k=a.k, p_any=a.p_any, carry=a.carry_load,
+                     p_loaded=a.p_loaded)  # fmt: skip
     print(json.dumps({"episodes": len(paths), "out": str(a.out)}))
 
 
