@@ -11,7 +11,9 @@ Checkpoints default to ``assets/checkpoints/<env>/<kind>.pt`` for every kind tha
 - placement (taxposed, dense_head): winner-take-all of k=10 samples translation (m) and yaw (deg, mod
   symmetry) error, mode coverage (valid goals within 2 cm of a sample; share of scenes with all
   covered), model latency per scene; and the same through the planner adapter (`adapter_world_frame`:
-  world frame, with the per-class yaw snap, latency per k-sample `suggest()` call);
+  world frame, with the per-class yaw snap, latency per k-sample `suggest()` call; for cubes landing on
+  another block, ``stack_yaw_alignment_deg``: the winning sample's yaw against that block's, mod 90°,
+  next to the demonstration's own, whose yaw is random);
 - MDE: train / val MSE on scaled labels and the Spearman rank correlation on val.
 ``--data synthetic`` uses fresh synthetic scenes never seen in training.
 """
@@ -45,10 +47,12 @@ def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius:
     from spot_maniskill import se3
     from spot_maniskill.learning.suggesters import LearnedPlacementSuggester
     from spot_maniskill.learning.symmetry import symmetric_yaw_error, symmetry_order
+    from spot_maniskill.shapes import footprint_yaw
 
     sugg = LearnedPlacementSuggester(model, snap=snap)
     rng = np.random.default_rng(0)
     terr, yerr, cov, allcov, times = [], [], [], [], []
+    align, align_demo = [], []  # stacked blocks: yaw against the block below (mod symmetry)
     for t in transitions:
         t0 = time.perf_counter()
         ((Ts, _),) = sugg.suggest(t.before, [t.moved_id], k, rng)
@@ -63,6 +67,13 @@ def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius:
         if order != 0:
             dyaw = float(se3.yaw_of(Ts[w]) - se3.yaw_of(t.transform))
             yerr.append(float(np.degrees(symmetric_yaw_error(dyaw, order))))
+            support = _support_below(t.before, t.moved_id, goal)
+            if order == 4 and support is not None:
+                sup_yaw = footprint_yaw(t.before.object_points(support))
+                pts = t.before.object_points(t.moved_id).astype(np.float64)
+                for T, out in ((Ts[w], align), (t.transform, align_demo)):
+                    dy = footprint_yaw(se3.apply(np.asarray(T), pts)) - sup_yaw
+                    out.append(float(np.degrees(symmetric_yaw_error(dy, order))))
         if t.goal_candidates is not None and len(t.goal_candidates):
             dd = np.linalg.norm(t.goal_candidates[:, None] - pred[None], axis=-1).min(1) < cover_radius
             cov.append(float(dd.mean()))
@@ -73,9 +84,26 @@ def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius:
         "wta_yaw_deg": float(np.mean(yerr)) if yerr else None,
         "latency_s_per_call": float(np.median(times)),
     }
+    if align:
+        res["n_stacked"] = len(align)
+        res["stack_yaw_alignment_deg"] = float(np.mean(align))
+        res["stack_yaw_alignment_demo_deg"] = float(np.mean(align_demo))
     if cov:
         res["mode_coverage"], res["all_modes_covered"] = float(np.mean(cov)), float(np.mean(allcov))
     return res
+
+
+def _support_below(cloud, moved_id: int, goal: np.ndarray) -> int | None:
+    """The object a goal centre lands on: the one whose xy box contains it and whose top is below it."""
+    best = None
+    for q in cloud.movable_ids:
+        pts = cloud.object_points(q)
+        if q == moved_id or not len(pts):
+            continue
+        lo, hi = pts.min(0), pts.max(0)
+        if np.all((goal[:2] >= lo[:2]) & (goal[:2] <= hi[:2])) and hi[2] < goal[2]:
+            best = q if best is None or hi[2] > cloud.object_points(best)[:, 2].max() else best
+    return best
 
 
 def _shown(path: Path) -> str:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from spot_maniskill.planners.configs import CONFIGS, make_planner
+from spot_maniskill.planners.factories import default_checkpoint_dir, load_learned
 from spot_maniskill.planners.heuristics import task_for_scene
 from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
 from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
@@ -14,11 +15,14 @@ from spot_maniskill.planners.visualize import plot_plan_strip, render_graph
 from spot_maniskill.scene import Scene
 from spot_maniskill.tableware_rules import ACCEPTS
 
-PLACEMENTS = ("learned", "oracle")
+PLACEMENTS = ("learned", "dense", "taxposed", "oracle")
 OBJECT_SUGGESTERS = ("learned", "uniform")
 DEVIATIONS = ("learned", "none")
-"""``learned``: the shipped TAXPose-D / dense-head checkpoint (default); ``oracle``: the geometric
-upper-bound baseline (`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""
+"""``learned``: the task's shipped placement checkpoint (the dense head, which measured better than
+TAXPose-D-lite: `benchmarks/results/model_metrics`); ``dense`` / ``taxposed``: that model's checkpoint
+(``dense_head.pt`` / ``taxposed.pt``); ``oracle``: the geometric upper-bound baseline
+(`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""
+PLACEMENT_FILES = {"dense": "dense_head", "taxposed": "taxposed"}
 
 
 class UnknownPlannerError(ValueError):
@@ -61,10 +65,18 @@ def build_planner(
     ):
         if value not in allowed:
             raise UnknownPlannerError(f"unknown {what} {value!r}; known: {', '.join(allowed)}")
+    if placement == "oracle":
+        suggester = GeometricPlacementOracle(oracle_config(scene))
+    elif placement in PLACEMENT_FILES:
+        root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+        path = root / scene.env_id / f"{PLACEMENT_FILES[placement]}.pt"
+        suggester = load_learned("placement", scene.env_id, checkpoint=path)
+    else:
+        suggester = None  # make_planner loads the default checkpoint
     return make_planner(
         planner,
         task_for_scene(scene),
-        placement=GeometricPlacementOracle(oracle_config(scene)) if placement == "oracle" else None,
+        placement=suggester,
         object_suggester=UniformObjectSuggester() if object_suggester == "uniform" else None,
         deviation=ZeroDeviation() if deviation == "none" else None,
         checkpoint_dir=checkpoint_dir,

@@ -313,3 +313,24 @@ def test_dense_head_suppresses_modes_within_the_moved_objects_radius(monkeypatch
 
     assert min_gap(model.sample(batch, 4)) < 0.1  # the fixed 3 cm radius bunches them on the peak
     assert min_gap(model.sample(batch, 4, radius_scale=1.0)) >= 0.1 - 1e-6
+
+
+def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_path):
+    from spot_maniskill.pipeline import build_planner
+    from spot_maniskill.planners.factories import MissingCheckpointError
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.suites import SCENES_DIR
+
+    scene = Scene.load(SCENES_DIR / "block_stacking/len2/000.json")
+    env_dir = tmp_path / scene.env_id
+    save_checkpoint(env_dir / "dense_head.pt", small_dense(), {"steps": 1})
+
+    def placement_model(choice):
+        planner = build_planner(scene, "spot", choice, "uniform", "none", checkpoint_dir=tmp_path)
+        return type(planner.placement.model)
+
+    assert placement_model("learned") is DenseHead and placement_model("dense") is DenseHead
+    with pytest.raises(MissingCheckpointError, match="taxposed.pt"):
+        placement_model("taxposed")
+    save_checkpoint(env_dir / "taxposed.pt", small_taxposed(), {"steps": 1})
+    assert placement_model("taxposed") is TAXPoseD and placement_model("learned") is DenseHead

@@ -542,6 +542,11 @@ class LearnedDeviationEstimator:
         return self.model.predict(cloud, [(int(o), np.asarray(T)) for o, T in actions], seed=self.seed)
 
 
+def _mode_sampling(kind: str, env: str) -> ModeSampling | None:
+    """The env's `MODE_SAMPLING` for the dense head; TAXPose-D samples its latent its own way."""
+    return MODE_SAMPLING.get(env) if kind == "dense_head" else None
+
+
 def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path | None = None):
     """-> (object suggester, placement suggester, deviation estimator) from the env's checkpoints."""
 
@@ -556,7 +561,9 @@ def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path |
     scaler = LabelScaler(**man["scaler"]) if man.get("scaler") else None
     return (
         LearnedObjectSuggester(obj),
-        LearnedPlacementSuggester(pl, compaction=env in COMPACTION_ENVS, modes=MODE_SAMPLING.get(env)),
+        LearnedPlacementSuggester(
+            pl, compaction=env in COMPACTION_ENVS, modes=_mode_sampling(placement, env)
+        ),
         LearnedDeviationEstimator(mde, scaler),
     )
 
@@ -568,7 +575,7 @@ def _loader(env_id: str, path: Path):
     model, manifest = load_checkpoint(path, kind, env_id)
     if kind in ("taxposed", "dense_head"):
         return LearnedPlacementSuggester(
-            model, compaction=env_id in COMPACTION_ENVS, modes=MODE_SAMPLING.get(env_id)
+            model, compaction=env_id in COMPACTION_ENVS, modes=_mode_sampling(kind, env_id)
         )
     if kind == "object_suggester":
         return LearnedObjectSuggester(model)
