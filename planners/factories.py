@@ -23,8 +23,8 @@ CHECKPOINT_FILES = {
     "object": ("object_suggester",),
     "deviation": ("mde",),
 }
-"""Model kind -> checkpoint file stems, in order of preference (the dense head measured as accurate as
-TAXPose-D-lite at our training budgets and 5-15x faster per call, so it is the default)."""
+"""Model kind -> checkpoint file stems, in order of preference (the dense head is the default: see
+`spot_maniskill.pipeline.PLACEMENTS` and `benchmarks/results/model_metrics`)."""
 
 _LOADERS: dict[str, Callable[[str, Path], Any]] = {}
 
@@ -59,11 +59,13 @@ def load_learned(
     paths = (
         [Path(checkpoint)] if checkpoint is not None else checkpoint_candidates(kind, env_id, checkpoint_dir)
     )
+    model_flag = " --model taxposed" if paths[0].stem == "taxposed" else ""
     data = "data/mde" if kind == "deviation" else "data/demos"
     demos = "spot_maniskill.learning.mde_demos" if kind == "deviation" else "spot_maniskill.learning.demos"
     hint = (
         f"train one with `python -m {demos} --env {env_id} --out {data}/{env_id}` and then "
-        f"`python -m spot_maniskill.train {KINDS[kind]} --env {env_id} --data {data}/{env_id} --out {paths[0]}`, "
+        f"`python -m spot_maniskill.train {KINDS[kind]}{model_flag} --env {env_id} --data {data}/{env_id} "
+        f"--out {paths[0]}`, "
         f"or pass a {kind} suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the "
         "geometric upper-bound baseline, for placement)"
     )

@@ -330,7 +330,7 @@ def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_pat
         return type(planner.placement.model)
 
     assert placement_model("learned") is DenseHead and placement_model("dense") is DenseHead
-    with pytest.raises(MissingCheckpointError, match="taxposed.pt"):
+    with pytest.raises(MissingCheckpointError, match="placement --model taxposed .*taxposed.pt"):
         placement_model("taxposed")
     save_checkpoint(env_dir / "taxposed.pt", small_taxposed(), {"steps": 1})
     assert placement_model("taxposed") is TAXPoseD and placement_model("learned") is DenseHead
