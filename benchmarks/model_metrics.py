@@ -42,6 +42,13 @@ def summarise(kind: str, m: dict) -> str:
             )
         if m.get("wta_translation_table_m") is not None:
             split += f", random table spots {m['wta_translation_table_m']:.3f} m"
+        align = (m.get("adapter_world_frame") or {}).get("stack_yaw_alignment_deg")
+        if align is not None:
+            a = m["adapter_world_frame"]
+            split += (
+                f"; stacked cubes' yaw against the block below, after the snap (n={a['n_stacked']}) "
+                f"{align:.1f}° (demos {a['stack_yaw_alignment_demo_deg']:.1f}°)"
+            )
         return (
             f"WTA@{m['k']} {m['wta_translation_m']:.3f} m (median {m['wta_translation_median_m']:.3f}) / "
             f"{yaw}{split}; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"

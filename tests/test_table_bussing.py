@@ -264,3 +264,24 @@ def test_baked_meshes_match_specs():
     for spec in tableware.TABLEWARE.values():
         visual, pieces = tableware.mesh_files(spec)
         assert visual.is_file() and len(pieces) == 1 + 2 * spec.n_wedges
+
+
+def test_shipped_mde_scores_moving_a_loaded_plate_higher(env):
+    """The same move of plate#1 onto plate#0: free, carrying the cup, carrying the bowl with the cup in it."""
+    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
+    from spot_maniskill import se3
+    from spot_maniskill.planners.factories import load_learned
+
+    mde = load_learned("deviation", ENV_ID)
+    scores = {}
+    for name, towers in (
+        ("free", [(0,), (1,), (2,), (3,)]),
+        ("cup", [(0,), (1, 3), (2,)]),
+        ("bowl+cup", [(0,), (1, 2, 3)]),
+    ):
+        env.reset(seed=0, options={"scene": scene_from_towers(env, towers)})
+        cloud = observe(env)
+        shift = cloud.object_points(0).mean(0) - cloud.object_points(1).mean(0)
+        T = se3.make_transform(translation=[shift[0], shift[1], 0.03])
+        scores[name] = float(mde.deviations(cloud, [(1, T)])[0])
+    assert scores["free"] < 0.5 * scores["cup"] < scores["cup"] < scores["bowl+cup"], scores
