@@ -284,4 +284,4 @@ def test_shipped_mde_scores_moving_a_loaded_plate_higher(env):
         shift = cloud.object_points(0).mean(0) - cloud.object_points(1).mean(0)
         T = se3.make_transform(translation=[shift[0], shift[1], 0.03])
         scores[name] = float(mde.deviations(cloud, [(1, T)])[0])
-    assert scores["free"] < 0.5 * scores["cup"] < scores["cup"] < scores["bowl+cup"], scores
+    assert scores["free"] < 0.2 < 0.5 < min(scores["cup"], scores["bowl+cup"]), scores

@@ -22,11 +22,13 @@ from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.learning.data import fixed_size_indices
 from spot_maniskill.learning.pointnet2 import PointNet2, PointNet2Config
 
-# eps / clipping of the raw label per env (paper: blocks eps 1, clip_max 3.2; bussing eps 0.01, clip 5000)
+# eps / clipping of the raw label per env (paper: blocks eps 1, clip_max 3.2; bussing eps 0.01, clip 5000).
+# Bussing clips at 8 (4 objects: 3 is a clean move): with carried loads the raw labels reach 70, and
+# scaled over that range a dish that falls off its host (raw 4-5) would score only ~0.03.
 MDE_LABELS: dict[str, dict] = {
     "SpotBlockStacking-v1": {"eps": 1.0, "clip_min": None, "clip_max": 3.2},
     "SpotConstrainedPacking-v1": {"eps": 1.0, "clip_min": None, "clip_max": 3.2},
-    "SpotTableBussing-v1": {"eps": 0.01, "clip_min": None, "clip_max": 5000.0},
+    "SpotTableBussing-v1": {"eps": 0.01, "clip_min": None, "clip_max": 8.0},
     # synthetic toy: CDs are squared metres, so eps 1 would hide everything; use a small eps
     "SynthStacking": {"eps": 1e-4, "clip_min": None, "clip_max": 50.0},
     "default": {"eps": 1e-4, "clip_min": None, "clip_max": 50.0},
