@@ -62,9 +62,8 @@ class CollisionConfig:
     """Objects whose bottom is less than this above the placed object's bottom stand beside it, not over it."""
     accepts: frozenset[tuple[str, str]] | None = None
     """Class feasibility: (host class, placed class) pairs. A placement that would rest on or in an object
-    (`rests_on` with no gap limit: whatever lies beneath it, where it lands) of a pair not listed is
-    dropped (table bussing, `tableware_rules.ACCEPTS`: a cup carries nothing). A task rule on class names,
-    which the planner sees; None: off."""
+    (`rests_on`) of a pair not listed is dropped (table bussing, `tableware_rules.ACCEPTS`: a cup carries
+    nothing). A task rule on class names, which the planner sees; None: off."""
 
     @property
     def voxel(self) -> float:

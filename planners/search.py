@@ -251,9 +251,7 @@ class Planner:
                     ok &= ~lowered_under(boxes, j, limit, ccfg.overhang_gap)
                     self.stats.overhang_pruned += int((~ok[: self.k]).sum())
                 if accepts is not None:
-                    host = rests_on(
-                        boxes, j, gap=np.inf
-                    )  # whatever is beneath: a dish above a cup lands on it
+                    host = rests_on(boxes, j)
                     placed = self.classes[j]
                     fits = np.array([h < 0 or (self.classes[h], placed) in accepts for h in host])
                     self.stats.host_pruned += int((ok & ~fits)[: self.k].sum())

@@ -15,14 +15,18 @@ from spot_maniskill.planners.visualize import plot_plan_strip, render_graph
 from spot_maniskill.scene import Scene
 from spot_maniskill.tableware_rules import ACCEPTS
 
-PLACEMENTS = ("learned", "dense", "taxposed", "oracle")
 OBJECT_SUGGESTERS = ("learned", "uniform")
-DEVIATIONS = ("learned", "none")
+DEVIATIONS = ("learned", "carried", "none")
+PLACEMENTS = ("learned", "dense", "taxposed", "oracle")
 """``learned``: the task's shipped placement checkpoint (the dense head, which measured better than
 TAXPose-D-lite: `benchmarks/results/model_metrics`); ``dense`` / ``taxposed``: that model's checkpoint
 (``dense_head.pt`` / ``taxposed.pt``); ``oracle``: the geometric upper-bound baseline
 (`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""
 PLACEMENT_FILES = {"dense": "dense_head", "taxposed": "taxposed"}
+DEVIATION_FILES = {"carried": "mde_carried"}
+"""``carried``: table bussing's MDE trained on carried-load labels (`mde_demos --carry-load`): it scores
+moving a loaded dish high, which the default (session 1's) does not, but planned and executed 45 / 48
+bussing episodes against the default's 47 / 48 (BENCHMARKS.md)."""
 
 
 class UnknownPlannerError(ValueError):
@@ -73,12 +77,17 @@ def build_planner(
         suggester = load_learned("placement", scene.env_id, checkpoint=path)
     else:
         suggester = None  # make_planner loads the default checkpoint
+    estimator = ZeroDeviation() if deviation == "none" else None
+    if deviation in DEVIATION_FILES:
+        root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+        path = root / scene.env_id / f"{DEVIATION_FILES[deviation]}.pt"
+        estimator = load_learned("deviation", scene.env_id, checkpoint=path)
     return make_planner(
         planner,
         task_for_scene(scene),
         placement=suggester,
         object_suggester=UniformObjectSuggester() if object_suggester == "uniform" else None,
-        deviation=ZeroDeviation() if deviation == "none" else None,
+        deviation=estimator,
         checkpoint_dir=checkpoint_dir,
         **overrides,
     )

@@ -330,14 +330,13 @@ def test_rests_on_names_the_dish_underneath_stacked_or_nested():
 
 
 class _OntoCupThenPlate:
-    """Fixture: proposes the bowl first 3 cm above the cup's top (it lands on the cup), then into the plate,
-    then onto free table."""
+    """Fixture: proposes the bowl first onto the cup's top, then into the plate, then onto free table."""
 
     def suggest(self, cloud, object_ids, k, rng):
         out = []
         for oid in object_ids:
             lo, hi = cloud.object_bounds([oid])[0]
-            spots = [(-0.2, 0.2, 0.12), (0.25, 0.0, 0.005), (-0.25, -0.25, 0.0)] if oid == 2 else []
+            spots = [(-0.2, 0.2, 0.09), (0.25, 0.0, 0.005), (-0.25, -0.25, 0.0)] if oid == 2 else []
             c = 0.5 * (lo + hi)
             Ts = [se3.make_transform(translation=[x - c[0], y - c[1], z - lo[2]]) for x, y, z in spots][:k]
             out.append((np.array(Ts).reshape(-1, 4, 4), np.full(len(Ts), 1.0 / max(len(Ts), 1))))

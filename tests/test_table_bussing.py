@@ -266,13 +266,14 @@ def test_baked_meshes_match_specs():
         assert visual.is_file() and len(pieces) == 1 + 2 * spec.n_wedges
 
 
-def test_shipped_mde_scores_moving_a_loaded_plate_higher(env):
-    """The same move of plate#1 onto plate#0: free, carrying the cup, carrying the bowl with the cup in it."""
+def test_carried_load_mde_scores_moving_a_loaded_plate_high(env):
+    """The same move of plate#1 onto plate#0: free, carrying the cup, carrying the bowl with the cup in it,
+    scored by the shipped carried-load MDE (`--deviation carried`)."""
     import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
     from spot_maniskill import se3
-    from spot_maniskill.planners.factories import load_learned
+    from spot_maniskill.planners.factories import default_checkpoint_dir, load_learned
 
-    mde = load_learned("deviation", ENV_ID)
+    mde = load_learned("deviation", ENV_ID, checkpoint=default_checkpoint_dir() / ENV_ID / "mde_carried.pt")
     scores = {}
     for name, towers in (
         ("free", [(0,), (1,), (2,), (3,)]),
