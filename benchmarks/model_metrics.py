@@ -72,10 +72,13 @@ def main() -> None:
             if ev and "error" not in ev:
                 metrics = {**ev, "minutes": m["metrics"].get("minutes")}
                 source = "evaluate_models"
+        stem = manifest.name.removesuffix(".manifest.json")
+        if stem != m["kind"]:  # an alternative checkpoint of the same kind (e.g. mde_carried)
+            metrics, source = m["metrics"], "training validation"
         rows.append(
             {
                 "env": m["env"],
-                "kind": m["kind"],
+                "kind": m["kind"] if stem == m["kind"] else f"{m['kind']} ({stem}.pt)",
                 "steps": m["steps"],
                 "minutes": m["metrics"].get("minutes"),
                 "data": m["data"],
@@ -93,8 +96,8 @@ def main() -> None:
     for r in rows:
         lines.append(
             f"| {r['env']} | {r['kind']} | {r['steps']} ({r['minutes'] or 0:.0f}) | "
-            f"{summarise(r['kind'], r['metrics'])} (n={r['metrics'].get('n')}, {r['source']}) | "
-            f"{PAPER.get(r['kind'], '—')} |"
+            f"{summarise(r['kind'].split()[0], r['metrics'])} (n={r['metrics'].get('n')}, {r['source']}) | "
+            f"{PAPER.get(r['kind'].split()[0], '—')} |"
         )
     (args.out / "metrics.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
