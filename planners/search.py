@@ -121,7 +121,12 @@ class Planner:
         self.cloud = cloud
         self.ids = cloud.movable_ids
         self.M = len(self.ids)
-        self.classes = [cloud.classes.get(i, "") for i in self.ids]
+        accepts = self.collision.config.accepts
+        classes = [cloud.classes.get(i, "") for i in self.ids]
+        # accepted[h, j]: object column h may carry column j (`CollisionConfig.accepts`)
+        self.accepted = (
+            None if accepts is None else np.array([[(a, b) in accepts for b in classes] for a in classes])
+        )
         self.context = self.task.prepare(cloud, self.ids)
         self.index = [np.flatnonzero(cloud.object_ids == i) for i in self.ids]
         self.movable = np.flatnonzero(cloud.object_ids >= 0)
@@ -210,8 +215,8 @@ class Planner:
         # (random rollouts draw from the k proposals as usual; a pruned draw ends the rollout)
         ccfg = self.collision.config
         limit = ccfg.max_overhang if cfg.use_collision else None
-        accepts = ccfg.accepts if cfg.use_collision else None
-        feasibility = limit is not None or accepts is not None
+        accepted = self.accepted if cfg.use_collision else None
+        feasibility = limit is not None or accepted is not None
         n_ask = 2 * self.k if feasibility and not choose_one else self.k
         sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], n_ask, rng)
         tm["suggester"] += time.perf_counter() - t
@@ -250,10 +255,9 @@ class Planner:
                 if limit is not None:
                     ok &= ~lowered_under(boxes, j, limit, ccfg.overhang_gap)
                     self.stats.overhang_pruned += int((~ok[: self.k]).sum())
-                if accepts is not None:
+                if accepted is not None:
                     host = rests_on(boxes, j)
-                    placed = self.classes[j]
-                    fits = np.array([h < 0 or (self.classes[h], placed) in accepts for h in host])
+                    fits = (host < 0) | accepted[host, j]
                     self.stats.host_pruned += int((ok & ~fits)[: self.k].sum())
                     ok &= fits
                 keep = np.flatnonzero(ok)[: self.k]

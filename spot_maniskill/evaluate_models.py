@@ -67,7 +67,7 @@ def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius:
         if order != 0:
             dyaw = float(se3.yaw_of(Ts[w]) - se3.yaw_of(t.transform))
             yerr.append(float(np.degrees(symmetric_yaw_error(dyaw, order))))
-            support = _support_below(t.before, t.moved_id, goal)
+            support = _support_below(t.before, t.moved_id, t.transform)
             if order == 4 and support is not None:
                 sup_yaw = footprint_yaw(t.before.object_points(support))
                 pts = t.before.object_points(t.moved_id).astype(np.float64)
@@ -93,17 +93,15 @@ def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius:
     return res
 
 
-def _support_below(cloud, moved_id: int, goal: np.ndarray) -> int | None:
-    """The object a goal centre lands on: the one whose xy box contains it and whose top is below it."""
-    best = None
-    for q in cloud.movable_ids:
-        pts = cloud.object_points(q)
-        if q == moved_id or not len(pts):
-            continue
-        lo, hi = pts.min(0), pts.max(0)
-        if np.all((goal[:2] >= lo[:2]) & (goal[:2] <= hi[:2])) and hi[2] < goal[2]:
-            best = q if best is None or hi[2] > cloud.object_points(best)[:, 2].max() else best
-    return best
+def _support_below(cloud, moved_id: int, T: np.ndarray) -> int | None:
+    """The object the moved one rests on at its demonstrated goal (the planner's `rests_on`), or None."""
+    from spot_maniskill.planners.collision import rests_on
+    from spot_maniskill.shapes import object_boxes
+
+    goal = cloud.transform_object(moved_id, T)
+    ids = [q for q in goal.movable_ids if len(goal.object_points(q))]
+    host = int(rests_on(object_boxes(goal, ids)[None], ids.index(moved_id))[0])
+    return ids[host] if host >= 0 else None
 
 
 def _shown(path: Path) -> str:

@@ -71,17 +71,12 @@ def build_planner(
             raise UnknownPlannerError(f"unknown {what} {value!r}; known: {', '.join(allowed)}")
     if placement == "oracle":
         suggester = GeometricPlacementOracle(oracle_config(scene))
-    elif placement in PLACEMENT_FILES:
-        root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
-        path = root / scene.env_id / f"{PLACEMENT_FILES[placement]}.pt"
-        suggester = load_learned("placement", scene.env_id, checkpoint=path)
+    else:  # None: make_planner loads the default checkpoint
+        suggester = _named_checkpoint("placement", PLACEMENT_FILES.get(placement), scene, checkpoint_dir)
+    if deviation == "none":
+        estimator = ZeroDeviation()
     else:
-        suggester = None  # make_planner loads the default checkpoint
-    estimator = ZeroDeviation() if deviation == "none" else None
-    if deviation in DEVIATION_FILES:
-        root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
-        path = root / scene.env_id / f"{DEVIATION_FILES[deviation]}.pt"
-        estimator = load_learned("deviation", scene.env_id, checkpoint=path)
+        estimator = _named_checkpoint("deviation", DEVIATION_FILES.get(deviation), scene, checkpoint_dir)
     return make_planner(
         planner,
         task_for_scene(scene),
@@ -91,6 +86,15 @@ def build_planner(
         checkpoint_dir=checkpoint_dir,
         **overrides,
     )
+
+
+def _named_checkpoint(kind: str, stem: str | None, scene: Scene, checkpoint_dir):
+    """The learned model in ``<checkpoint_dir>/<env>/<stem>.pt``; None (make_planner loads the default) when
+    ``stem`` is None."""
+    if stem is None:
+        return None
+    root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+    return load_learned(kind, scene.env_id, checkpoint=root / scene.env_id / f"{stem}.pt")
 
 
 def write_plan_outputs(plan: Plan, out: Path, pictures: bool = True) -> dict[str, str]:

@@ -4,11 +4,12 @@ For each episode (env seed) and each of ``actions`` actions: reset to the seed's
 start cloud, draw a feasible single-object move (`sample_demo_move`) and, with probability
 ``p_perturb``, shift its target horizontally by up to ``max_offset`` (so that some placements overhang
 and fall: the deviations the MDE must learn); with probability ``p_any`` the moved object may be one that
-carries others (``p_loaded``: must, when one does). The *predicted* next cloud is the start cloud with the intended transform applied to the
-object; the *executed* next cloud is observed after teleporting the object there and letting physics
-settle (`demos.teleport` / `demos.settle`). With ``--carry-load`` what rests on the moved object is
-teleported along with it (a rim grasp carries the cup on a plate; left behind, the cup only drops by the
-plate's thickness, a deviation that table bussing's eps of 0.01 m² hides). The raw label is
+carries others (``p_loaded``: must, when one does). The *predicted* next cloud is the start cloud with
+the intended transform applied to the object; the *executed* next cloud is observed after teleporting the
+object there and letting physics settle (`demos.teleport` / `demos.settle`). With ``--carry-load`` what
+rests on the moved object is teleported along with it (a rim grasp carries the cup on a plate; left
+behind, the cup only drops by the plate's thickness, a deviation that table bussing's eps of 0.01 m²
+hides). The raw label is
 `mde.deviation_label(predicted, executed, start, eps)` with the env's eps from `mde.MDE_LABELS`.
 
     python -m spot_maniskill.learning.mde_demos --env SpotBlockStacking --episodes 100 --actions 5 \
@@ -61,7 +62,7 @@ def generate_episode(
         # with probability p_any the moved object may carry others (a plate with a cup on it); the
         # prediction moves the plate only, so a load that rides along (carry) deviates by the whole move
         oid, target = base.sample_demo_move(rng, any_object=bool(rng.random() < p_any))
-        loaded = [i for i in range(len(base.objects)) if base.load_on(i)]
+        loaded = [i for i in range(len(base.objects)) if base.load_on(i)] if p_loaded > 0 else []
         if loaded and rng.random() < p_loaded:  # a loaded object's move, by rejection (no physics run)
             for _ in range(50):
                 if oid in loaded:
