@@ -64,6 +64,13 @@ class CollisionConfig:
     """Class feasibility: (host class, placed class) pairs. A placement that would rest on or in an object
     (`rests_on`) of a pair not listed is dropped (table bussing, `tableware_rules.ACCEPTS`: a cup carries
     nothing). A task rule on class names, which the planner sees; None: off."""
+    support_tolerance: float | None = None
+    """Centred support (m): a placement that rests on or in an object (`rests_on`) is dropped when its
+    footprint centre lies more than max(r_host − r_placed, 0) + this from the host's, r being half the
+    mean xy width of each object's box as first seen (`off_centre`). The host is then `disc_host`, for
+    the class rule too: objects are taken as round, their footprints as discs. For dishes: a cup
+    whose centre is over a plate's box but whose foot reaches the plate's lip rests tilted on the rim, and
+    a plate or bowl off a lower one's axis leans on one side of its rim. None: off."""
 
     @property
     def voxel(self) -> float:
@@ -179,3 +186,38 @@ def lowered_under(boxes: np.ndarray, j: int, depth: float, gap: float) -> np.nda
     hit = (overlap > depth).all(-1) & above
     hit[:, j] = False
     return hit.any(-1)
+
+
+def disc_host(
+    boxes: np.ndarray, radii: np.ndarray, j: int, gap: float = 0.02, margin: float = 0.003
+) -> np.ndarray:
+    """(B,) column of the object that object ``j`` rests on or in, for round objects of footprint ``radii``
+    (M,): as `rests_on`, but a candidate needs only a footprint disc overlapping ``j``'s by more than
+    ``margin``, not ``j``'s centre over its box, so a bowl whose edge lands on a cup's rim has the cup as
+    its host instead of nothing (mid-air)."""
+    placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
+    c = 0.5 * (boxes[:, :, 0, :2] + boxes[:, :, 1, :2])  # (B, M, 2)
+    overlap = np.linalg.norm(c - c[:, j : j + 1], axis=-1) < radii[j] + radii - margin
+    top = boxes[:, :, 1, 2]
+    under = (
+        (boxes[:, :, 0, 2] <= placed[:, :, 0, 2])
+        & (top > placed[:, :, 0, 2] - gap)
+        & (top < placed[:, :, 1, 2])
+    )
+    host = overlap & under
+    host[:, j] = False
+    best = np.where(host, top, -np.inf).argmax(-1)
+    return np.where(host.any(-1), best, -1)
+
+
+def off_centre(boxes: np.ndarray, radii: np.ndarray, j: int, host: np.ndarray, tol: float) -> np.ndarray:
+    """(B,) whether object ``j``, resting on column ``host[b]`` (-1: on nothing) of each arrangement of boxes
+    (B, M, 2, 3), has its box centre more than max(radii[host] − radii[j], 0) + ``tol`` from the host's in
+    xy: not fully on the host's footprint (smaller objects) or not on its axis (wider ones)
+    (`CollisionConfig.support_tolerance`)."""
+    on = host >= 0
+    h = np.where(on, host, 0)
+    rows = np.arange(len(boxes))
+    c = 0.5 * (boxes[:, :, 0, :2] + boxes[:, :, 1, :2])  # (B, M, 2)
+    d = np.linalg.norm(c[:, j] - c[rows, h], axis=-1)
+    return on & (d > np.maximum(radii[h] - radii[j], 0.0) + tol)

@@ -251,7 +251,12 @@ class TableBussingTask(TaskSpec):
 
     env_id: ClassVar[str] = "SpotTableBussing-v1"
     default_k: ClassVar[int] = 3
-    collision_grid: ClassVar[dict[str, Any]] = {"size_xy": 0.8, "max_overhang": 0.01, "accepts": ACCEPTS}
+    collision_grid: ClassVar[dict[str, Any]] = {
+        "size_xy": 0.8,
+        "max_overhang": 0.01,
+        "accepts": ACCEPTS,
+        "support_tolerance": 0.005,
+    }
     reference_id: int | None = None
     stack_tol: float = 0.06
     cup_tol: float = 0.09

@@ -51,6 +51,8 @@ class SearchStats:
     """Placements dropped as lowered into or under another object (`CollisionConfig.max_overhang`)."""
     host_pruned: int = 0
     """Placements dropped as resting on an object whose class does not accept them (`CollisionConfig.accepts`)."""
+    off_centre_pruned: int = 0
+    """Placements dropped as resting off their host's footprint or axis (`CollisionConfig.support_tolerance`)."""
     move_cost: float | None = None
     """The measured cost of one move that scaled h (``PlannerConfig.move_cost=None``)."""
     deviations_scored: int = 0

@@ -38,7 +38,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.planners.collision import VoxelCollision, lowered_under, rests_on
+from spot_maniskill.planners.collision import VoxelCollision, disc_host, lowered_under, off_centre, rests_on
 from spot_maniskill.planners.configs import PlannerConfig
 from spot_maniskill.planners.heuristics import TaskSpec
 from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
@@ -135,6 +135,7 @@ class Planner:
         self.corners0 = object_corners(cloud, self.ids)
         self.boxes0 = corner_bounds(self.corners0)
         self.centre0 = 0.5 * (self.boxes0[:, 0] + self.boxes0[:, 1])
+        self.radius0 = 0.25 * (self.boxes0[:, 1, :2] - self.boxes0[:, 0, :2]).sum(-1)  # footprint half-width
         self.timing = dict.fromkeys(TIMERS, 0.0)
         self.stats = SearchStats()
         self.nodes: list[Node] = []
@@ -216,7 +217,8 @@ class Planner:
         ccfg = self.collision.config
         limit = ccfg.max_overhang if cfg.use_collision else None
         accepted = self.accepted if cfg.use_collision else None
-        feasibility = limit is not None or accepted is not None
+        centring = ccfg.support_tolerance if cfg.use_collision else None
+        feasibility = limit is not None or accepted is not None or centring is not None
         n_ask = 2 * self.k if feasibility and not choose_one else self.k
         sugg = self.placement.suggest(cloud, [self.ids[j] for j in cols], n_ask, rng)
         tm["suggester"] += time.perf_counter() - t
@@ -255,11 +257,17 @@ class Planner:
                 if limit is not None:
                     ok &= ~lowered_under(boxes, j, limit, ccfg.overhang_gap)
                     self.stats.overhang_pruned += int((~ok[: self.k]).sum())
-                if accepted is not None:
-                    host = rests_on(boxes, j)
-                    fits = (host < 0) | accepted[host, j]
+                if accepted is not None or centring is not None:
+                    host = rests_on(boxes, j) if centring is None else disc_host(boxes, self.radius0, j)
+                    fits = (
+                        np.ones(len(Ts), dtype=bool) if accepted is None else (host < 0) | accepted[host, j]
+                    )
                     self.stats.host_pruned += int((ok & ~fits)[: self.k].sum())
                     ok &= fits
+                if centring is not None:
+                    centred = ~off_centre(boxes, self.radius0, j, host, centring)
+                    self.stats.off_centre_pruned += int((ok & ~centred)[: self.k].sum())
+                    ok &= centred
                 keep = np.flatnonzero(ok)[: self.k]
                 Ts, ps, drop, boxes = Ts[keep], ps[keep], drop[keep], boxes[keep]
                 ps = ps / max(ps.sum(), 1e-12)

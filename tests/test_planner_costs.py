@@ -371,3 +371,91 @@ def test_bussing_planner_drops_a_bowl_onto_a_cup_by_the_tasks_class_rule():
             assert xs == [-0.2, 0.25] and planner.stats.host_pruned == 0
         else:  # the cup carries nothing: the next proposal, free table, instead
             assert xs == [-0.25, 0.25] and planner.stats.host_pruned == 1
+
+
+def test_disc_host_and_off_centre_read_round_footprints():
+    from spot_maniskill.planners.collision import disc_host, off_centre, rests_on
+
+    def box(x, y, r, z0, h):
+        return [[x - r, y - r, z0], [x + r, y + r, z0 + h]]
+
+    plate, cup = box(0.0, 0.0, 0.11, 0.0, 0.03), box(0.4, 0.0, 0.038, 0.0, 0.085)
+    radii = np.array([0.11, 0.038, 0.075])
+    placed = {  # the bowl (column 2), each placement with (disc host, off centre)
+        "in the plate, centred": (box(0.003, 0.0, 0.075, 0.006, 0.065), 0, False),
+        "in the plate, on its lip": (box(0.08, 0.0, 0.075, 0.02, 0.065), 0, True),
+        "on the table, edge over the plate's lip": (box(0.17, 0.0, 0.075, 0.0, 0.065), 0, True),
+        "edge on the cup's rim": (box(0.46, 0.0, 0.075, 0.085, 0.065), 1, True),
+        "on the table, 1 cm from the cup": (box(0.523, 0.0, 0.075, 0.0, 0.065), -1, False),
+    }
+    boxes = np.array([[plate, cup, b] for b, _, _ in placed.values()])
+    host = disc_host(boxes, radii, 2)
+    assert host.tolist() == [h for _, h, _ in placed.values()]
+    assert off_centre(boxes, radii, 2, host, 0.005).tolist() == [o for _, _, o in placed.values()]
+    # the box rule misses both edge cases: the bowl's centre is over neither the plate's nor the cup's box
+    assert rests_on(boxes, 2)[[2, 3]].tolist() == [-1, -1]
+
+
+class _Spots:
+    """Fixture: proposes object ``oid`` at the given (x, y, bottom z) spots, in order; nothing else moves."""
+
+    def __init__(self, oid: int, spots: list[tuple[float, float, float]]) -> None:
+        self.oid, self.spots = oid, spots
+
+    def suggest(self, cloud, object_ids, k, rng):
+        out = []
+        for oid in object_ids:
+            lo, hi = cloud.object_bounds([oid])[0]
+            c = 0.5 * (lo + hi)
+            spots = self.spots if oid == self.oid else []
+            Ts = [se3.make_transform(translation=[x - c[0], y - c[1], z - lo[2]]) for x, y, z in spots][:k]
+            out.append((np.array(Ts).reshape(-1, 4, 4), np.full(len(Ts), 1.0 / max(len(Ts), 1))))
+        return out
+
+
+@pytest.mark.parametrize(
+    "moved, spots, kept_x",
+    [
+        # the cup on the plate's rim (its centre over the plate's box), centred on the plate, on the table
+        (1, [(0.34, 0.0, 0.02), (0.25, 0.0, 0.02), (0.0, -0.25, 0.0)], [0.0, 0.25]),
+        # the bowl with its edge on the cup's rim (centre beside the cup's box), into the plate, on the table
+        (2, [(-0.14, 0.2, 0.09), (0.25, 0.0, 0.02), (0.0, -0.25, 0.0)], [0.0, 0.25]),
+    ],
+    ids=["cup-on-plate-rim", "bowl-edge-on-cup"],
+)
+def test_bussing_planner_drops_placements_off_their_hosts_footprint(moved, spots, kept_x):
+    from spot_maniskill.planners.configs import make_planner
+    from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+    from spot_maniskill.tableware_rules import ACCEPTS
+
+    cloud = make_cloud(
+        [
+            ("plate", tableware("plate", 0.25, 0.0)),
+            ("cup", tableware("cup", -0.2, 0.2)),
+            ("bowl", tableware("bowl", -0.2, -0.2)),
+        ]
+    )
+    start_x = -0.2
+    for tol in (None, 0.005):
+        planner = make_planner(
+            "spot",
+            "SpotTableBussing-v1",
+            _Spots(moved, spots),
+            UniformObjectSuggester(),
+            ZeroDeviation(),
+            k=2,
+            collision=CollisionConfig(size_xy=0.8, accepts=ACCEPTS, support_tolerance=tol),
+        )
+        xs = sorted(
+            round(float(n.T[0, 3]) + start_x, 3) for n in planner.expand_root(cloud) if n.moved == moved
+        )
+        pruned = planner.stats.host_pruned + planner.stats.off_centre_pruned
+        if tol is None:  # the first two, as proposed
+            assert xs == sorted(round(x, 3) for x, _, _ in spots[:2]) and pruned == 0
+        else:  # the one off its host dropped, the next feasible one taken instead
+            assert xs == kept_x and pruned == 1
+
+
+def test_bussing_task_checks_centred_support():
+    assert TableBussingTask.collision_grid["support_tolerance"] == pytest.approx(0.005)
+    assert BlockStackingTask.collision_grid.get("support_tolerance") is None
