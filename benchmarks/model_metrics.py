@@ -49,9 +49,12 @@ def summarise(kind: str, m: dict) -> str:
                 f"; stacked cubes' yaw against the block below, after the snap (n={a['n_stacked']}) "
                 f"{align:.1f}° (demos {a['stack_yaw_alignment_demo_deg']:.1f}°)"
             )
+        modes = {k: v for k, v in (m.get("mode_sampling") or {}).items() if v}
+        sampling = f"; modes as planned ({', '.join(f'{k} {v}' for k, v in modes.items())})" if modes else ""
         return (
             f"WTA@{m['k']} {m['wta_translation_m']:.3f} m (median {m['wta_translation_median_m']:.3f}) / "
             f"{yaw}{split}; top-1 {m['top1_translation_m']:.3f} m; {m['latency_s_per_call']:.3f} s/call"
+            f"{sampling}"
         )
     if kind == "mde":
         return f"val MSE {m['mse']:.4f}, train loss {m['train_loss_ema']:.4f}, Spearman {m['spearman']:.3f}"
@@ -99,6 +102,19 @@ def main() -> None:
             f"{summarise(r['kind'].split()[0], r['metrics'])} (n={r['metrics'].get('n')}, {r['source']}) | "
             f"{PAPER.get(r['kind'].split()[0], '—')} |"
         )
+    floor = args.out / "wta_floor.json"
+    if floor.is_file():  # benchmarks/wta_floor.py
+        f = json.loads(floor.read_text())["metric_floor"]
+        lines += [
+            "",
+            f"Bayes floor of WTA@10 on the {f['all']['n']} held-out block transitions (`benchmarks/wta_floor.py`: "
+            "the best 10 placements per scene under the demos' own random goal distribution): "
+            f"{f['all']['floor_m']:.3f} m expected over all goals ({f['all']['conditional_m']:.3f} m for this "
+            "sample's goals), below which no model can score. The same placements give "
+            f"{f['stack']['conditional_m']:.3f} m on goals on a block (n={f['stack']['n']}) and "
+            f"{f['table']['conditional_m']:.3f} m on random table spots (n={f['table']['n']}); all 10 on the "
+            f"table would give {f['table']['table_only_m']:.3f} m there.",
+        ]
     (args.out / "metrics.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

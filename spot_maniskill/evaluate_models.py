@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -41,15 +42,18 @@ KINDS = ("object_suggester", "taxposed", "dense_head", "mde")
 EVAL_SEED_BASE = 950_000_000
 
 
-def adapter_metrics(model, transitions, k: int, snap: bool = True, cover_radius: float = 0.02) -> dict:
+def adapter_metrics(
+    model, transitions, k: int, snap: bool = True, cover_radius: float = 0.02, modes=None
+) -> dict:
     """The same WTA metrics through the planner adapter (world frame, after the per-class yaw
-    handling: geometric snap for 4-fold symmetric blocks), plus latency per `suggest()` call."""
+    handling: geometric snap for 4-fold symmetric blocks; the dense head picking its modes by ``modes``,
+    a `ModeSampling`), plus latency per `suggest()` call."""
     from spot_maniskill import se3
     from spot_maniskill.learning.suggesters import LearnedPlacementSuggester
     from spot_maniskill.learning.symmetry import symmetric_yaw_error, symmetry_order
     from spot_maniskill.shapes import footprint_yaw
 
-    sugg = LearnedPlacementSuggester(model, snap=snap)
+    sugg = LearnedPlacementSuggester(model, snap=snap, modes=modes)
     rng = np.random.default_rng(0)
     terr, yerr, cov, allcov, times = [], [], [], [], []
     align, align_demo = [], []  # stacked blocks: yaw against the block below (mod symmetry)
@@ -113,6 +117,7 @@ def _shown(path: Path) -> str:
 
 def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int = 10) -> dict:
     from spot_maniskill.learning.metrics import object_suggester_metrics, placement_metrics
+    from spot_maniskill.learning.suggesters import mode_sampling
     from spot_maniskill.learning.train import mde_eval
 
     if data == "synthetic":
@@ -136,8 +141,11 @@ def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int =
             if kind == "object_suggester":
                 rec.update(object_suggester_metrics(model, held))
             elif kind in ("taxposed", "dense_head"):
-                rec.update(placement_metrics(model, held, k=k))
-                rec["adapter_world_frame"] = adapter_metrics(model, held, k, snap=True)
+                modes = mode_sampling(kind, env)  # as the planner samples
+                options = asdict(modes) if modes is not None else {}
+                rec["mode_sampling"] = options
+                rec.update(placement_metrics(model, held, k=k, sample_options=options))
+                rec["adapter_world_frame"] = adapter_metrics(model, held, k, snap=True, modes=modes)
             else:
                 from spot_maniskill.learning.mde import LabelScaler
 

@@ -50,3 +50,26 @@ def test_aggregate_means_over_seeds_with_ci():
     assert agg["by_planner"]["spot"]["exec_closed"]["mean"] == pytest.approx(0.75)
     assert agg["by_planner"]["spot"]["exec_closed"]["ci95"] == pytest.approx(ci95([0, 1, 1, 1])[1])
     assert agg["by_length"]["spot"]["2"]["n"] == 4
+
+
+def test_wta_floor_k_medians_matches_the_hexagonal_bound_and_finds_point_masses():
+    """The WTA@10 floor's solver: 10 points on a uniform unit square cost ~0.12 (hexagonal-cell asymptotics
+    0.377 / sqrt(10) = 0.119), well under 10 random points; two point masses cost ~0."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "wta_floor.py"
+    spec = importlib.util.spec_from_file_location("wta_floor", path)
+    floor = importlib.util.module_from_spec(spec)
+    sys.modules["wta_floor"] = floor  # its dataclasses resolve their module
+    spec.loader.exec_module(floor)
+    rng = np.random.default_rng(0)
+    cost = floor.unit_square_check(rng, 4000, 3)
+    x = rng.random((4000, 2))
+    w = np.full(len(x), 1 / len(x))
+    assert 0.11 < cost < 0.135 < floor.expected_min(x, w, rng.random((10, 2)))
+    masses = np.repeat([[0.0, 0.0], [1.0, 1.0]], 500, axis=0) + rng.normal(0, 1e-4, (1000, 2))
+    wm = np.full(len(masses), 1e-3)
+    c = floor.solve(rng, masses, wm, [floor.kmeanspp(rng, masses, wm, floor.K)])
+    assert floor.expected_min(masses, wm, c) < 1e-3

@@ -315,6 +315,40 @@ def test_dense_head_suppresses_modes_within_the_moved_objects_radius(monkeypatch
     assert min_gap(model.sample(batch, 4, radius_scale=1.0)) >= 0.1 - 1e-6
 
 
+def test_dense_head_table_radius_spreads_table_picks_only(monkeypatch):
+    """``table_radius`` keeps table picks that far apart; picks on an object keep the trained 3 cm."""
+    from spot_maniskill.learning.placement import PlacementBatch
+
+    model = small_dense().eval()
+    g = torch.Generator().manual_seed(2)
+    table = torch.cat([torch.rand(400, 2, generator=g) * 0.6 - 0.3, torch.zeros(400, 1)], 1)
+    top = torch.cat([torch.rand(60, 2, generator=g) * 0.05 + 0.2, torch.full((60, 1), 0.05)], 1)  # a 5 cm top
+    anchor = torch.cat([table, top])[None]
+    ids = torch.cat([torch.full((400,), -1), torch.full((60,), 1)])[None]
+    xy = anchor[0, :, :2]
+    peaks = -((xy - torch.tensor([0.0, 0.0])) ** 2).sum(-1) / 0.01 - 2.0 * (ids[0] == -1)
+    peaks = torch.maximum(
+        peaks, -((xy - torch.tensor([0.225, 0.225])) ** 2).sum(-1) / 0.001
+    )  # the top heaviest
+    N = anchor.shape[1]
+    out = (peaks[None], torch.zeros(1, N, 3), torch.zeros(1, N, model.cfg.yaw_bins))
+    monkeypatch.setattr(model, "forward", lambda batch: out)
+    batch = PlacementBatch(torch.zeros(1, 8, 3), anchor, ids >= 0, torch.eye(4)[None], torch.tensor([0]), ids)
+
+    def gaps(res, on):
+        picks = res["anchor_index"][0]
+        c = xy[picks[ids[0, picks] == on]]
+        d = (c[:, None] - c[None]).norm(dim=-1) + torch.eye(len(c)) * 9
+        return len(c), float(d.min()) if len(c) > 1 else 9.0
+
+    n_top, gap_top = gaps(model.sample(batch, 8), 1)
+    assert n_top >= 2 and gap_top >= model.cfg.nms_radius - 1e-6  # the top still gets several 3 cm picks
+    assert gaps(model.sample(batch, 8), -1)[1] < 0.08  # the fixed radius bunches table picks
+    spread = model.sample(batch, 8, table_radius=0.08)
+    assert gaps(spread, 1) == (n_top, gap_top)
+    assert gaps(spread, -1)[1] >= 0.08 - 1e-6
+
+
 def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_path):
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.planners.factories import MissingCheckpointError

@@ -136,7 +136,12 @@ class DenseHead(nn.Module):
 
     @torch.no_grad()
     def sample(
-        self, batch: PlacementBatch, k: int, min_segment_mass: float = 0.0, radius_scale: float = 0.0
+        self,
+        batch: PlacementBatch,
+        k: int,
+        min_segment_mass: float = 0.0,
+        radius_scale: float = 0.0,
+        table_radius: float = 0.0,
     ) -> dict[str, torch.Tensor]:
         """k placements per element: T (B, k, 4, 4) canonical frame and mode probabilities (B, k).
 
@@ -146,7 +151,9 @@ class DenseHead(nn.Module):
         ``min_segment_mass`` > 0 (needs ``batch.anchor_ids``), every support segment (an object, the table)
         holding at least that much of the probability first gets its own mode, heaviest first: the softmax
         spreads a segment's mass over its visible points, so a large table or a fully visible plate
-        otherwise takes all k picks from a small, half-hidden host that still carries real mass."""
+        otherwise takes all k picks from a small, half-hidden host that still carries real mass. A pick on
+        the table (anchor id -1) also suppresses the table within ``table_radius``: table spots closer
+        than an object's spacing are one placement, while a block top beside it stays a mode."""
         c = self.cfg
         logits, off, yl = self(batch)
         prob = torch.softmax(logits, -1)
@@ -164,7 +171,11 @@ class DenseHead(nn.Module):
                 val, jj = cur.masked_fill(~inside, -2.0).max(-1)
                 j = torch.where((seg > -100) & (val >= 0), jj, j)
             p = batch.anchor[torch.arange(B), j]
-            near = (batch.anchor - p.unsqueeze(1)).norm(dim=-1) < radius
+            dist = (batch.anchor - p.unsqueeze(1)).norm(dim=-1)
+            near = dist < radius
+            if table_radius > 0 and batch.anchor_ids is not None:
+                table = batch.anchor_ids == -1
+                near |= table[torch.arange(B), j][:, None] & table & (dist < table_radius)
             masses.append((prob * near).sum(-1))
             picks.append(j)
             nxt = cur.masked_fill(near, -1.0)

@@ -24,10 +24,12 @@ def placement_metrics(
     seed: int = 0,
     cover_radius: float = 0.02,
     batch: int = 8,
+    sample_options: dict | None = None,
 ) -> dict:
     """Winner-take-all of k samples: translation error of the goal centroid (to the demo goal), yaw error
     of that winner modulo the object's symmetry, mode coverage (share of valid goals with a sample within
-    ``cover_radius``; and share of scenes with every goal covered), and latency per k-sample call."""
+    ``cover_radius``; and share of scenes with every goal covered), and latency per k-sample call.
+    ``sample_options``: keyword arguments of ``model.sample`` (the dense head's mode sampling)."""
     model.eval()
     rng, gen = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
     terr, rerr, cov, allcov, lat, top1 = [], [], [], [], [], []
@@ -36,7 +38,7 @@ def placement_metrics(
     for i in range(0, len(items), batch):
         b = build_batch(items[i : i + batch], model.cfg.n_action, model.cfg.n_anchor, rng, gen, augment=False)
         t0 = time.perf_counter()
-        out = model.sample(b, k)
+        out = model.sample(b, k, **(sample_options or {}))
         lat.append((time.perf_counter() - t0) / len(b.order))
         T = out["T"]  # (B, k, 4, 4) canonical
         c = b.action.mean(1)  # (B, 3)

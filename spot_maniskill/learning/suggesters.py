@@ -161,12 +161,20 @@ class ModeSampling:
     """Every support with at least this share of the probability gets its own mode (0: off)."""
     radius_scale: float = 0.0
     """Suppression radius in units of the moved object's xy radius (0: the checkpoint's fixed radius)."""
+    table_radius: float = 0.0
+    """Least suppression radius (m) around a pick on the table (0: as on objects)."""
 
 
-MODE_SAMPLING = {"SpotTableBussing-v1": ModeSampling(min_segment_mass=0.05, radius_scale=1.0)}
-"""Per env. Bussing needs both: a plate onto the cup topping a half-hidden stack, or the reference plate
-back onto the table, carry 5-20 % of the mass but lost all k picks to the table / the fully visible plate,
-and the table picks of a plate bunched within 3 cm of each other."""
+MODE_SAMPLING = {
+    "SpotTableBussing-v1": ModeSampling(min_segment_mass=0.05, radius_scale=1.0),
+    "SpotBlockStacking-v1": ModeSampling(table_radius=0.08),
+}
+"""Per env. Bussing needs both segment seeds and a radius: a plate onto the cup topping a half-hidden
+stack, or the reference plate back onto the table, carry 5-20 % of the mass but lost all k picks to the
+table / the fully visible plate, and the table picks of a plate bunched within 3 cm of each other.
+Blocks: table picks at least 8 cm apart (the demos' block spacing, 1.6 block widths), object picks 3 cm
+as trained; on the held-out demos WTA@10 over table spots fell from 7.9 to 5.6 cm, on blocks unchanged
+(`benchmarks/results/model_metrics`)."""
 
 
 # --- shelf packing: compaction of board placements -----------------------------------------------------
@@ -542,7 +550,7 @@ class LearnedDeviationEstimator:
         return self.model.predict(cloud, [(int(o), np.asarray(T)) for o, T in actions], seed=self.seed)
 
 
-def _mode_sampling(kind: str, env: str) -> ModeSampling | None:
+def mode_sampling(kind: str, env: str) -> ModeSampling | None:
     """The env's `MODE_SAMPLING` for the dense head; TAXPose-D samples its latent its own way."""
     return MODE_SAMPLING.get(env) if kind == "dense_head" else None
 
@@ -561,9 +569,7 @@ def from_checkpoints(env: str, placement: str = "dense_head", root: str | Path |
     scaler = LabelScaler(**man["scaler"]) if man.get("scaler") else None
     return (
         LearnedObjectSuggester(obj),
-        LearnedPlacementSuggester(
-            pl, compaction=env in COMPACTION_ENVS, modes=_mode_sampling(placement, env)
-        ),
+        LearnedPlacementSuggester(pl, compaction=env in COMPACTION_ENVS, modes=mode_sampling(placement, env)),
         LearnedDeviationEstimator(mde, scaler),
     )
 
@@ -575,7 +581,7 @@ def _loader(env_id: str, path: Path):
     model, manifest = load_checkpoint(path, kind, env_id)
     if kind in ("taxposed", "dense_head"):
         return LearnedPlacementSuggester(
-            model, compaction=env_id in COMPACTION_ENVS, modes=_mode_sampling(kind, env_id)
+            model, compaction=env_id in COMPACTION_ENVS, modes=mode_sampling(kind, env_id)
         )
     if kind == "object_suggester":
         return LearnedObjectSuggester(model)
