@@ -16,17 +16,18 @@ from spot_maniskill.scene import Scene
 from spot_maniskill.tableware_rules import ACCEPTS
 
 OBJECT_SUGGESTERS = ("learned", "uniform")
-DEVIATIONS = ("learned", "carried", "none")
+DEVIATIONS = ("learned", "teleport", "none")
 PLACEMENTS = ("learned", "dense", "taxposed", "oracle")
 """``learned``: the task's shipped placement checkpoint (the dense head, which measured better than
 TAXPose-D-lite: `benchmarks/results/model_metrics`); ``dense`` / ``taxposed``: that model's checkpoint
 (``dense_head.pt`` / ``taxposed.pt``); ``oracle``: the geometric upper-bound baseline
 (`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""
 PLACEMENT_FILES = {"dense": "dense_head", "taxposed": "taxposed"}
-DEVIATION_FILES = {"carried": "mde_carried"}
-"""``carried``: table bussing's MDE trained on carried-load labels (`mde_demos --carry-load`): it scores
-moving a loaded dish high, which the default (session 1's) does not, but planned and executed 45 / 48
-bussing episodes against the default's 47 / 48 (BENCHMARKS.md)."""
+DEVIATION_FILES = {"teleport": "mde_teleport"}
+"""``teleport``: table bussing's first MDE (session 1), trained on labels whose moves left a dish's load
+behind, so it scores moving a loaded plate no higher than a free one. The default bussing MDE learns from
+carried-load labels (`mde_demos --carry-load`); with centred support both planned and executed 48 / 48
+bussing episodes closed loop (BENCHMARKS.md)."""
 
 
 class UnknownPlannerError(ValueError):

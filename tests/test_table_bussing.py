@@ -266,15 +266,17 @@ def test_baked_meshes_match_specs():
         assert visual.is_file() and len(pieces) == 1 + 2 * spec.n_wedges
 
 
-def test_carried_load_mde_scores_moving_a_loaded_plate_high(env):
+def test_default_mde_scores_moving_a_loaded_plate_high(env):
     """The same move of plate#1 onto plate#0: free, carrying the cup, carrying the bowl with the cup in it,
-    scored by the shipped carried-load MDE (`--deviation carried`)."""
+    scored by the default MDE (trained on carried-load labels); the session-1 MDE (`--deviation teleport`)
+    does not tell them apart."""
     import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
     from spot_maniskill import se3
     from spot_maniskill.planners.factories import default_checkpoint_dir, load_learned
 
-    mde = load_learned("deviation", ENV_ID, checkpoint=default_checkpoint_dir() / ENV_ID / "mde_carried.pt")
-    scores = {}
+    mde = load_learned("deviation", ENV_ID)
+    old = load_learned("deviation", ENV_ID, checkpoint=default_checkpoint_dir() / ENV_ID / "mde_teleport.pt")
+    scores, old_scores = {}, {}
     for name, towers in (
         ("free", [(0,), (1,), (2,), (3,)]),
         ("cup", [(0,), (1, 3), (2,)]),
@@ -285,4 +287,6 @@ def test_carried_load_mde_scores_moving_a_loaded_plate_high(env):
         shift = cloud.object_points(0).mean(0) - cloud.object_points(1).mean(0)
         T = se3.make_transform(translation=[shift[0], shift[1], 0.03])
         scores[name] = float(mde.deviations(cloud, [(1, T)])[0])
+        old_scores[name] = float(old.deviations(cloud, [(1, T)])[0])
     assert scores["free"] < 0.2 < 0.5 < min(scores["cup"], scores["bowl+cup"]), scores
+    assert old_scores["free"] > min(old_scores["cup"], old_scores["bowl+cup"]), old_scores
