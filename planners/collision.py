@@ -162,13 +162,20 @@ def rests_on(boxes: np.ndarray, j: int, gap: float = 0.02) -> np.ndarray:
     placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
     c = 0.5 * (placed[:, :, 0, :2] + placed[:, :, 1, :2])
     inside = ((c >= boxes[:, :, 0, :2]) & (c <= boxes[:, :, 1, :2])).all(-1)
+    return _highest_support(boxes, j, gap, inside)
+
+
+def _highest_support(boxes: np.ndarray, j: int, gap: float, footprint: np.ndarray) -> np.ndarray:
+    """(B,) of the objects flagged in ``footprint`` (B, M) whose bottom is not above ``j``'s and whose top
+    lies between ``j``'s bottom − ``gap`` and ``j``'s top, the column with the highest top, or -1."""
+    placed = boxes[:, j : j + 1]
     top = boxes[:, :, 1, 2]
     under = (
         (boxes[:, :, 0, 2] <= placed[:, :, 0, 2])
         & (top > placed[:, :, 0, 2] - gap)
         & (top < placed[:, :, 1, 2])
     )
-    host = inside & under
+    host = footprint & under
     host[:, j] = False
     best = np.where(host, top, -np.inf).argmax(-1)
     return np.where(host.any(-1), best, -1)
@@ -195,19 +202,9 @@ def disc_host(
     (M,): as `rests_on`, but a candidate needs only a footprint disc overlapping ``j``'s by more than
     ``margin``, not ``j``'s centre over its box, so a bowl whose edge lands on a cup's rim has the cup as
     its host instead of nothing (mid-air)."""
-    placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
     c = 0.5 * (boxes[:, :, 0, :2] + boxes[:, :, 1, :2])  # (B, M, 2)
     overlap = np.linalg.norm(c - c[:, j : j + 1], axis=-1) < radii[j] + radii - margin
-    top = boxes[:, :, 1, 2]
-    under = (
-        (boxes[:, :, 0, 2] <= placed[:, :, 0, 2])
-        & (top > placed[:, :, 0, 2] - gap)
-        & (top < placed[:, :, 1, 2])
-    )
-    host = overlap & under
-    host[:, j] = False
-    best = np.where(host, top, -np.inf).argmax(-1)
-    return np.where(host.any(-1), best, -1)
+    return _highest_support(boxes, j, gap, overlap)
 
 
 def off_centre(boxes: np.ndarray, radii: np.ndarray, j: int, host: np.ndarray, tol: float) -> np.ndarray:
