@@ -76,7 +76,7 @@ def main() -> None:
                 metrics = {**ev, "minutes": m["metrics"].get("minutes")}
                 source = "evaluate_models"
         stem = manifest.name.removesuffix(".manifest.json")
-        if stem != m["kind"]:  # an alternative checkpoint of the same kind (e.g. mde_carried)
+        if stem != m["kind"]:  # an alternative checkpoint of the same kind (e.g. mde_teleport)
             metrics, source = m["metrics"], "training validation"
         rows.append(
             {

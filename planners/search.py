@@ -257,11 +257,10 @@ class Planner:
                 if limit is not None:
                     ok &= ~lowered_under(boxes, j, limit, ccfg.overhang_gap)
                     self.stats.overhang_pruned += int((~ok[: self.k]).sum())
-                if accepted is not None or centring is not None:
-                    host = rests_on(boxes, j) if centring is None else disc_host(boxes, self.radius0, j)
-                    fits = (
-                        np.ones(len(Ts), dtype=bool) if accepted is None else (host < 0) | accepted[host, j]
-                    )
+                # with centred support, objects are round and the host is read from footprint discs
+                host = rests_on(boxes, j) if centring is None else disc_host(boxes, self.radius0, j)
+                if accepted is not None:
+                    fits = (host < 0) | accepted[host, j]
                     self.stats.host_pruned += int((ok & ~fits)[: self.k].sum())
                     ok &= fits
                 if centring is not None:

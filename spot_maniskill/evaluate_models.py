@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -142,8 +141,7 @@ def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int =
                 rec.update(object_suggester_metrics(model, held))
             elif kind in ("taxposed", "dense_head"):
                 modes = mode_sampling(kind, env)  # as the planner samples
-                options = asdict(modes) if modes is not None else {}
-                rec["mode_sampling"] = options
+                rec["mode_sampling"] = options = modes.options() if modes is not None else {}
                 rec.update(placement_metrics(model, held, k=k, sample_options=options))
                 rec["adapter_world_frame"] = adapter_metrics(model, held, k, snap=True, modes=modes)
             else:

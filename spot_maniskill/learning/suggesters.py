@@ -164,6 +164,10 @@ class ModeSampling:
     table_radius: float = 0.0
     """Least suppression radius (m) around a pick on the table (0: as on objects)."""
 
+    def options(self) -> dict[str, float]:
+        """Keyword arguments of `DenseHead.sample`; none for the defaults, so any model's call stays plain."""
+        return asdict(self) if self != ModeSampling() else {}
+
 
 MODE_SAMPLING = {
     "SpotTableBussing-v1": ModeSampling(min_segment_mass=0.05, radius_scale=1.0),
@@ -493,9 +497,7 @@ class LearnedPlacementSuggester:
         cfg = self.model.cfg
         with torch.no_grad():
             b = build_batch(items, cfg.n_action, cfg.n_anchor, nrng, gen, augment=False)
-            # only the dense head takes mode-sampling options; the defaults leave any model's call as it was
-            options = asdict(self.modes) if self.modes != ModeSampling() else {}
-            out = self.model.sample(b, k, **options)
+            out = self.model.sample(b, k, **self.modes.options())  # only the dense head takes options
         Tw = to_world(out["T"], b.frame)  # (B, k, 4, 4)
         probs = out["prob"].double().numpy()
         need = self.snap or self.compaction is not None
