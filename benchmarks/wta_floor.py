@@ -39,7 +39,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from spot_maniskill import se3
 from spot_maniskill.learning.data import Transition, load_demos, split_by_seed
@@ -48,9 +47,9 @@ from spot_maniskill.tasks.block_stacking import BlockStackingConfig
 
 CFG = BlockStackingConfig()
 S = CFG.block_size
-P_STACK = 0.5  # sample_demo_move: probability of a block goal when a clear target exists
-STACK_NOISE = 0.004  # m, std of the xy noise on a block goal
-TABLE_CLEARANCE = 1.6 * S  # m, table goals are farther than this from every other block
+P_STACK = CFG.demo_p_stack  # sample_demo_move: probability of a block goal when a clear target exists
+STACK_NOISE = CFG.demo_xy_noise  # m, std of the xy noise on a block goal
+TABLE_CLEARANCE = CFG.demo_clearance * S  # m, table goals are farther than this from every other block
 COVER_XY = 0.025  # m, a higher block within this in xy covers a block
 K = 10
 
@@ -185,7 +184,7 @@ def ring_seeds(g: GoalModel, m: int) -> np.ndarray:
     """(m * T, 2) seeds: m points evenly spaced on each target's ring (m = 1: the target centre)."""
     if m == 1:
         return g.targets.copy()
-    a = 2 * np.pi * np.arange(m) / max(m, 1)
+    a = 2 * np.pi * np.arange(m) / m
     ring = g.ring * np.column_stack([np.cos(a), np.sin(a)])
     return (g.targets[:, None] + ring[None]).reshape(-1, 2)
 
@@ -305,7 +304,6 @@ def group_stats(rows: list[dict], key: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    torch.set_num_threads(1)
     t0 = time.perf_counter()
     rng = np.random.default_rng(args.seed)
     _, held = split_by_seed(load_demos(args.data, args.env))

@@ -30,6 +30,12 @@ class BlockStackingConfig:
     p_new_pile: float = 0.2
     z_tolerance: float = 0.01
     xy_tolerance: float = 0.015
+    demo_p_stack: float = 0.5
+    """`sample_demo_move`: chance of a goal on another clear block (when there is one), else a table spot."""
+    demo_xy_noise: float = 0.004
+    """m, std of a block goal's xy around the target block's."""
+    demo_clearance: float = 1.6
+    """Block widths between a table goal and every other block."""
 
 
 SAMPLERS = ("piles", "piles_shuffled", "plan_length")
@@ -132,15 +138,15 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         targets = [j for j in clear if j != oid]
         yaw = rng.uniform(0, 2 * np.pi)
         drop = 0.003
-        if targets and rng.random() < 0.5:
+        if targets and rng.random() < self.cfg.demo_p_stack:
             j = int(rng.choice(targets))
-            xy = pos[j, :2] + rng.normal(0.0, 0.004, size=2)
+            xy = pos[j, :2] + rng.normal(0.0, self.cfg.demo_xy_noise, size=2)
             z = pos[j, 2] + s + drop
         else:
             others = [pos[j, :2] for j in range(n) if j != oid]
             for _ in range(1000):
                 xy = np.array(self.cfg.pile_centre) + rng.uniform(-1, 1, size=2) * self.cfg.pile_half_range
-                if all(np.linalg.norm(xy - o) > 1.6 * s for o in others):
+                if all(np.linalg.norm(xy - o) > self.cfg.demo_clearance * s for o in others):
                     break
             z = s / 2 + drop
         return oid, np.array([xy[0], xy[1], z, *se3.yaw_quat(yaw)])
