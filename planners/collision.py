@@ -62,7 +62,7 @@ class CollisionConfig:
     """Objects whose bottom is less than this above the placed object's bottom stand beside it, not over it."""
     accepts: frozenset[tuple[str, str]] | None = None
     """Class feasibility: (host class, placed class) pairs. A placement that would rest on or in an object
-    (`rests_on`) of a pair not listed is dropped (table bussing, `tableware_rules.ACCEPTS`: a cup carries
+    (`rests_on`) of a pair not listed is dropped (table bussing's ``class_rules`` prior, `tasks.table_bussing.rules.ACCEPTS`: a cup carries
     nothing). A task rule on class names, which the planner sees; None: off."""
     support_tolerance: float | None = None
     """Centred support (m): a placement that rests on or in an object (`rests_on`) is dropped when its

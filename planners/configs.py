@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from spot_maniskill.planners.collision import CollisionConfig
-from spot_maniskill.planners.heuristics import TaskSpec
+from spot_maniskill.planners.goal import GoalSpec
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,8 @@ class PlannerConfig:
     """"astar", "beam" (width 1) or "random_rollouts"."""
     beam_key: str = "h"
     """Beam ranking: "h" (paper) or "f" (reference GreedyRollout)."""
-    k: int | None = None
-    """Suggestions per object; None = the task's default (10 stacking, 5 packing, 3 bussing)."""
+    k: int = 10
+    """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 3 bussing)."""
     max_expansions: int = 200
     max_depth: int = 6
     heuristic_weight: float = 1.0
@@ -92,41 +92,27 @@ CONFIGS: dict[str, PlannerConfig] = {
 
 def make_planner(
     name: str,
-    task: TaskSpec | str,
-    placement: Any = None,
+    goal: GoalSpec,
+    placement: Any,
     object_suggester: Any = None,
     deviation: Any = None,
-    checkpoint_dir: str | None = None,
+    task_name: str = "",
     **overrides: Any,
 ):
-    """A `Planner` for config ``name`` on ``task`` (a `TaskSpec` or an env id).
+    """A `Planner` for config ``name`` on ``goal`` with the given suggesters (no models are loaded here:
+    `spot_maniskill.pipeline.build_planner` builds a task's planner with its learned models).
 
-    Suggesters left as None are the learned models for the task's env (`factories.load_learned`),
-    which raise `MissingCheckpointError` naming the training command when no checkpoint exists. A
-    config that does not use a model (``no_deviation``, ``no_object_suggester``) does not load it.
-    ``overrides`` replace config fields (e.g. ``max_goals=3``).
+    ``object_suggester`` may be None for a config that does not use one (uniform), ``deviation`` None for
+    no deviation cost. ``overrides`` replace config fields (e.g. ``max_goals=3``, ``k=3``, ``collision=``).
     """
-    from spot_maniskill.planners.factories import load_learned
-    from spot_maniskill.planners.heuristics import make_task
     from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
     from spot_maniskill.planners.search import Planner
 
     if name not in CONFIGS:
         raise KeyError(f"unknown planner config {name!r}; known: {sorted(CONFIGS)}")
     config = CONFIGS[name].with_(**overrides) if overrides else CONFIGS[name]
-    spec = make_task(task) if isinstance(task, str) else task
-    if spec.collision_grid and "collision" not in overrides:
-        config = config.with_(collision=replace(config.collision, **spec.collision_grid))
-    env = spec.env_id
-    if placement is None:
-        placement = load_learned("placement", env, checkpoint_dir=checkpoint_dir)
-    if object_suggester is None:
-        object_suggester = (
-            load_learned("object", env, checkpoint_dir=checkpoint_dir)
-            if config.use_object_suggester
-            else UniformObjectSuggester()
-        )
+    if object_suggester is None or not config.use_object_suggester:
+        object_suggester = UniformObjectSuggester()
     if deviation is None:
-        use = config.use_deviation and spec.uses_deviation
-        deviation = load_learned("deviation", env, checkpoint_dir=checkpoint_dir) if use else ZeroDeviation()
-    return Planner(spec, config, placement, object_suggester, deviation, name=name)
+        deviation = ZeroDeviation()
+    return Planner(goal, config, placement, object_suggester, deviation, name=name, task_name=task_name)

@@ -2,25 +2,41 @@
 
 `GeometricPlacementOracle` proposes, for each object, placements built from the bounding boxes of the
 visible points: its bbox bottom onto the top of another object's bbox (centred on that bbox), onto
-free spots of the shelf surface (estimated from SHELF_ID points; with ``compact_shelf``, the default, packed
-against the back and side walls or shelved objects by `learning.suggesters.board_placement`) and onto free
-table spots. It looks at the cloud only — never at simulator state — but it encodes the task structure
+free spots of the shelf surface (estimated from SHELF_ID points; with a ``shelf_packer``, packed against
+the back and side walls or shelved objects, as constrained packing's definition configures it) and onto
+free table spots. It looks at the cloud only — never at simulator state — but it encodes the task structure
 by hand, so it stands in for a perfect learned suggester: use it to test and benchmark the planner before
-the learned TAXPose-D model exists. It is never the default of any planner config.
+the learned models are trained. It is never the default of any planner config; each task's definition
+holds its `OracleConfig` (`TaskDefinition.oracle`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
-from spot_maniskill.learning.symmetry import symmetry_order
-from spot_maniskill.planners.heuristics import SupportSurface, estimate_support_surface
 from spot_maniskill.planners.interfaces import Suggestions, normalise_probabilities
 from spot_maniskill.shapes import drop_to_contact, footprint_yaw, object_boxes, object_corners
+from spot_maniskill.surfaces import SupportSurface, estimate_support_surface
+from spot_maniskill.symmetry import symmetry_order
+
+
+class ShelfPacker(Protocol):
+    """Packed board placements for the oracle (constrained packing's `compaction.ShelfPacker`)."""
+
+    def free_board(self, cloud: SegmentedCloud, surface: SupportSurface | None = None):
+        """The shelf's free board (None without shelf points); ``surface``: a known board instead."""
+        ...
+
+    def placement(
+        self, cloud: SegmentedCloud, object_id: int, board, side: int, corners
+    ) -> np.ndarray | None:
+        """The packed board placement (4, 4) of an object towards side ``side`` (+-1), or None (no room)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -54,10 +70,10 @@ class OracleConfig:
     nest: bool = True
     """Stack revolved objects (dishes, `symmetry_order` 0) by dropping them onto the visible points below
     (`drop_to_contact`): a bowl sinks into a plate instead of resting on its rim's bbox top."""
-    compact_shelf: bool = True
-    """Replace the shelf grid spots by the compacted board spots (`compact_on_board`: board axes, pushed
-    to the back wall and then either side wall or a shelved object, with the fingers' gaps); at most two
-    proposals, one per side."""
+    shelf_packer: ShelfPacker | None = None
+    """Replace the shelf grid spots by packed board spots (board axes, pushed to the back wall and then
+    either side wall or a shelved object, with the fingers' gaps); at most two proposals, one per side.
+    None: grid spots."""
 
 
 class GeometricPlacementOracle:
@@ -66,33 +82,14 @@ class GeometricPlacementOracle:
     def __init__(self, config: OracleConfig | None = None) -> None:
         self.config = config or OracleConfig()
         self._shelf_cache: dict[int, SupportSurface | None] = {}
-        self._board_cache: dict[int, object] = {}
-
-    def _free_board(self, cloud: SegmentedCloud):
-        """The shelf's free board rectangle (`estimate_free_board`) or None (no shelf points)."""
-        from spot_maniskill.learning.suggesters import FreeBoard, estimate_free_board
-
-        cfg = self.config
-        if cfg.shelf is not None:
-            s = cfg.shelf
-            return FreeBoard(s.z, np.array(s.xy_min), np.array(s.xy_max), (False,) * 4, 1)
-        shelf = cloud.object_points(SHELF_ID)
-        if not len(shelf):
-            return None
-        key = hash((len(shelf), shelf[0].tobytes(), shelf[-1].tobytes()))
-        if key not in self._board_cache:
-            self._board_cache[key] = estimate_free_board(shelf)
-        return self._board_cache[key]
 
     def _compacted(self, cloud, oid, board, first_side, box, corners) -> list[np.ndarray]:
-        """The compacted board placements of ``oid`` (first ``first_side``, then the other side), without
+        """The packed board placements of ``oid`` (first ``first_side``, then the other side), without
         duplicates and near no-op moves."""
-        from spot_maniskill.learning.suggesters import ShelfCompaction, board_placement
-
         centre = 0.5 * (box[0] + box[1])
         out: list[np.ndarray] = []
         for side in (first_side, -first_side):
-            T = board_placement(cloud, oid, board, ShelfCompaction(), side, corners)
+            T = self.config.shelf_packer.placement(cloud, oid, board, side, corners)
             if T is None or any(np.allclose(T, U, atol=1e-6) for U in out):
                 continue
             if np.linalg.norm(se3.apply(T, centre[None])[0, :2] - centre[:2]) < self.config.min_move:
@@ -137,7 +134,8 @@ class GeometricPlacementOracle:
         if cfg.yaw == "align":
             yaws = {i: footprint_yaw(cloud.object_points(i)) for i in ids}
         surfaces = self._surfaces(cloud)
-        board = self._free_board(cloud) if cfg.compact_shelf and "shelf" in cfg.targets else None
+        packer = cfg.shelf_packer if "shelf" in cfg.targets else None
+        board = packer.free_board(cloud, cfg.shelf) if packer is not None else None
         corners = dict(zip(ids, object_corners(cloud, ids))) if board is not None else None
         weight = dict(zip(("stack", "shelf", "table"), cfg.weights, strict=True))
         covered = (  # q carries something: another centre over its footprint, above its base

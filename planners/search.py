@@ -40,7 +40,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.planners.collision import VoxelCollision, disc_host, lowered_under, off_centre, rests_on
 from spot_maniskill.planners.configs import PlannerConfig
-from spot_maniskill.planners.heuristics import TaskSpec
+from spot_maniskill.planners.goal import GoalSpec
 from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
 from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
 from spot_maniskill.shapes import corner_bounds, object_corners
@@ -97,23 +97,25 @@ class _Children:
 
 
 class Planner:
-    """Plans with one `PlannerConfig`, task and set of suggesters; `plan(cloud)` returns a `Plan`."""
+    """Plans with one `PlannerConfig`, goal and set of suggesters; `plan(cloud)` returns a `Plan`.
+    ``task_name`` (e.g. the env id) is recorded in the plans."""
 
     def __init__(
         self,
-        task: TaskSpec,
+        goal: GoalSpec,
         config: PlannerConfig,
         placement: PlacementSuggester,
         object_suggester: ObjectSuggester,
         deviation: DeviationEstimator,
         name: str = "custom",
+        task_name: str = "",
     ) -> None:
         if config.strategy not in ("astar", "beam", "random_rollouts"):
             raise ValueError(f"unknown strategy {config.strategy!r}")
-        self.task, self.config, self.name = task, config, name
+        self.task, self.config, self.name, self.task_name = goal, config, name, task_name
         self.placement, self.object_suggester, self.deviation = placement, object_suggester, deviation
         self.collision = VoxelCollision(config.collision)
-        self.k = config.k if config.k is not None else task.default_k
+        self.k = config.k
 
     # --- setup ---------------------------------------------------------------------------------------
     def _setup(self, cloud: SegmentedCloud) -> None:
@@ -524,4 +526,4 @@ class Planner:
         st.planning_time = time.perf_counter() - t_start
         st.timing = dict(self.timing)
         st.timing["overhead"] = max(st.planning_time - sum(self.timing.values()), 0.0)
-        return Plan(self.task.env_id, self.name, steps, st, cloud, predicted, cost, score, list(self.nodes))
+        return Plan(self.task_name, self.name, steps, st, cloud, predicted, cost, score, list(self.nodes))

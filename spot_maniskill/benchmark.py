@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
+from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
 from spot_maniskill.suites import SCENES_DIR
 
 _ENV_CACHE: dict = {}
@@ -39,35 +40,6 @@ def _env(env_id: str):
     return _ENV_CACHE[env_id]
 
 
-PACKING = "SpotConstrainedPacking-v1"
-
-
-def blocked_placements(plan, board_z: float, z_tol: float = 0.01) -> int:
-    """Points2Plans' stricter packing rule, on the plan's predicted clouds: count placements onto the shelf
-    whose spot lies behind (+x, away from the robot) a block already on the shelf, with overlapping y
-    extents: P2P's "placement location blocked by an already-placed object"."""
-    ids = plan.initial.object_ids
-    clouds = [plan.initial.points, *plan.predicted]
-    blocked = 0
-    for i, step in enumerate(plan.steps):
-        before, after = clouds[i], clouds[i + 1]
-        moved = after[ids == step.object_id]
-        if abs(moved[:, 2].min() - board_z) > z_tol:
-            continue  # not a shelf placement
-        for oid in plan.initial.movable_ids:
-            if oid == step.object_id:
-                continue
-            other = before[ids == oid]
-            if len(other) == 0 or abs(other[:, 2].min() - board_z) > z_tol:
-                continue
-            in_front = other[:, 0].max() < moved[:, 0].min()
-            overlap_y = min(other[:, 1].max(), moved[:, 1].max()) > max(other[:, 1].min(), moved[:, 1].min())
-            if in_front and overlap_y:
-                blocked += 1
-                break
-    return blocked
-
-
 def run_one(job: dict) -> dict:
     """Plan (and execute) one scene with one planner and seed; never raises (errors become rows)."""
     import torch
@@ -77,6 +49,7 @@ def run_one(job: dict) -> dict:
     from spot_maniskill.observation import observe
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.scene import Scene
+    from spot_maniskill.task import get_task
 
     row = {k: job[k] for k in ("planner", "seed", "placement")}
     path = Path(job["scene"])
@@ -84,11 +57,18 @@ def run_one(job: dict) -> dict:
     try:
         scene = Scene.load(job["scene"])
         row["plan_length_optimal"] = scene.meta.get("plan_length")
+        task = get_task(job["env_id"])
         env = _env(job["env_id"])
         obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
         cloud = observe(env, obs)
         planner = build_planner(
-            scene, job["planner"], job["placement"], job["object_suggester"], job["deviation"]
+            task.env_id,
+            scene.goal,
+            job["planner"],
+            job["placement"],
+            job["object_suggester"],
+            job["deviation"],
+            disabled_priors=job["disabled_priors"],
         )
         rng = np.random.default_rng(job["seed"])
         t0 = time.perf_counter()
@@ -101,8 +81,8 @@ def run_one(job: dict) -> dict:
             expanded=plan.stats.expanded,
             timing=plan.stats.timing,
         )
-        if job["env_id"] == PACKING and plan.found:
-            row["blocked_placements"] = blocked_placements(plan, float(scene.goal["shelf_height"]))
+        if task.judge_episode is not None and plan.found:
+            row["plan_rules"] = task.judge_episode(cloud, plan, None, scene)
         for mode in {"open": ["open"], "closed": ["closed"], "both": ["open", "closed"]}.get(
             job["execute"], []
         ):
@@ -120,8 +100,12 @@ def run_one(job: dict) -> dict:
                 max_replans=job["max_replans"],
             )
             row[f"exec_{mode}"] = result.success
-            if "blocked_placements" in row:  # Points2Plans' stricter rule
-                row[f"exec_{mode}_strict"] = result.success and row["blocked_placements"] == 0
+            if task.judge_episode is not None:  # the task's extra rules, on the executed steps
+                rules = task.judge_episode(cloud, plan, result, scene)
+                row[f"exec_{mode}_rules"] = rules
+                for name, value in rules.items():
+                    if isinstance(value, bool):
+                        row[f"exec_{mode}_{name}"] = result.success and value
             row[f"exec_{mode}_reason"] = result.reason
             row[f"exec_{mode}_replans"] = result.n_replans
             row[f"exec_{mode}_step_failures"] = [
@@ -134,16 +118,12 @@ def run_one(job: dict) -> dict:
     return row
 
 
-def result_metrics(env_id: str, execute: str) -> list[str]:
-    """The success flags a run reports: found, the executed modes, and packing's strict rule."""
-    metrics = ["found"] + {
-        "open": ["exec_open"],
-        "closed": ["exec_closed"],
-        "both": ["exec_open", "exec_closed"],
-    }.get(execute, [])
-    if env_id == PACKING:
-        metrics += [f"{m}_strict" for m in metrics if m.startswith("exec_")]
-    return metrics
+def result_metrics(execute: str, rule_names: list[str] = ()) -> list[str]:
+    """The success flags a run reports: found, the executed modes, and each of the task's extra rules
+    (`TaskDefinition.judge_episode`) per executed mode."""
+    modes = {"open": ["exec_open"], "closed": ["exec_closed"], "both": ["exec_open", "exec_closed"]}
+    executed = modes.get(execute, [])
+    return ["found", *executed, *(f"{m}_{name}" for name in rule_names for m in executed)]
 
 
 def write_results(out: Path, rows: list[dict], info: dict, metrics: list[str], header: str) -> None:
@@ -261,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--placement", default="learned")
     p.add_argument("--object-suggester", default="learned")
     p.add_argument("--deviation", default="learned")
+    add_prior_arguments(p)
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     p.add_argument("--execute", choices=["none", "open", "closed", "both"], default="none")
     p.add_argument("--max-scenes", type=int, default=0, help="per suite folder; 0 = all")
@@ -269,9 +250,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
 
-    from spot_maniskill.envs import resolve_env_id
+    from spot_maniskill.pipeline import UnknownPlannerError, check_choices
+    from spot_maniskill.task import UnknownEnvError, get_task
 
-    env_id = resolve_env_id(args.env)
+    try:
+        task = get_task(args.env)
+        for name in args.planners:
+            check_choices(name, args.placement, args.object_suggester, args.deviation)
+        off = sorted(disabled_priors(args.no_prior, args.learned_only))
+    except (UnknownEnvError, UnknownPlannerError, UnknownPriorError) as e:
+        p.error(str(e))
+    env_id = task.env_id
     scenes = []
     for folder in args.suite:
         d = Path(folder) if Path(folder).exists() else SCENES_DIR / folder
@@ -290,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
             placement=args.placement,
             object_suggester=args.object_suggester,
             deviation=args.deviation,
+            disabled_priors=off,
             execute=args.execute,
             max_replans=args.max_replans,
         )
@@ -311,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
     wall = time.perf_counter() - t0
-    metrics = result_metrics(env_id, args.execute)
+    metrics = result_metrics(args.execute, list(task.episode_rules))
     info = {
         "env_id": env_id,
         "suites": args.suite,
@@ -319,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         "placement": args.placement,
         "object_suggester": args.object_suggester,
         "deviation": args.deviation,
+        "disabled_priors": off,
         "seeds": args.seeds,
         "execute": args.execute,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, no GPU",
@@ -327,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     header = (
         f"## {env_id}: {', '.join(args.suite)}\n\nplacement={args.placement}, object suggester="
-        f"{args.object_suggester}, deviation={args.deviation}; seeds {args.seeds}; {info['machine']}; "
+        f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
+        f"seeds {args.seeds}; {info['machine']}; "
         f"{args.workers} workers; wall {wall / 60:.1f} min"
     )
     write_results(args.out, rows, info, metrics, header)

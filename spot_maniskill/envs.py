@@ -1,25 +1,12 @@
-"""Environment ids, short names and a `make_env` with the defaults this project runs on (CPU sim and render)."""
+"""`make_env`: gym.make with the defaults this project runs on (CPU simulation and rendering)."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-import spot_maniskill.tasks  # noqa: F401  (registers the environments)
+from spot_maniskill.task import UnknownEnvError, resolve_env_id, task_ids
 
-ENV_IDS = ("SpotBlockStacking-v1", "SpotConstrainedPacking-v1", "SpotTableBussing-v1")
-
-
-class UnknownEnvError(ValueError):
-    pass
-
-
-def resolve_env_id(name: str) -> str:
-    """Accept a full id (``SpotTableBussing-v1``) or its short name (``SpotTableBussing``)."""
-    for env_id in ENV_IDS:
-        if name in (env_id, env_id.rsplit("-", 1)[0]):
-            return env_id
-    short = ", ".join(e.rsplit("-", 1)[0] for e in ENV_IDS)
-    raise UnknownEnvError(f"unknown environment {name!r}; known: {short} (with or without -v1)")
+__all__ = ["UnknownEnvError", "make_env", "resolve_env_id", "task_ids"]
 
 
 def make_env(name: str, **kwargs) -> gym.Env:

@@ -49,10 +49,10 @@ def adapter_metrics(
     a `ModeSampling`), plus latency per `suggest()` call."""
     from spot_maniskill import se3
     from spot_maniskill.learning.suggesters import LearnedPlacementSuggester
-    from spot_maniskill.learning.symmetry import symmetric_yaw_error, symmetry_order
     from spot_maniskill.shapes import footprint_yaw
+    from spot_maniskill.symmetry import symmetric_yaw_error, symmetry_order
 
-    sugg = LearnedPlacementSuggester(model, snap=snap, modes=modes)
+    sugg = LearnedPlacementSuggester(model, yaw_snap=snap, support_snap=snap, modes=modes)
     rng = np.random.default_rng(0)
     terr, yerr, cov, allcov, times = [], [], [], [], []
     align, align_demo = [], []  # stacked blocks: yaw against the block below (mod symmetry)
@@ -116,8 +116,8 @@ def _shown(path: Path) -> str:
 
 def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int = 10) -> dict:
     from spot_maniskill.learning.metrics import object_suggester_metrics, placement_metrics
-    from spot_maniskill.learning.suggesters import mode_sampling
     from spot_maniskill.learning.train import mde_eval
+    from spot_maniskill.task import UnknownEnvError, get_task
 
     if data == "synthetic":
         held = [synthetic.make_transition(env, EVAL_SEED_BASE + i) for i in range(n)]
@@ -140,7 +140,10 @@ def evaluate(env: str, data: str, ckpts: dict[str, Path], n: int = 100, k: int =
             if kind == "object_suggester":
                 rec.update(object_suggester_metrics(model, held))
             elif kind in ("taxposed", "dense_head"):
-                modes = mode_sampling(kind, env)  # as the planner samples
+                try:  # as the planner samples: the dense head with the task's mode sampling
+                    modes = get_task(env).mode_sampling if kind == "dense_head" else None
+                except UnknownEnvError:  # synthetic data
+                    modes = None
                 rec["mode_sampling"] = options = modes.options() if modes is not None else {}
                 rec.update(placement_metrics(model, held, k=k, sample_options=options))
                 rec["adapter_world_frame"] = adapter_metrics(model, held, k, snap=True, modes=modes)

@@ -1,66 +1,47 @@
-"""Glue shared by the command-line tools: build a planner for a scene, write a plan's outputs."""
+"""Building a task's planner with its learned models, and writing a plan's outputs: the glue the
+command-line tools share.
+
+`build_planner(env_id, goal)` is the one way to get a planner for a task: it reads the task's definition
+(`spot_maniskill.task.get_task`) for the goal, k, the collision grid, the named priors and the learned
+models' settings, and loads the shipped checkpoints. It sees the scene's goal only, never its poses.
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
+from spot_maniskill.planners.collision import CollisionConfig
 from spot_maniskill.planners.configs import CONFIGS, make_planner
-from spot_maniskill.planners.factories import default_checkpoint_dir, load_learned
-from spot_maniskill.planners.heuristics import task_for_scene
 from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
 from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
 from spot_maniskill.planners.plan import Plan
+from spot_maniskill.planners.search import Planner
 from spot_maniskill.planners.visualize import plot_plan_strip, render_graph
-from spot_maniskill.scene import Scene
-from spot_maniskill.tableware_rules import ACCEPTS
+from spot_maniskill.task import get_task
 
 OBJECT_SUGGESTERS = ("learned", "uniform")
 DEVIATIONS = ("learned", "teleport", "none")
+"""``learned``: the task's shipped MDE (``mde.pt``); ``teleport``: table bussing's MDE trained on labels that
+teleported a dish and left its load behind to drop (``mde_teleport.pt``), so it scores moving a loaded plate
+no higher than a free one; ``none``: no deviation cost."""
 PLACEMENTS = ("learned", "dense", "taxposed", "oracle")
-"""``learned``: the task's shipped placement checkpoint (the dense head, which measured better than
-TAXPose-D-lite: `benchmarks/results/model_metrics`); ``dense`` / ``taxposed``: that model's checkpoint
+"""``learned``: the task's default placement checkpoint, the dense head (it measured better than
+TAXPose-D-lite, `benchmarks/results/model_metrics`); ``dense`` / ``taxposed``: that model's checkpoint
 (``dense_head.pt`` / ``taxposed.pt``); ``oracle``: the geometric upper-bound baseline
 (`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""
-PLACEMENT_FILES = {"dense": "dense_head", "taxposed": "taxposed"}
-DEVIATION_FILES = {"teleport": "mde_teleport"}
-"""``teleport``: table bussing's first MDE (session 1), trained on labels whose moves left a dish's load
-behind, so it scores moving a loaded plate no higher than a free one. The default bussing MDE learns from
-carried-load labels (`mde_demos --carry-load`); with centred support both planned and executed 48 / 48
-bussing episodes closed loop (BENCHMARKS.md)."""
+PLACEMENT_FILES = {"learned": "dense_head", "dense": "dense_head", "taxposed": "taxposed"}
+DEVIATION_FILES = {"learned": "mde", "teleport": "mde_teleport"}
 
 
 class UnknownPlannerError(ValueError):
     pass
 
 
-def oracle_config(scene: Scene) -> OracleConfig:
-    """The oracle baseline's config for the scene's task: for table bussing, which dish accepts which, tower
-    tops only, and table spots over the env's whole spawn area (dish centres x in [-0.25, 0.15], y in
-    [-0.25, 0.25]; the default +-0.2 m footprint region has no free spot for a 22 cm plate)."""
-    if scene.env_id == "SpotTableBussing-v1":
-        return OracleConfig(
-            accepts=ACCEPTS,
-            tops_only=True,
-            workspace_min=(-0.36, -0.36),
-            workspace_max=(0.26, 0.36),
-        )
-    return OracleConfig()
-
-
-def build_planner(
-    scene: Scene,
-    planner: str = "spot",
-    placement: str = "learned",
-    object_suggester: str = "learned",
-    deviation: str = "learned",
-    checkpoint_dir=None,
-    **overrides,
-):
-    """A planner for the scene's task and goal. Learned suggesters load from the shipped checkpoints;
-    ``oracle`` / ``uniform`` / ``none`` substitute the baseline, the ablation, or no deviation cost."""
-    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the learned-model loaders)
-
+def check_choices(planner: str, placement: Any, object_suggester: Any, deviation: Any) -> None:
+    """Raise `UnknownPlannerError` naming the first unknown planner or model name."""
     if planner not in CONFIGS:
         raise UnknownPlannerError(f"unknown planner {planner!r}; known: {', '.join(sorted(CONFIGS))}")
     for value, allowed, what in (
@@ -68,34 +49,81 @@ def build_planner(
         (object_suggester, OBJECT_SUGGESTERS, "object suggester"),
         (deviation, DEVIATIONS, "deviation estimator"),
     ):
-        if value not in allowed:
+        if isinstance(value, str) and value not in allowed:
             raise UnknownPlannerError(f"unknown {what} {value!r}; known: {', '.join(allowed)}")
+
+
+def placement_suggester(
+    env_id: str, placement: str = "learned", disabled_priors: Iterable[str] = (), checkpoint_dir=None
+):
+    """The task's placement suggester by name (`PLACEMENTS`), with the task's snaps, refiners and mode
+    sampling except the priors in ``disabled_priors``."""
+    from spot_maniskill.learning.loading import load_placement_suggester
+
+    task = get_task(env_id)
     if placement == "oracle":
-        suggester = GeometricPlacementOracle(oracle_config(scene))
-    else:  # None: make_planner loads the default checkpoint
-        suggester = _named_checkpoint("placement", PLACEMENT_FILES.get(placement), scene, checkpoint_dir)
-    if deviation == "none":
-        estimator = ZeroDeviation()
-    else:
-        estimator = _named_checkpoint("deviation", DEVIATION_FILES.get(deviation), scene, checkpoint_dir)
-    return make_planner(
-        planner,
-        task_for_scene(scene),
-        placement=suggester,
-        object_suggester=UniformObjectSuggester() if object_suggester == "uniform" else None,
-        deviation=estimator,
-        checkpoint_dir=checkpoint_dir,
-        **overrides,
+        return GeometricPlacementOracle(task.oracle or OracleConfig())
+    off = set(disabled_priors)
+    return load_placement_suggester(
+        task.env_id,
+        PLACEMENT_FILES[placement],
+        checkpoint_dir,
+        yaw_snap="yaw_snap" in task.snaps and "yaw_snap" not in off,
+        support_snap="support_snap" in task.snaps and "support_snap" not in off,
+        refiners=task.placement_refiners(off),
+        modes=task.mode_sampling,
     )
 
 
-def _named_checkpoint(kind: str, stem: str | None, scene: Scene, checkpoint_dir):
-    """The learned model in ``<checkpoint_dir>/<env>/<stem>.pt``; None (make_planner loads the default) when
-    ``stem`` is None."""
-    if stem is None:
-        return None
-    root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
-    return load_learned(kind, scene.env_id, checkpoint=root / scene.env_id / f"{stem}.pt")
+def build_planner(
+    env_id: str,
+    goal: Mapping[str, Any] | None = None,
+    planner: str = "spot",
+    placement: Any = "learned",
+    object_suggester: Any = "learned",
+    deviation: Any = "learned",
+    disabled_priors: Iterable[str] = (),
+    checkpoint_dir=None,
+    **overrides: Any,
+) -> Planner:
+    """A planner for the task ``env_id`` (full id or short name) and a scene's ``goal`` dict.
+
+    ``placement`` / ``object_suggester`` / ``deviation`` are names (`PLACEMENTS`, `OBJECT_SUGGESTERS`,
+    `DEVIATIONS`; learned models load from the checkpoints) or suggester objects. ``disabled_priors``
+    names task priors to turn off (`spot_maniskill.priors`). ``overrides`` replace `PlannerConfig` fields."""
+    from spot_maniskill.learning.loading import load_deviation_estimator, load_object_suggester
+
+    task = get_task(env_id)
+    check_choices(planner, placement, object_suggester, deviation)
+    off = frozenset(disabled_priors)
+    task.check_priors(off)
+    config = CONFIGS[planner]
+    if isinstance(placement, str):
+        placement = placement_suggester(task.env_id, placement, off, checkpoint_dir)
+    if object_suggester == "learned":
+        object_suggester = (
+            load_object_suggester(task.env_id, checkpoint_dir) if config.use_object_suggester else None
+        )
+    elif object_suggester == "uniform":
+        object_suggester = UniformObjectSuggester()
+    if isinstance(deviation, str):
+        use = deviation != "none" and config.use_deviation and task.uses_deviation
+        deviation = (
+            load_deviation_estimator(task.env_id, DEVIATION_FILES[deviation], checkpoint_dir)
+            if use
+            else ZeroDeviation()
+        )
+    overrides.setdefault("k", task.placements_per_object)
+    overrides.setdefault("collision", CollisionConfig(**task.collision_fields(off)))
+    return make_planner(
+        planner,
+        task.make_goal(goal),
+        placement,
+        object_suggester,
+        deviation,
+        task_name=task.env_id,
+        **overrides,
+    )
 
 
 def write_plan_outputs(plan: Plan, out: Path, pictures: bool = True) -> dict[str, str]:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill.envs import UnknownEnvError, make_env, resolve_env_id
+from spot_maniskill.learning.checkpoints import CheckpointError
 from spot_maniskill.observation import observe
 from spot_maniskill.pipeline import (
     DEVIATIONS,
@@ -25,12 +26,13 @@ from spot_maniskill.pipeline import (
     PLACEMENTS,
     UnknownPlannerError,
     build_planner,
+    check_choices,
     write_plan_outputs,
 )
 from spot_maniskill.planners.configs import CONFIGS
-from spot_maniskill.planners.factories import MissingCheckpointError
 from spot_maniskill.plotting import save_cloud_picture
-from spot_maniskill.scene import SceneError
+from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
+from spot_maniskill.scene import Scene, SceneError
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -43,6 +45,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--placement", default="learned", choices=PLACEMENTS)
     p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
     p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
+    add_prior_arguments(p)
     p.add_argument("--plan-seed", type=int, default=0, help="seed of the planner's own random choices")
     p.add_argument("--out", type=Path, default=Path("out/plan"))
     return p.parse_args(argv)
@@ -52,16 +55,28 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         env_id = resolve_env_id(args.env)
+        check_choices(args.planner, args.placement, args.object_suggester, args.deviation)
+        off = disabled_priors(args.no_prior, args.learned_only)
+        scene = Scene.load(args.scene) if args.scene else None
+        if scene is not None and scene.env_id != env_id:
+            raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
+        planner = build_planner(
+            env_id,
+            scene.goal if scene is not None else None,  # a sampled scene has the task's default goal
+            args.planner,
+            args.placement,
+            args.object_suggester,
+            args.deviation,
+            disabled_priors=off,
+        )
         env = make_env(env_id)
         try:
-            options = {"scene": args.scene} if args.scene else None
-            obs, _ = env.reset(seed=None if args.scene else args.seed, options=options)
-            scene = env.unwrapped.episode_scene()
+            options = {"scene": scene} if scene is not None else None
+            obs, _ = env.reset(seed=None if scene is not None else args.seed, options=options)
             cloud = observe(env, obs)
         finally:
             env.close()
-        planner = build_planner(scene, args.planner, args.placement, args.object_suggester, args.deviation)
-    except (UnknownEnvError, UnknownPlannerError, SceneError, MissingCheckpointError) as e:
+    except (UnknownEnvError, UnknownPlannerError, UnknownPriorError, SceneError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     save_cloud_picture(cloud, args.out / "cloud.png", title=f"{env_id}: observed cloud")

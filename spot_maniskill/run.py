@@ -23,17 +23,19 @@ import numpy as np
 
 from spot_maniskill.envs import UnknownEnvError, make_env, resolve_env_id
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
+from spot_maniskill.learning.checkpoints import CheckpointError
 from spot_maniskill.pipeline import (
     DEVIATIONS,
     OBJECT_SUGGESTERS,
     PLACEMENTS,
     UnknownPlannerError,
     build_planner,
+    check_choices,
     write_plan_outputs,
 )
 from spot_maniskill.planners.configs import CONFIGS
-from spot_maniskill.planners.factories import MissingCheckpointError
 from spot_maniskill.plotting import save_cloud_picture
+from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
 from spot_maniskill.scene import Scene, SceneError
 
 VIDEO_SIZE = 256
@@ -55,6 +57,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--placement", default="learned", choices=PLACEMENTS)
     p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
     p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
+    add_prior_arguments(p)
     p.add_argument("--open-loop", action="store_true", help="execute the first plan without replanning")
     p.add_argument("--max-replans", type=int, default=DEFAULT_MAX_REPLANS)
     p.add_argument("--no-video", action="store_true")
@@ -74,8 +77,8 @@ def run(args: argparse.Namespace) -> dict:
     from spot_maniskill.execution.executor import cheap_steps, render_cloud
 
     env_id = resolve_env_id(args.env)
-    if args.planner not in CONFIGS:
-        raise UnknownPlannerError(f"unknown planner {args.planner!r}; known: {', '.join(sorted(CONFIGS))}")
+    check_choices(args.planner, args.placement, args.object_suggester, args.deviation)
+    off = disabled_priors(args.no_prior, args.learned_only)
     scene = Scene.load(args.scene) if args.scene else None
     if scene is not None and scene.env_id != env_id:
         raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
@@ -110,14 +113,19 @@ def run(args: argparse.Namespace) -> dict:
         # reset (an unseeded one records an episode_seed that does not reproduce it), and the scene itself
         # as JSON text rather than its path (self-contained; a dict's lists would be turned into arrays).
         env.reset(seed=args.seed, options={"scene": json.dumps(scene.to_dict())} if scene else None)
-        episode_scene = env.unwrapped.episode_scene()
         t0 = time.perf_counter()
         cloud = render_cloud(env)
         times["observe"] = time.perf_counter() - t0
         save_cloud_picture(cloud, args.out / "cloud.png", title=f"{env_id}: observed cloud")
         _log(f"observed {cloud.summary()}")
         planner = build_planner(
-            episode_scene, args.planner, args.placement, args.object_suggester, args.deviation
+            env_id,
+            scene.goal if scene is not None else None,  # a sampled scene has the task's default goal
+            args.planner,
+            args.placement,
+            args.object_suggester,
+            args.deviation,
+            disabled_priors=off,
         )
         rng = np.random.default_rng(args.seed)
         t0 = time.perf_counter()
@@ -168,6 +176,7 @@ def run(args: argparse.Namespace) -> dict:
         "scene": str(args.scene) if args.scene else None,
         "planner": args.planner,
         "placement": args.placement,
+        "disabled_priors": sorted(off),
         "closed_loop": not args.open_loop,
         "plan_found": plan.found,
         "plan": plan.describe().splitlines(),
@@ -188,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         summary = run(args)
-    except (UnknownEnvError, UnknownPlannerError, SceneError, MissingCheckpointError) as e:
+    except (UnknownEnvError, UnknownPlannerError, UnknownPriorError, SceneError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     t = summary["times_s"]

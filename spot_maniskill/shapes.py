@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spot_maniskill import se3
-from spot_maniskill.learning.symmetry import symmetry_order
+from spot_maniskill.symmetry import symmetry_order
 
 
 def footprint_yaw(points: np.ndarray) -> float:

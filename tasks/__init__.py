@@ -1,7 +1,10 @@
-"""The SPOT rearrangement environments; importing registers them with ManiSkill and gymnasium."""
+"""The SPOT rearrangement tasks, one package each; importing registers their envs with ManiSkill and
+gymnasium and their definitions with `spot_maniskill.task`."""
 
-from spot_maniskill.tasks.block_stacking import SpotBlockStackingEnv
-from spot_maniskill.tasks.constrained_packing import SpotConstrainedPackingEnv
-from spot_maniskill.tasks.table_bussing import SpotTableBussingEnv
+from spot_maniskill.task import register_task
+from spot_maniskill.tasks import block_stacking, constrained_packing, table_bussing
 
-__all__ = ["SpotBlockStackingEnv", "SpotTableBussingEnv", "SpotConstrainedPackingEnv"]
+for _package in (block_stacking, constrained_packing, table_bussing):
+    register_task(_package.TASK)
+
+__all__ = ["block_stacking", "constrained_packing", "table_bussing"]

@@ -27,14 +27,8 @@ from mani_skill.utils.structs.pose import Pose
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID
+from spot_maniskill.robot import OBSERVE_QPOS, PANDA_BASE
 from spot_maniskill.scene import Scene, SceneError, SceneObject, as_scene
-
-PANDA_BASE = (-0.615, 0.0, 0.0)
-"""Standard Panda base position for `TableSceneBuilder`; the table top is the plane z = 0."""
-
-OBSERVE_QPOS = (0.0, -0.6, 0.0, -2.8, 0.0, 2.2, np.pi / 4, 0.04, 0.04)
-"""Raised, pulled-back arm pose (TCP near (-0.28, 0, 0.27)) that keeps the hand out of the cameras' view of
-the workspace; ManiSkill's rest pose hovers the hand over the objects at z = 0.15 and hides stack tops."""
 
 
 @dataclass(frozen=True)
@@ -171,8 +165,6 @@ class SpotRearrangementEnv(BaseEnv):
 
     # --- task interface --------------------------------------------------------------------------
     object_classes: tuple[str, ...] = ()
-    executor_overrides: dict = {}
-    """`ExecutorConfig` fields that differ from the defaults for this task (`executor_config_for`)."""
     """Class names this task can build."""
     default_env_id: str = ""
     """The registered id, for scenes written by an env made without gym.make."""
@@ -295,7 +287,9 @@ class SpotRearrangementEnv(BaseEnv):
     def _get_obs_extra(self, info: dict):
         return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
 
-    def _env_id(self) -> str:
+    @property
+    def env_id(self) -> str:
+        """The registered id (also for an env made without gym.make)."""
         return self.spec.id if self.spec is not None else self.default_env_id
 
     def object_poses(self) -> torch.Tensor:

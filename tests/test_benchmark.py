@@ -3,9 +3,17 @@
 import numpy as np
 import pytest
 
-from spot_maniskill.benchmark import aggregate, blocked_placements, ci95
+from spot_maniskill.benchmark import aggregate, ci95
 from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.execution.executor import StepResult
 from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
+from spot_maniskill.scene import Scene
+from spot_maniskill.tasks.constrained_packing.strict_rule import (
+    blocked_placements,
+    executed_transitions,
+    judge_episode,
+    plan_transitions,
+)
 
 BOARD = 0.12
 
@@ -32,11 +40,29 @@ def _packing_plan(order):
 
 def test_strict_packing_rule_counts_placements_behind_an_already_placed_block():
     back_first = _packing_plan([(0, (0.03, 0.0)), (1, (-0.04, 0.0))])  # back row, then in front of it
-    assert blocked_placements(back_first, BOARD) == 0
+    assert blocked_placements(plan_transitions(back_first), BOARD) == 0
     front_first = _packing_plan([(0, (-0.04, 0.0)), (1, (0.03, 0.0))])  # second placement reaches past
-    assert blocked_placements(front_first, BOARD) == 1
+    assert blocked_placements(plan_transitions(front_first), BOARD) == 1
     side_by_side = _packing_plan([(0, (-0.04, 0.05)), (1, (0.03, -0.05))])  # behind, but no y overlap
-    assert blocked_placements(side_by_side, BOARD) == 0
+    assert blocked_placements(plan_transitions(side_by_side), BOARD) == 0
+
+
+def test_strict_packing_rule_judges_the_executed_steps_replans_included():
+    """The first plan was fine (back row first); after a replan the executed order put a block behind."""
+    planned = _packing_plan([(0, (0.03, 0.0)), (1, (-0.04, 0.0))])
+    executed = _packing_plan([(0, (-0.04, 0.0)), (1, (0.03, 0.0))])
+    steps = [
+        StepResult(True, "ok", i, s.object_id, s.object_class, cloud=executed.cloud_after(i + 1))
+        for i, s in enumerate(executed.steps)
+    ]
+    assert len(executed_transitions(planned.initial, steps)) == 2
+    scene = Scene("SpotConstrainedPacking-v1", (), {"shelf_height": BOARD}, {})
+    result = type("Result", (), {"steps": steps})()
+    assert judge_episode(planned.initial, planned, None, scene) == {"strict": True, "blocked_placements": 0}
+    assert judge_episode(planned.initial, planned, result, scene) == {
+        "strict": False,
+        "blocked_placements": 1,
+    }
 
 
 def test_aggregate_means_over_seeds_with_ci():

@@ -6,7 +6,7 @@ import pytest
 from spot_maniskill.envs import make_env
 from spot_maniskill.observation import observe
 from spot_maniskill.scene import Scene, SceneError
-from spot_maniskill.tasks import block_samplers
+from spot_maniskill.tasks.block_stacking import samplers as block_samplers
 
 ORDER = ("red_block", "green_block", "blue_block")
 
@@ -22,6 +22,7 @@ def _positions(env):
     return env.unwrapped.object_poses()[0, :, :3].numpy()
 
 
+@pytest.mark.sim
 def test_reset_is_deterministic_by_seed(env):
     env.reset(seed=11)
     a = env.unwrapped.episode_scene()
@@ -33,6 +34,7 @@ def test_reset_is_deterministic_by_seed(env):
     assert env.unwrapped.episode_scene() != a
 
 
+@pytest.mark.sim
 def test_every_block_has_points_and_segmentation_is_right(env):
     for seed in range(4):
         obs, _ = env.reset(seed=seed)
@@ -50,6 +52,7 @@ def test_every_block_has_points_and_segmentation_is_right(env):
         assert not np.any(cloud.points[:, 2] < -0.03)  # no ground points
 
 
+@pytest.mark.sim
 def test_scene_file_round_trip_through_reset(env, tmp_path):
     env.reset(seed=5)
     path = env.unwrapped.current_scene().save(tmp_path / "scene.json")
@@ -71,6 +74,7 @@ def _stack_scene(env, dx=0.0):
     return {"env_id": "SpotBlockStacking-v1", "objects": objects, "goal": {"order": list(ORDER)}}
 
 
+@pytest.mark.sim
 def test_goal_scene_succeeds_and_non_goal_does_not(env):
     env.reset(options={"scene": _stack_scene(env)})
     for _ in range(5):
@@ -89,6 +93,7 @@ def test_goal_scene_succeeds_and_non_goal_does_not(env):
     assert not bool(env.unwrapped.evaluate()["success"][0])
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize(
     "edit, message",
     [
@@ -120,6 +125,7 @@ def test_plan_length_sampler_matches_bfs():
         block_samplers.sample_piles_with_length(ORDER, 7, rng)
 
 
+@pytest.mark.sim
 def test_plan_length_env_sampler():
     e = make_env(
         "SpotBlockStacking", sampler="plan_length", plan_length=4, render_backend="none", obs_mode="state"

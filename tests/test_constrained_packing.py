@@ -16,7 +16,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID
 from spot_maniskill.observation import observe
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.constrained_packing import (
+from spot_maniskill.tasks.constrained_packing.env import (
     ENV_ID,
     GOAL_SEEDS,
     SUITE_DIR,
@@ -30,7 +30,7 @@ from spot_maniskill.tasks.constrained_packing import (
     placements_blocked,
     sample_packing_scene,
 )
-from spot_maniskill.tasks.shelf import ShelfConfig
+from spot_maniskill.tasks.constrained_packing.shelf import ShelfConfig
 
 SETTLE_STEPS = 5
 POINT_TOLERANCE = 0.006
@@ -84,6 +84,7 @@ def _points_in_box(points: np.ndarray, obj: SceneObject, tol: float) -> np.ndarr
 
 
 # --- env ---------------------------------------------------------------------------------------------
+@pytest.mark.sim
 def test_creates(env):
     base = env.unwrapped
     assert base.spec.id == ENV_ID
@@ -92,6 +93,7 @@ def test_creates(env):
     assert base.object_class_names == {i: "block" for i in range(4)}
 
 
+@pytest.mark.sim
 def test_deterministic_reset_by_seed(env):
     base = env.unwrapped
     env.reset(seed=11)
@@ -109,6 +111,7 @@ def test_deterministic_reset_by_seed(env):
         )
 
 
+@pytest.mark.sim
 def test_blocks_rest_and_have_points_on_table(env):
     base = env.unwrapped
     env.reset(seed=3)
@@ -125,6 +128,7 @@ def test_blocks_rest_and_have_points_on_table(env):
     assert len(cloud.object_points(TABLE_ID)) > 0
 
 
+@pytest.mark.sim
 def test_shelf_points_and_segmentation(env):
     base = env.unwrapped
     env.reset(options={"scene": _goal_scene(1)})
@@ -143,6 +147,7 @@ def test_shelf_points_and_segmentation(env):
         assert np.mean(_points_in_box(pts, o, POINT_TOLERANCE)) > 0.99, f"block {o.id}: points off its box"
 
 
+@pytest.mark.sim
 def test_scene_round_trip(env, tmp_path):
     base = env.unwrapped
     env.reset(seed=21)
@@ -157,6 +162,7 @@ def test_scene_round_trip(env, tmp_path):
         np.testing.assert_allclose(poses[o.id, :3], o.pose[:3], atol=1e-5)
 
 
+@pytest.mark.sim
 def test_success_goal_random_and_stacked(env):
     base = env.unwrapped
     for k in range(len(GOAL_SEEDS)):
@@ -174,6 +180,7 @@ def test_success_goal_random_and_stacked(env):
     assert base.evaluate()["on_shelf"].shape == (1, 4)
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
@@ -200,6 +207,7 @@ def test_bad_scenes_rejected(env, edit, message):
     assert message in str(err.value)
 
 
+@pytest.mark.sim
 def test_no_reconfigure_keeps_sizes_and_config_kwargs():
     e = gym.make(
         ENV_ID,

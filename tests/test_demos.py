@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from spot_maniskill.envs import make_env
-from spot_maniskill.learning.mde import MDE_LABELS
+from spot_maniskill.task import get_task
+
+pytestmark = pytest.mark.sim
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +43,7 @@ def test_mde_samples_from_the_placement_suggesters_proposals(blocks_env):
     from spot_maniskill.planners.factories import load_learned
 
     proposer = load_learned("placement", "SpotBlockStacking-v1")
-    eps = MDE_LABELS["SpotBlockStacking-v1"]["eps"]
+    eps = get_task("SpotBlockStacking-v1").mde_labels.eps
     samples = generate_proposal_episode(blocks_env, 5, 1, np.random.default_rng(5), proposer, eps)
     assert len(samples) == len(samples[0].start.movable_ids) == 3  # k = 1 proposal per object
     for s in samples:

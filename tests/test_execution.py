@@ -93,6 +93,7 @@ def test_min_area_rectangle_recovers_a_rotated_rectangle():
     np.testing.assert_allclose(sorted(sides), [0.04, 0.06], atol=3e-3)
 
 
+@pytest.mark.sim
 def test_block_grasp_from_rendered_cloud_recovers_yaw_and_centre(env):
     for seed in (0, 1, 2):
         env.reset(seed=seed)
@@ -206,6 +207,7 @@ def test_grasps_near_a_failed_one_are_tried_last():
     assert all(np.linalg.norm(g.tcp[:3, 3] - failed) < 1e-9 for g in last_two)
 
 
+@pytest.mark.sim
 def test_task_executor_overrides_and_release_margin(packing):
     from types import SimpleNamespace
 
@@ -221,6 +223,7 @@ def test_task_executor_overrides_and_release_margin(packing):
     assert ex.release_command(0.05) < OPEN and ex.release_command(None) == OPEN
 
 
+@pytest.mark.sim
 def test_rim_pinches_preshape_the_fingers_and_close_on_a_ramp(packing):
     """With ``rim_opening`` (table bussing's default) a rim pinch opens only in proportion to the dish's
     rim radius at the pre-grasp, and its close ramps down from there; blocks keep the one-step close."""
@@ -266,6 +269,7 @@ def executor_config_for_bussing():
     return executor_config_for(SimpleNamespace(unwrapped=SpotTableBussingEnv))
 
 
+@pytest.mark.sim
 def test_shelf_placement_lifts_over_the_wall_and_lands_on_target(packing):
     """A block carried from beside the shelf onto the board next to its side wall: the lift clears the wall
     (a straight lift of min_lift left the held block to scrape it, slip ~8 mm along the fingers and land
@@ -273,12 +277,14 @@ def test_shelf_placement_lifts_over_the_wall_and_lands_on_target(packing):
     target."""
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.scene import Scene
-    from spot_maniskill.tasks.constrained_packing import SUITE_DIR
+    from spot_maniskill.tasks.constrained_packing.env import SUITE_DIR
 
     scene = Scene.load(SUITE_DIR / "003.json")
     packing.reset(seed=1, options={"scene": scene})
     cloud = render_cloud(packing)
-    plan = build_planner(scene, "spot", "oracle", "uniform", "none").plan(cloud, np.random.default_rng(1))
+    plan = build_planner(scene.env_id, scene.goal, "spot", "oracle", "uniform", "none").plan(
+        cloud, np.random.default_rng(1)
+    )
     step = plan.steps[0]
     goal = step.transform @ _pose(packing, step.object_id)
     result = execute_step(packing, cloud, step.object_id, step.transform, executor=StepExecutor(packing))
@@ -289,6 +295,7 @@ def test_shelf_placement_lifts_over_the_wall_and_lands_on_target(packing):
 
 
 # --- execution ------------------------------------------------------------------------------------------
+@pytest.mark.sim
 def test_one_step_plan_executes_with_rotation(env, executor):
     env.reset(seed=0)
     cloud = render_cloud(env)
@@ -310,6 +317,7 @@ def test_one_step_plan_executes_with_rotation(env, executor):
     assert d["steps"][0]["ok"] and isinstance(d["steps"][0]["grasp"]["tcp"], list)
 
 
+@pytest.mark.sim
 def test_unreachable_step_is_reported_not_raised(env, executor):
     env.reset(seed=1)
     cloud = render_cloud(env)
@@ -321,6 +329,7 @@ def test_unreachable_step_is_reported_not_raised(env, executor):
     assert not r.ok and r.reason == "no_points"
 
 
+@pytest.mark.sim
 def test_closed_loop_replans_after_a_nudge(env, executor):
     env.reset(seed=2)
     cloud = render_cloud(env)
@@ -347,6 +356,7 @@ def test_closed_loop_replans_after_a_nudge(env, executor):
     assert result.success
 
 
+@pytest.mark.sim
 def test_deviation_is_small_for_an_unchanged_scene(env):
     env.reset(seed=3)
     a, b = render_cloud(env), render_cloud(env)
@@ -356,6 +366,7 @@ def test_deviation_is_small_for_an_unchanged_scene(env):
     assert object_deviations(b, moved)[RED] > 0.01
 
 
+@pytest.mark.sim
 def test_policy_runs_spot_in_a_plain_loop(env):
     obs, _ = env.reset(seed=4)
     cloud = render_cloud(env)
@@ -375,6 +386,7 @@ def test_policy_runs_spot_in_a_plain_loop(env):
     assert policy.result.env_steps == len(successes) - 1  # the last call held still
 
 
+@pytest.mark.sim
 def test_rim_pick_and_place_of_a_bowl_on_the_bussing_table():
     import dataclasses
 

@@ -5,8 +5,10 @@ import pytest
 
 from spot_maniskill.envs import make_env
 from spot_maniskill.observation import observe
-from spot_maniskill.planners.heuristics import make_task, task_for_scene
 from spot_maniskill.suites import load_suite
+from spot_maniskill.task import get_task
+
+pytestmark = pytest.mark.sim
 
 ORDER = ["red_block", "green_block", "blue_block"]
 
@@ -40,13 +42,13 @@ def _stack(dx_top=0.0, yaw_deg=(0, 20, 40), base=(0.0, 0.05)):
 def test_block_goal_matches_evaluate_on_constructed_scenes(blocks_env, scene, expected):
     obs, _ = blocks_env.reset(options={"scene": scene})
     sim = bool(blocks_env.unwrapped.evaluate()["success"][0])
-    task = make_task("SpotBlockStacking-v1", order=scene["goal"]["order"])
+    task = get_task("SpotBlockStacking-v1").make_goal(order=scene["goal"]["order"])
     assert sim == expected
     assert task.goal(observe(blocks_env, obs)) == sim
 
 
 def test_block_goal_matches_evaluate_on_suite_scenes(blocks_env):
-    task = make_task("SpotBlockStacking-v1", order=ORDER)
+    task = get_task("SpotBlockStacking-v1").make_goal(order=ORDER)
     for scene in load_suite("block_stacking/len1")[:5] + load_suite("block_stacking/len3")[:5]:
         obs, _ = blocks_env.reset(options={"scene": scene})
         cloud = observe(blocks_env, obs)
@@ -70,14 +72,14 @@ def test_packing_goal_matches_evaluate(packing_env):
         cloud = observe(packing_env, obs)
         sim = bool(packing_env.unwrapped.evaluate()["success"][0])
         assert sim == (scene.meta.get("sampler") == "goal")
-        task = task_for_scene(scene)
+        task = get_task(scene.env_id).make_goal(scene.goal)
         assert task.goal(cloud) == sim, scene.meta
         assert task.shelf_surface(cloud).z == pytest.approx(0.12)
 
 
 def test_packing_goal_false_with_one_block_left_on_table(packing_env):
     scene = next(s for s in load_suite("constrained_packing") if s.meta.get("sampler") == "goal")
-    task = task_for_scene(scene)
+    task = get_task(scene.env_id).make_goal(scene.goal)
     goal = scene.to_dict()
     goal["objects"][3]["pose"][:3] = [-0.15, 0.3, goal["objects"][3]["size"][2] / 2]
     obs, _ = packing_env.reset(options={"scene": goal})
@@ -94,9 +96,9 @@ def bussing_env():
 
 def _bussing_goal_scene(env, towers_index: int, seed: int):
     from spot_maniskill.scene import Scene, SceneObject
-    from spot_maniskill.tasks import bussing_samplers
-    from spot_maniskill.tasks.table_bussing import GOAL_TYPE, VARIANTS
-    from spot_maniskill.tasks.tableware import TABLEWARE
+    from spot_maniskill.tasks.table_bussing import samplers as bussing_samplers
+    from spot_maniskill.tasks.table_bussing.config import GOAL_TYPE, VARIANTS
+    from spot_maniskill.tasks.table_bussing.tableware import TABLEWARE
 
     base = env.unwrapped
     classes = VARIANTS[base.variant]
@@ -108,8 +110,8 @@ def _bussing_goal_scene(env, towers_index: int, seed: int):
 
 
 def test_bussing_goal_matches_evaluate(bussing_env):
-    from spot_maniskill.tasks.bussing_samplers import goal_states
-    from spot_maniskill.tasks.table_bussing import VARIANTS
+    from spot_maniskill.tasks.table_bussing.config import VARIANTS
+    from spot_maniskill.tasks.table_bussing.samplers import goal_states
 
     classes = VARIANTS[bussing_env.unwrapped.variant]
     n_goals = len(goal_states(classes, classes.index("plate")))
@@ -123,6 +125,6 @@ def test_bussing_goal_matches_evaluate(bussing_env):
         for _ in range(3):
             obs, *_ = bussing_env.step(None)
         sim = bool(bussing_env.unwrapped.evaluate()["success"][0])
-        assert task_for_scene(scene).goal(observe(bussing_env, obs)) == sim, scene.meta
+        assert get_task(scene.env_id).make_goal(scene.goal).goal(observe(bussing_env, obs)) == sim, scene.meta
         outcomes.append(sim)
     assert outcomes[:n_goals] == [True] * n_goals and not any(outcomes[n_goals:])

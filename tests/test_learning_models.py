@@ -23,6 +23,7 @@ from spot_maniskill.learning.suggesters import (
 )
 from spot_maniskill.learning.synthetic import make_deviation_sample, make_transition
 from spot_maniskill.learning.taxposed import TAXPoseD, TAXPoseDConfig, select_latents
+from spot_maniskill.planners import interfaces
 
 torch.set_num_threads(2)
 torch.set_flush_denormal(True)  # subnormals make tiny CPU trainings ~40x slower
@@ -65,7 +66,7 @@ def _moved(cloud: SegmentedCloud, G: np.ndarray) -> SegmentedCloud:
 def test_placement_output_moves_with_the_scene(make):
     """Yaw + planar translation of the whole scene moves every suggestion with it: T' = G T G^-1."""
     model = make().eval()
-    sugg = LearnedPlacementSuggester(model, snap=False)
+    sugg = LearnedPlacementSuggester(model, yaw_snap=False, support_snap=False)
     t = make_transition("SynthStacking", 3)
     G = _yaw_motion(1.1, [0.3, -0.2])
     ((T1, p1),) = sugg.suggest(t.before, [t.moved_id], 5, np.random.default_rng(7))
@@ -191,7 +192,6 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
 
 
 def test_adapters_conform_to_planner_interfaces():
-    interfaces = pytest.importorskip("spot_maniskill.planners.interfaces")
     torch.manual_seed(0)
     t = make_transition("SynthStacking", 5)
     obj = LearnedObjectSuggester(
@@ -243,12 +243,11 @@ def test_mde_label_orders_good_and_bad_executions():
     assert stable and fell and min(fell) > max(stable)
 
 
-def test_planner_factory_loads_learned_checkpoints(tmp_path):
-    factories = pytest.importorskip("spot_maniskill.planners.factories")
-    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
+def test_loading_wraps_a_placement_checkpoint_in_the_suggester(tmp_path):
+    from spot_maniskill.learning.loading import load_placement_suggester
 
     path = save_checkpoint(tmp_path / "SynthStacking" / "dense_head.pt", small_dense(), {"steps": 1})
-    sugg = factories.load_learned("placement", "SynthStacking", checkpoint_dir=tmp_path)
+    sugg = load_placement_suggester("SynthStacking", checkpoint_dir=tmp_path)
     assert isinstance(sugg, LearnedPlacementSuggester)
     assert path.is_file()
 
@@ -350,8 +349,8 @@ def test_dense_head_table_radius_spreads_table_picks_only(monkeypatch):
 
 
 def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_path):
+    from spot_maniskill.learning.checkpoints import MissingCheckpointError
     from spot_maniskill.pipeline import build_planner
-    from spot_maniskill.planners.factories import MissingCheckpointError
     from spot_maniskill.scene import Scene
     from spot_maniskill.suites import SCENES_DIR
 
@@ -360,7 +359,9 @@ def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_pat
     save_checkpoint(env_dir / "dense_head.pt", small_dense(), {"steps": 1})
 
     def placement_model(choice):
-        planner = build_planner(scene, "spot", choice, "uniform", "none", checkpoint_dir=tmp_path)
+        planner = build_planner(
+            scene.env_id, scene.goal, "spot", choice, "uniform", "none", checkpoint_dir=tmp_path
+        )
         return type(planner.placement.model)
 
     assert placement_model("learned") is DenseHead and placement_model("dense") is DenseHead

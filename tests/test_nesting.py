@@ -116,7 +116,7 @@ def test_dense_head_context_stages_are_used_and_legacy_configs_load_without_them
 
 
 def test_a_bowl_nested_in_the_reference_plate_counts_as_on_it():
-    from spot_maniskill.planners.heuristics import TableBussingTask
+    from spot_maniskill.tasks.table_bussing.goal import TableBussingGoal
 
     plate = table_points(0.005, half=0.11, spacing=0.01)  # the plate's rim edge is its lowest visible point
     plate = np.concatenate([plate, plate + [0, 0, 0.026]])
@@ -128,8 +128,8 @@ def test_a_bowl_nested_in_the_reference_plate_counts_as_on_it():
         int
     )
     cloud = SegmentedCloud(pts, ids, {0: "plate", 1: "bowl", TABLE_ID: "table"})
-    assert TableBussingTask(reference_id=0).goal(cloud)
-    assert not TableBussingTask(reference_id=0, min_rise=0.003).goal(cloud)  # the old rule
+    assert TableBussingGoal(reference_id=0).goal(cloud)
+    assert not TableBussingGoal(reference_id=0, min_rise=0.003).goal(cloud)  # the old rule
 
 
 def test_oracle_tops_only_skips_a_bowl_holding_a_cup():

@@ -41,8 +41,22 @@ def test_wheel_contains_code_and_assets(tmp_path):
     )
     (wheel,) = tmp_path.glob("spot_maniskill-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    assert "spot_maniskill/tasks/block_stacking.py" in names
-    assert "spot_maniskill/planners/__init__.py" in names
+    # every package of the source tree, under its installed name: the task packages among them
+    mapped = {
+        "tasks": "spot_maniskill/tasks",
+        "planners": "spot_maniskill/planners",
+        "assets": "spot_maniskill/assets",
+    }
+    for init in ROOT.glob("**/__init__.py"):
+        rel = init.relative_to(ROOT)
+        if rel.parts[0] not in (*mapped, "spot_maniskill"):
+            continue
+        installed = "/".join([mapped.get(rel.parts[0], rel.parts[0]), *rel.parts[1:]])
+        assert installed in names, f"{rel} is not in the wheel (pyproject.toml's packages?)"
+        for module in init.parent.glob("*.py"):
+            assert installed.replace("__init__.py", module.name) in names, module
+    for task in ("block_stacking", "constrained_packing", "table_bussing"):
+        assert f"spot_maniskill/tasks/{task}/__init__.py" in names
     assert not any(n.startswith(("tasks/", "planners/", "assets/")) for n in names)
     scenes = [n for n in names if n.startswith("spot_maniskill/assets/scenes/") and n.endswith(".json")]
     assert len(scenes) >= 40

@@ -3,32 +3,26 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from planner_synthetic import box_points, make_cloud, packing_scene
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from planner_synthetic import box_points, make_cloud, packing_scene  # noqa: E402
-
-from spot_maniskill import se3  # noqa: E402
-from spot_maniskill.cloud import SHELF_ID  # noqa: E402
-from spot_maniskill.learning.suggesters import (  # noqa: E402
-    COMPACTION_ENVS,
-    LearnedPlacementSuggester,
+from spot_maniskill import se3
+from spot_maniskill.cloud import SHELF_ID
+from spot_maniskill.learning.refinement import merge_duplicates
+from spot_maniskill.learning.suggesters import LearnedPlacementSuggester
+from spot_maniskill.pipeline import build_planner
+from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
+from spot_maniskill.shapes import object_corners, oriented_box
+from spot_maniskill.task import get_task
+from spot_maniskill.tasks.constrained_packing.compaction import (
     ShelfCompaction,
+    ShelfCompactionRefiner,
     board_placement,
     compact_on_board,
     estimate_free_board,
-    merge_duplicates,
 )
-from spot_maniskill.planners.configs import make_planner  # noqa: E402
-from spot_maniskill.planners.heuristics import make_task  # noqa: E402
-from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation  # noqa: E402
-from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig  # noqa: E402
-from spot_maniskill.shapes import object_corners, oriented_box  # noqa: E402
 
 PACKING = "SpotConstrainedPacking-v1"
 # `tasks.shelf.ShelfConfig` defaults (not imported: that module pulls in SAPIEN): free board
@@ -182,7 +176,7 @@ def test_compaction_packs_against_neighbours_without_overlap():
     assert lo2[0] >= board.xy_min[0] - CFG.edge_tolerance and lo2[1] >= board.xy_min[1] + CFG.side_gap - 1e-9
     for q in placed.values():
         assert separated((lo2, hi2), q, CFG.finger_gap * min(CFG.gap_scales) - 1e-9, 0.0)
-    assert make_task(PACKING).goal(cloud.transform_object(2, T))
+    assert get_task(PACKING).make_goal().goal(cloud.transform_object(2, T))
 
 
 def test_compaction_prefers_a_free_side_wall_to_a_neighbour():
@@ -214,47 +208,56 @@ def test_compaction_leaves_other_proposals_and_merges_duplicates():
     assert not moved.any() and np.array_equal(same, Ts)
 
 
-def test_learned_suggester_compaction_switch():
-    assert PACKING in COMPACTION_ENVS
-    assert LearnedPlacementSuggester(None).compaction is None
-    assert LearnedPlacementSuggester(None, compaction=True).compaction == ShelfCompaction()
-    custom = ShelfCompaction(finger_gap=0.015)
-    assert LearnedPlacementSuggester(None, compaction=custom).compaction is custom
+def test_packing_compacts_learned_proposals_as_a_named_prior():
+    task = get_task(PACKING)
+    assert "shelf_compaction" in task.priors
+    (refiner,) = task.placement_refiners()
+    assert isinstance(refiner, ShelfCompactionRefiner) and refiner.config == ShelfCompaction()
+    assert task.placement_refiners({"shelf_compaction"}) == []
+    assert "shelf_compaction" not in get_task("SpotBlockStacking-v1").priors
 
 
 def test_oracle_packs_four_blocks_with_compaction():
     cloud = packing_cloud({})
-    planner = make_planner(
-        "spot", PACKING, GeometricPlacementOracle(), UniformObjectSuggester(), ZeroDeviation()
+    planner = build_planner(
+        PACKING,
+        planner="spot",
+        placement="oracle",
+        object_suggester=UniformObjectSuggester(),
+        deviation=ZeroDeviation(),
     )
     plan = planner.plan(cloud, np.random.default_rng(0))
     assert plan.found and plan.stats.path_length == 4
     end = plan.cloud_after(4)
-    assert make_task(PACKING).goal(end)
+    assert get_task(PACKING).make_goal().goal(end)
     boxes = [footprint(end, q, np.eye(4)) for q in range(4)]
     for a in range(4):
         assert boxes[a][0][2] == pytest.approx(TOP, abs=0.002)
         for b in range(a):
             assert separated(boxes[a], boxes[b], 0.01 - 1e-6, 0.004 - 1e-6)
     # the shelf spots were compacted: every block touches (with its gap) the back wall or a block
-    ((T, _),) = GeometricPlacementOracle().suggest(cloud, [0], 5, np.random.default_rng(0))
+    ((T, _),) = GeometricPlacementOracle(get_task(PACKING).oracle).suggest(
+        cloud, [0], 5, np.random.default_rng(0)
+    )
     backs = [footprint(cloud, 0, t)[1][0] for t in T if footprint(cloud, 0, t)[0][2] > 0.1]
     assert backs and all(b == pytest.approx(BOARD_HI[0] - CFG.finger_gap, abs=0.003) for b in backs)
     # switched off: the grid spots again
-    ((T, _),) = GeometricPlacementOracle(OracleConfig(compact_shelf=False)).suggest(
-        cloud, [0], 5, np.random.default_rng(0)
-    )
+    ((T, _),) = GeometricPlacementOracle(OracleConfig()).suggest(cloud, [0], 5, np.random.default_rng(0))
     assert len(T) == 5
 
 
 def test_oracle_still_plans_on_a_plain_board():
     cloud = packing_scene({0: (0.1, -0.1)}, {1: (-0.15, 0.1), 2: (-0.15, -0.1)})
-    planner = make_planner(
-        "spot", PACKING, GeometricPlacementOracle(), UniformObjectSuggester(), ZeroDeviation()
+    planner = build_planner(
+        PACKING,
+        planner="spot",
+        placement="oracle",
+        object_suggester=UniformObjectSuggester(),
+        deviation=ZeroDeviation(),
     )
     plan = planner.plan(cloud, np.random.default_rng(0))
     assert plan.found and plan.stats.path_length == 2
-    assert make_task(PACKING).goal(plan.cloud_after(2))
+    assert get_task(PACKING).make_goal().goal(plan.cloud_after(2))
 
 
 class _StubModel:
@@ -290,7 +293,8 @@ def test_learned_suggester_applies_compaction_merge_and_fallback():
     def run(compaction):
         model = _StubModel(props, probs)
         model.ids = [1, 2]
-        s = LearnedPlacementSuggester(model, compaction=compaction)
+        refiners = [ShelfCompactionRefiner(compaction)] if compaction is not None else []
+        s = LearnedPlacementSuggester(model, refiners=refiners)
         return s.suggest(cloud, [1, 2], 3, np.random.default_rng(0))
 
     (T1, p1), (T2, p2) = run(ShelfCompaction(fallback=True))

@@ -2,26 +2,18 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from planner_synthetic import BLOCK, block_scene, box_points, make_cloud, packing_scene, tableware
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from planner_synthetic import BLOCK, block_scene, box_points, make_cloud, packing_scene, tableware  # noqa: E402
-
-from spot_maniskill import se3  # noqa: E402
-from spot_maniskill.cloud import CloudError  # noqa: E402
-from spot_maniskill.planners.collision import CollisionConfig, VoxelCollision  # noqa: E402
-from spot_maniskill.planners.heuristics import (  # noqa: E402
-    BlockStackingTask,
-    ConstrainedPackingTask,
-    TableBussingTask,
-    estimate_support_surface,
-    make_task,
-)
+from spot_maniskill import se3
+from spot_maniskill.cloud import CloudError
+from spot_maniskill.planners.collision import CollisionConfig, VoxelCollision
+from spot_maniskill.surfaces import estimate_support_surface
+from spot_maniskill.task import get_task
+from spot_maniskill.tasks.block_stacking.goal import BlockStackingGoal
+from spot_maniskill.tasks.constrained_packing.goal import ConstrainedPackingGoal
+from spot_maniskill.tasks.table_bussing.goal import TableBussingGoal
 
 
 # --- collision ------------------------------------------------------------------------------------
@@ -81,7 +73,7 @@ def test_collision_bounds_follow_table_height_and_centre():
 
 # --- block stacking -------------------------------------------------------------------------------
 def test_block_stacking_heuristic_counts_blocks_out_of_place():
-    task = make_task("SpotBlockStacking-v1")
+    task = get_task("SpotBlockStacking-v1").make_goal()
     spread = block_scene({"red_block": (-0.1, 0, 0), "green_block": (0.0, 0.1, 0), "blue_block": (0.1, 0, 0)})
     assert task.heuristic(spread) == 2 and not task.goal(spread)  # paper example
     goal = block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)})
@@ -89,25 +81,25 @@ def test_block_stacking_heuristic_counts_blocks_out_of_place():
     wrong = block_scene({"red_block": (0, 0, 0), "green_block": (0, 0, 1), "blue_block": (0, 0, 2)})
     assert task.heuristic(wrong) == 3
     half = block_scene({"blue_block": (0, 0, 0), "red_block": (0, 0, 1), "green_block": (0.1, 0, 0)})
-    assert BlockStackingTask(heuristic_kind="out_of_place").heuristic(half) == 2
+    assert BlockStackingGoal(heuristic_kind="out_of_place").heuristic(half) == 2
     assert task.heuristic(half) == 3  # red is in green's way: off, then back on top
     # a configurable goal order makes the "wrong" stack right
-    assert BlockStackingTask(order=["blue_block", "green_block", "red_block"]).goal(wrong)
+    assert BlockStackingGoal(order=["blue_block", "green_block", "red_block"]).goal(wrong)
 
 
 def test_block_stacking_tolerances_and_table_height():
-    task = BlockStackingTask()
+    task = BlockStackingGoal()
     near = block_scene({"blue_block": (0, 0, 0), "green_block": (0.01, 0, 1), "red_block": (0.01, 0, 2)})
     far = block_scene({"blue_block": (0, 0, 0), "green_block": (0.02, 0, 1), "red_block": (0.02, 0, 2)})
     assert task.goal(near) and not task.goal(far)
-    paper = BlockStackingTask(heuristic_kind="out_of_place")
+    paper = BlockStackingGoal(heuristic_kind="out_of_place")
     assert paper.heuristic(far) == 2  # blue in place, green 2 cm off -> green and red out of place
     assert (
-        BlockStackingTask(table_z=0.03, heuristic_kind="out_of_place").heuristic(near) == 3
+        BlockStackingGoal(table_z=0.03, heuristic_kind="out_of_place").heuristic(near) == 3
     )  # bottom no longer at table height
     # moves: red sits on green, which must be re-placed first -> red leaves and comes back
     assert task.heuristic(far) == 3
-    assert BlockStackingTask(table_z=0.03).heuristic(near) == 5
+    assert BlockStackingGoal(table_z=0.03).heuristic(near) == 5
     # score: better aligned stacks score higher
     assert task.score(
         block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)})
@@ -118,20 +110,20 @@ def test_block_stacking_moves_heuristic_is_the_plan_length_of_an_inverted_stack(
     # green on the table, red on green, blue on red; goal red / green / blue (top -> bottom): 4 moves
     # (blue down, red off, green onto blue, red onto green); the paper's count says 3
     inverted = block_scene({"green_block": (0, 0, 0), "red_block": (0, 0, 1), "blue_block": (0, 0, 2)})
-    assert BlockStackingTask().heuristic(inverted) == 4
-    assert BlockStackingTask(heuristic_kind="out_of_place").heuristic(inverted) == 3
+    assert BlockStackingGoal().heuristic(inverted) == 4
+    assert BlockStackingGoal(heuristic_kind="out_of_place").heuristic(inverted) == 3
     # blue in place, red on blue, green on red: green and red both leave and come back (4 moves)
     wrong_middle = block_scene({"blue_block": (0, 0, 0), "red_block": (0, 0, 1), "green_block": (0, 0, 2)})
-    assert BlockStackingTask().heuristic(wrong_middle) == 4
+    assert BlockStackingGoal().heuristic(wrong_middle) == 4
     # green 2 cm off on a placed blue, red elsewhere on the table: one move each
     off = block_scene({"blue_block": (0, 0, 0), "green_block": (0.02, 0, 1), "red_block": (0.2, 0, 0)})
-    assert BlockStackingTask().heuristic(off) == 2
+    assert BlockStackingGoal().heuristic(off) == 2
     with pytest.raises(ValueError, match="heuristic_kind"):
-        BlockStackingTask(heuristic_kind="nope")
+        BlockStackingGoal(heuristic_kind="nope")
 
 
 def test_block_stacking_batched_evaluate_matches_single():
-    task = BlockStackingTask()
+    task = BlockStackingGoal()
     clouds = [
         block_scene({"red_block": (-0.1, 0, 0), "green_block": (0.0, 0.1, 0), "blue_block": (0.1, 0, 0)}),
         block_scene({"blue_block": (0, 0, 0), "green_block": (0, 0, 1), "red_block": (0, 0, 2)}),
@@ -156,7 +148,7 @@ def bussing(cup_xy=(0.08, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.0, 0.0)):
 
 
 def test_table_bussing_goal_uses_thresholds_not_h_zero():
-    task = make_task("SpotTableBussing-v1", heuristic_kind="distance")  # the paper's heuristic
+    task = get_task("SpotTableBussing-v1").make_goal(heuristic_kind="distance")  # the paper's heuristic
     ok = bussing(cup_xy=(0.08, 0.0))
     h, goal, score = task.evaluate_cloud(ok)
     assert goal and h == pytest.approx(0.08, abs=1e-3) and score == pytest.approx(-h)
@@ -169,7 +161,7 @@ def test_table_bussing_goal_uses_thresholds_not_h_zero():
 
 
 def test_table_bussing_moves_heuristic_counts_objects_still_to_move():
-    task = make_task("SpotTableBussing-v1")  # default: moves
+    task = get_task("SpotTableBussing-v1").make_goal()  # default: moves
     h, goal, score = task.evaluate_cloud(bussing(cup_xy=(0.08, 0.0)))
     assert goal and h == pytest.approx(0.1 * 0.08 / 3, abs=1e-3) and score == pytest.approx(-0.08, abs=1e-3)
     assert task.heuristic(bussing(cup_xy=(0.1, 0.0))) == pytest.approx(1 + 0.1 * 0.1 / 3, abs=1e-3)
@@ -177,16 +169,16 @@ def test_table_bussing_moves_heuristic_counts_objects_still_to_move():
     far_dist = np.hypot(0.2, 0.1) + 0.2 + np.hypot(0.1, 0.1)
     assert task.heuristic(far) == pytest.approx(3 + 0.1 * far_dist / 3, abs=2e-3)
     with pytest.raises(ValueError, match="heuristic_kind"):
-        make_task("SpotTableBussing-v1", heuristic_kind="nope")
+        get_task("SpotTableBussing-v1").make_goal(heuristic_kind="nope")
 
 
 def test_table_bussing_reference_plate_and_override():
     cloud = bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.05, 0.0))
-    assert TableBussingTask().goal(cloud)  # reference = plate #0, plate #1 is 5 cm off
-    h_ref1 = TableBussingTask(reference_id=1, heuristic_kind="distance").heuristic(cloud)
+    assert TableBussingGoal().goal(cloud)  # reference = plate #0, plate #1 is 5 cm off
+    h_ref1 = TableBussingGoal(reference_id=1, heuristic_kind="distance").heuristic(cloud)
     assert h_ref1 == pytest.approx(0.15, abs=2e-3)  # three objects 5 cm from plate #1
     with pytest.raises(CloudError, match="plate or bowl"):
-        TableBussingTask().heuristic(make_cloud([("cup", tableware("cup", 0, 0))]))
+        TableBussingGoal().heuristic(make_cloud([("cup", tableware("cup", 0, 0))]))
 
 
 # --- constrained packing --------------------------------------------------------------------------
@@ -199,7 +191,7 @@ def test_shelf_surface_estimate():
 
 
 def test_packing_heuristic_and_goal():
-    task = make_task("SpotConstrainedPacking-v1")
+    task = get_task("SpotConstrainedPacking-v1").make_goal()
     done = packing_scene({0: (0.1, -0.1), 1: (0.1, 0.0), 2: (0.2, 0.1)}, {})
     assert task.goal(done) and task.heuristic(done) == 0
     one_off = packing_scene({0: (0.1, -0.1), 1: (0.1, 0.0)}, {2: (-0.15, 0.0)})
@@ -217,16 +209,16 @@ def test_packing_heuristic_and_goal():
     )
     assert not task.goal(stacked) and task.heuristic(stacked) >= 1
     # explicit shelf parameters override the estimate
-    assert ConstrainedPackingTask(shelf_z=0.2, shelf_xy_min=(0, -1), shelf_xy_max=(1, 1)).heuristic(done) >= 3
+    assert ConstrainedPackingGoal(shelf_z=0.2, shelf_xy_min=(0, -1), shelf_xy_max=(1, 1)).heuristic(done) >= 3
 
 
 def test_missing_object_errors_name_the_object():
     cloud = block_scene({"red_block": (-0.1, 0, 0), "green_block": (0.0, 0.1, 0), "blue_block": (0.1, 0, 0)})
     occluded = cloud.select(cloud.object_ids != 0)  # red_block fully occluded, still in classes
     with pytest.raises(CloudError, match="red_block#0 has no visible points"):
-        BlockStackingTask().heuristic(occluded)
+        BlockStackingGoal().heuristic(occluded)
     with pytest.raises(CloudError, match="no yellow_block"):
-        BlockStackingTask(order=["yellow_block", "blue_block"]).heuristic(cloud)
+        BlockStackingGoal(order=["yellow_block", "blue_block"]).heuristic(cloud)
 
 
 def test_action_ratios_on_a_cloud():
@@ -243,9 +235,9 @@ def test_action_ratios_on_a_cloud():
 
 def test_packing_footprint_must_lie_on_the_board():
     edge = packing_scene({0: (0.24, 0.0)}, {})  # centre on the board, footprint 1.5 cm over the edge
-    assert not ConstrainedPackingTask().goal(edge)
-    assert ConstrainedPackingTask(footprint=False).goal(edge)
-    assert ConstrainedPackingTask().goal(packing_scene({0: (0.22, 0.0)}, {}))
+    assert not ConstrainedPackingGoal().goal(edge)
+    assert ConstrainedPackingGoal(footprint=False).goal(edge)
+    assert ConstrainedPackingGoal().goal(packing_scene({0: (0.22, 0.0)}, {}))
 
 
 def test_lowered_under_flags_placements_into_or_under_a_raised_object():
@@ -282,7 +274,7 @@ class _UnderThenBeside:
 
 
 def test_bussing_planner_drops_placements_under_a_raised_plate_and_keeps_k_feasible():
-    from spot_maniskill.planners.configs import make_planner
+    from spot_maniskill.pipeline import build_planner
     from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
 
     cloud = make_cloud(
@@ -294,12 +286,12 @@ def test_bussing_planner_drops_placements_under_a_raised_plate_and_keeps_k_feasi
     )
     for max_overhang, expect in ((0.01, 2), (None, 2)):
         grid = {"size_xy": 0.8, "max_overhang": max_overhang}
-        planner = make_planner(
-            "spot",
+        planner = build_planner(
             "SpotTableBussing-v1",
-            _UnderThenBeside(),
-            UniformObjectSuggester(),
-            ZeroDeviation(),
+            planner="spot",
+            placement=_UnderThenBeside(),
+            object_suggester=UniformObjectSuggester(),
+            deviation=ZeroDeviation(),
             k=2,
             collision=CollisionConfig(**grid),
         )
@@ -344,9 +336,9 @@ class _OntoCupThenPlate:
 
 
 def test_bussing_planner_drops_a_bowl_onto_a_cup_by_the_tasks_class_rule():
-    from spot_maniskill.planners.configs import make_planner
+    from spot_maniskill.pipeline import build_planner
     from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
-    from spot_maniskill.tableware_rules import ACCEPTS
+    from spot_maniskill.tasks.table_bussing.rules import ACCEPTS
 
     cloud = make_cloud(
         [
@@ -356,12 +348,12 @@ def test_bussing_planner_drops_a_bowl_onto_a_cup_by_the_tasks_class_rule():
         ]
     )
     for accepts in (ACCEPTS, None):
-        planner = make_planner(
-            "spot",
+        planner = build_planner(
             "SpotTableBussing-v1",
-            _OntoCupThenPlate(),
-            UniformObjectSuggester(),
-            ZeroDeviation(),
+            planner="spot",
+            placement=_OntoCupThenPlate(),
+            object_suggester=UniformObjectSuggester(),
+            deviation=ZeroDeviation(),
             k=2,
             collision=CollisionConfig(size_xy=0.8, accepts=accepts),
         )
@@ -424,9 +416,9 @@ class _Spots:
     ids=["cup-on-plate-rim", "bowl-edge-on-cup"],
 )
 def test_bussing_planner_drops_placements_off_their_hosts_footprint(moved, spots, kept_x):
-    from spot_maniskill.planners.configs import make_planner
+    from spot_maniskill.pipeline import build_planner
     from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
-    from spot_maniskill.tableware_rules import ACCEPTS
+    from spot_maniskill.tasks.table_bussing.rules import ACCEPTS
 
     cloud = make_cloud(
         [
@@ -437,12 +429,12 @@ def test_bussing_planner_drops_placements_off_their_hosts_footprint(moved, spots
     )
     start_x = -0.2
     for tol in (None, 0.005):
-        planner = make_planner(
-            "spot",
+        planner = build_planner(
             "SpotTableBussing-v1",
-            _Spots(moved, spots),
-            UniformObjectSuggester(),
-            ZeroDeviation(),
+            planner="spot",
+            placement=_Spots(moved, spots),
+            object_suggester=UniformObjectSuggester(),
+            deviation=ZeroDeviation(),
             k=2,
             collision=CollisionConfig(size_xy=0.8, accepts=ACCEPTS, support_tolerance=tol),
         )
@@ -456,6 +448,9 @@ def test_bussing_planner_drops_placements_off_their_hosts_footprint(moved, spots
             assert xs == kept_x and pruned == 1
 
 
-def test_bussing_task_checks_centred_support():
-    assert TableBussingTask.collision_grid["support_tolerance"] == pytest.approx(0.005)
-    assert BlockStackingTask.collision_grid.get("support_tolerance") is None
+def test_bussing_task_checks_centred_support_as_a_named_prior():
+    bussing = get_task("SpotTableBussing-v1")
+    assert bussing.collision_fields()["support_tolerance"] == pytest.approx(0.005)
+    assert "support_tolerance" not in bussing.collision_fields({"centred_support"})
+    assert bussing.collision_fields({"class_rules"}).get("accepts") is None
+    assert "support_tolerance" not in get_task("SpotBlockStacking-v1").collision_fields()

@@ -3,24 +3,24 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
+from planner_synthetic import FixedSpotsSuggester, scene_of_length
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from planner_synthetic import FixedSpotsSuggester, scene_of_length  # noqa: E402
-
-from spot_maniskill.planners.configs import make_planner  # noqa: E402
-from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation  # noqa: E402
-from spot_maniskill.planners.plan import Plan  # noqa: E402
-from spot_maniskill.planners.visualize import plan_graph_dot, plot_plan_strip, render_graph, search_graph_dot  # noqa: E402
+from spot_maniskill.pipeline import build_planner
+from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+from spot_maniskill.planners.plan import Plan
+from spot_maniskill.planners.visualize import plan_graph_dot, plot_plan_strip, render_graph, search_graph_dot
 
 
 def _plan(length=3, **kw):
-    p = make_planner(
-        "spot", "SpotBlockStacking-v1", FixedSpotsSuggester(), UniformObjectSuggester(), ZeroDeviation(), **kw
+    p = build_planner(
+        "SpotBlockStacking-v1",
+        planner="spot",
+        placement=FixedSpotsSuggester(),
+        object_suggester=UniformObjectSuggester(),
+        deviation=ZeroDeviation(),
+        **kw,
     )
     return p.plan(scene_of_length(length))
 

@@ -2,15 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
-
-from planner_synthetic import (  # noqa: E402
+from planner_synthetic import (
     FixedSpotsSuggester,
     HeightDeviation,
     SkewedObjectSuggester,
@@ -22,24 +16,25 @@ from planner_synthetic import (  # noqa: E402
     tableware,
 )
 
-from spot_maniskill import se3  # noqa: E402
-from spot_maniskill.cloud import CloudError, SegmentedCloud  # noqa: E402
-from spot_maniskill.planners.configs import CONFIGS, make_planner  # noqa: E402
-from spot_maniskill.planners.factories import MissingCheckpointError  # noqa: E402
-from spot_maniskill.planners.heuristics import make_task  # noqa: E402
-from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation  # noqa: E402
-from spot_maniskill.planners.oracles import GeometricPlacementOracle  # noqa: E402
+from spot_maniskill import se3
+from spot_maniskill.cloud import CloudError, SegmentedCloud
+from spot_maniskill.learning.checkpoints import MissingCheckpointError
+from spot_maniskill.pipeline import build_planner
+from spot_maniskill.planners.configs import CONFIGS
+from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
+from spot_maniskill.planners.oracles import GeometricPlacementOracle
+from spot_maniskill.task import get_task
 
 STACK = "SpotBlockStacking-v1"
 
 
 def planner(name="spot", placement=None, obj=None, dev=None, task=STACK, **kw):
-    return make_planner(
-        name,
+    return build_planner(
         task,
-        placement or FixedSpotsSuggester(),
-        obj or UniformObjectSuggester(),
-        dev or ZeroDeviation(),
+        planner=name,
+        placement=placement or FixedSpotsSuggester(),
+        object_suggester=obj or UniformObjectSuggester(),
+        deviation=dev or ZeroDeviation(),
         **kw,
     )
 
@@ -47,7 +42,7 @@ def planner(name="spot", placement=None, obj=None, dev=None, task=STACK, **kw):
 @pytest.mark.parametrize("length", [0, 1, 2, 3, 4])
 def test_astar_finds_optimal_length_plans(length):
     cloud = scene_of_length(length)
-    task = make_task(STACK)
+    task = get_task(STACK).make_goal()
     plan = planner().plan(cloud)
     assert plan.found and plan.stats.path_length == length == len(plan.steps)
     assert task.goal(plan.cloud_after(length))
@@ -70,7 +65,7 @@ def test_astar_with_geometric_oracle_random_scenes():
         cloud = scene_of_length(3, np.random.default_rng(seed))
         plan = planner(placement=GeometricPlacementOracle()).plan(cloud)
         assert plan.found and plan.stats.path_length == 3
-        assert make_task(STACK).goal(plan.cloud_after(3))
+        assert get_task(STACK).make_goal().goal(plan.cloud_after(3))
 
 
 def test_no_plan_is_a_normal_result_with_statistics():
@@ -185,7 +180,7 @@ def test_beam_greedy_and_random_rollouts():
     assert rr.stats.expanded <= 200 and rr.stats.rollouts >= 1
     assert rr.stats.generated - 1 <= rr.stats.expanded  # one child per expansion
     if rr.found:
-        assert make_task(STACK).goal(rr.cloud_after(len(rr.steps)))
+        assert get_task(STACK).make_goal().goal(rr.cloud_after(len(rr.steps)))
     rr2 = planner("random_rollouts").plan(cloud)
     assert rr2.stats.expanded == rr.stats.expanded and rr2.found == rr.found  # seeded: deterministic
 
@@ -213,7 +208,7 @@ def test_learned_defaults_raise_with_training_command(tmp_path):
     with pytest.raises(
         MissingCheckpointError, match=r"python -m spot_maniskill\.train placement --env SpotBlockStacking-v1"
     ):
-        make_planner("spot", STACK, checkpoint_dir=tmp_path)
+        build_planner(STACK, planner="spot", checkpoint_dir=tmp_path)
     assert set(CONFIGS) >= {"spot", "beam", "random_rollouts", "greedy", "no_object_suggester", "no_collision",
                             "no_deviation", "no_probability", "no_duplicate_detection"}  # fmt: skip
 
@@ -222,7 +217,7 @@ def test_packing_and_bussing_plans_with_oracle():
     cloud = packing_scene({0: (0.1, -0.1)}, {1: (-0.15, 0.1), 2: (-0.15, -0.1)})
     plan = planner(placement=GeometricPlacementOracle(), task="SpotConstrainedPacking-v1").plan(cloud)
     assert plan.found and plan.stats.path_length == 2
-    assert make_task("SpotConstrainedPacking-v1").goal(plan.cloud_after(2))
+    assert get_task("SpotConstrainedPacking-v1").make_goal().goal(plan.cloud_after(2))
     assert "shelf" in plan.describe()
     bus = make_cloud(
         [
@@ -232,7 +227,7 @@ def test_packing_and_bussing_plans_with_oracle():
         ]
     )
     plan = planner(placement=GeometricPlacementOracle(), task="SpotTableBussing-v1").plan(bus)
-    assert plan.found and make_task("SpotTableBussing-v1").goal(plan.cloud_after(len(plan.steps)))
+    assert plan.found and get_task("SpotTableBussing-v1").make_goal().goal(plan.cloud_after(len(plan.steps)))
     assert plan.stats.path_length == 2
 
 
@@ -253,7 +248,7 @@ def test_batched_child_heuristics_match_per_cloud_evaluation():
     p = planner(placement=GeometricPlacementOracle())
     cloud = scene_of_length(3, np.random.default_rng(3))
     kids = p.expand_root(cloud)
-    task = make_task(STACK)
+    task = get_task(STACK).make_goal()
     assert len(kids) > 10
     for kid in kids:
         h, goal, score = task.evaluate_cloud(p.node_cloud(kid))
@@ -298,25 +293,34 @@ def test_geometric_oracle_skips_no_op_stacking():
     assert any(np.linalg.norm(c[:2] - boxes[0].mean(0)[:2]) < 1e-5 for c in centres)  # "onto red" is offered
 
 
-def test_registered_loader_is_used_when_a_checkpoint_exists(tmp_path):
-    from spot_maniskill.planners import factories
+def test_corrupt_checkpoint_names_its_training_command(tmp_path):
+    from spot_maniskill.learning.checkpoints import CheckpointError
 
     (tmp_path / STACK).mkdir()
     (tmp_path / STACK / "taxposed.pt").write_bytes(b"")
-    # the learned loaders register themselves on first use; a corrupt file names its training command
-    with pytest.raises(Exception, match="corrupt or unreadable.*python -m spot_maniskill.train"):
-        factories.load_learned("placement", STACK, checkpoint_dir=tmp_path)
-    saved = dict(factories._LOADERS)
-    try:
-        factories.register_learned_loader("placement", lambda env, path: ("loaded", env, path.name))
-        assert factories.load_learned("placement", STACK, checkpoint_dir=tmp_path) == (
-            "loaded",
-            STACK,
-            "taxposed.pt",
-        )
-    finally:
-        factories._LOADERS.clear()
-        factories._LOADERS.update(saved)
+    with pytest.raises(
+        CheckpointError, match="corrupt or unreadable.*python -m spot_maniskill.train placement"
+    ):
+        build_planner(STACK, planner="spot", placement="taxposed", checkpoint_dir=tmp_path)
+
+
+def test_planners_do_not_import_the_learning_code_or_the_tasks():
+    import ast
+    from pathlib import Path
+
+    import spot_maniskill.planners
+
+    for path in Path(spot_maniskill.planners.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom | ast.Import):
+                names = (
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+                )
+                for name in names:
+                    assert not name.startswith(("spot_maniskill.learning", "spot_maniskill.tasks")), (
+                        path,
+                        name,
+                    )
 
 
 @pytest.mark.parametrize("length", [2, 4])

@@ -16,6 +16,8 @@ from spot_maniskill.envs import make_env
 from spot_maniskill.scene import Scene
 from spot_maniskill.suites import SCENES_DIR
 
+pytestmark = pytest.mark.sim
+
 SCENE = SCENES_DIR / "block_stacking" / "len1" / "000.json"
 
 

@@ -11,6 +11,7 @@ from spot_maniskill.suites import SCENES_DIR
 SCENE = SCENES_DIR / "block_stacking" / "len1" / "000.json"
 
 
+@pytest.mark.sim
 def test_run_plans_and_executes_with_shipped_models(tmp_path):
     out = tmp_path / "run"
     code = run.main(["--env", "SpotBlockStacking", "--scene", str(SCENE), "--out", str(out)])

@@ -14,9 +14,10 @@ import spot_maniskill  # noqa: F401  (registers the environments)
 import spot_maniskill.assets
 from spot_maniskill.observation import observe
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tableware_rules import ACCEPTS_NO_LID
-from spot_maniskill.tasks import bussing_samplers, tableware
-from spot_maniskill.tasks.table_bussing import ENV_ID, VARIANTS
+from spot_maniskill.tasks.table_bussing import samplers as bussing_samplers
+from spot_maniskill.tasks.table_bussing import tableware
+from spot_maniskill.tasks.table_bussing.config import ENV_ID, VARIANTS
+from spot_maniskill.tasks.table_bussing.rules import ACCEPTS_NO_LID
 
 SUITES = Path(spot_maniskill.assets.__file__).parent / "scenes" / "table_bussing"
 MIN_POINTS = 100
@@ -59,6 +60,7 @@ def with_object(scene: Scene, i: int, **changes) -> Scene:
     return dataclasses.replace(scene, objects=tuple(objects))
 
 
+@pytest.mark.sim
 def test_env_creates(env):
     base = env.unwrapped
     assert [base.object_class_names[i] for i in range(4)] == list(VARIANTS["two_plates"])
@@ -66,6 +68,7 @@ def test_env_creates(env):
     assert base.episode_scene().meta["plan_length"] in (2, 3, 4, 5)
 
 
+@pytest.mark.sim
 def test_dishes_cap_their_depenetration_velocity(env):
     """A pinch on a seam between two wedge hulls threw a bowl off the table unless PhysX's depenetration
     velocity is capped (`TablewareSpec.max_depenetration_velocity`)."""
@@ -80,6 +83,7 @@ def test_dishes_cap_their_depenetration_velocity(env):
             assert spec.max_depenetration_velocity < 10.0
 
 
+@pytest.mark.sim
 def test_reset_is_deterministic_by_seed(env):
     base = env.unwrapped
     env.reset(seed=11)
@@ -92,6 +96,7 @@ def test_reset_is_deterministic_by_seed(env):
     assert base.episode_scene().to_dict()["objects"] != a["objects"]
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("length", [2, 3, 4, 5])
 def test_objects_visible_and_segmented(env, length):
     base = env.unwrapped
@@ -107,6 +112,7 @@ def test_objects_visible_and_segmented(env, length):
         assert np.all(np.abs(pts[:, 2] - poses[i, 2]) < spec.height / 2 + 0.005)
 
 
+@pytest.mark.sim
 def test_nested_cup_and_lidded_bowl_visible(env):
     """The hardest occlusions: a cup in a bowl on a plate, and a bowl under a plate lying on it."""
     for towers in ([(0, 1, 2, 3)], [(1, 2, 0), (3,)]):
@@ -116,6 +122,7 @@ def test_nested_cup_and_lidded_bowl_visible(env):
         assert min(counts) >= MIN_POINTS, (towers, counts)
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("length", [2, 3, 4, 5])
 def test_settles_without_drift(env_state, length):
     env, base = env_state, env_state.unwrapped
@@ -128,6 +135,7 @@ def test_settles_without_drift(env_state, length):
     assert torch.max(torch.linalg.norm(p1[..., :2] - p0[..., :2], axis=-1)).item() < 0.005
 
 
+@pytest.mark.sim
 def test_scene_round_trip(env_state, tmp_path):
     env, base = env_state, env_state.unwrapped
     env.reset(seed=5)
@@ -142,6 +150,7 @@ def test_scene_round_trip(env_state, tmp_path):
     assert base.episode_scene().meta == scene.meta
 
 
+@pytest.mark.sim
 def test_goal_scene_succeeds_and_others_fail(env_state):
     env, base = env_state, env_state.unwrapped
     env.reset(seed=0, options={"scene": scene_from_towers(env, [(0, 1, 2, 3)])})
@@ -159,6 +168,7 @@ def test_goal_scene_succeeds_and_others_fail(env_state):
     assert not bool(base.evaluate()["success"])
 
 
+@pytest.mark.sim
 def test_bad_scenes_rejected(env):
     base = env.unwrapped
     good = scene_from_towers(env, [(0, 2, 3), (1,)])
@@ -194,6 +204,7 @@ def test_bad_scenes_rejected(env):
         env.reset(options={"scene": cases[2][0]})
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_plan_length_sampler(env, env_bowls, variant):
     base = (env if variant == "two_plates" else env_bowls).unwrapped
@@ -219,6 +230,7 @@ def test_symbolic_model():
     assert max(no_lid.values()) == 4
 
 
+@pytest.mark.sim
 def test_plan_length_env_kwarg():
     e = gym.make(ENV_ID, sampler="plan_length", plan_length=3, obs_mode="state", render_backend="none")
     try:
@@ -231,6 +243,7 @@ def test_plan_length_env_kwarg():
         gym.make(ENV_ID, variant="three_cups", obs_mode="state", render_backend="none")
 
 
+@pytest.mark.sim
 def test_two_bowls_variant(env_bowls):
     base = env_bowls.unwrapped
     assert [base.object_class_names[i] for i in range(4)] == list(VARIANTS["two_bowls"])
@@ -266,6 +279,7 @@ def test_baked_meshes_match_specs():
         assert visual.is_file() and len(pieces) == 1 + 2 * spec.n_wedges
 
 
+@pytest.mark.sim
 def test_default_mde_scores_moving_a_loaded_plate_high(env):
     """The same move of plate#1 onto plate#0: free, carrying the cup, carrying the bowl with the cup in it,
     scored by the default MDE (trained on carried-load labels); the session-1 MDE (`--deviation teleport`)

@@ -5,10 +5,12 @@ import pytest
 from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 from mani_skill.utils.wrappers.record import RecordEpisode
 
-from spot_maniskill.envs import ENV_IDS, make_env
+from spot_maniskill.envs import make_env, task_ids
+
+pytestmark = pytest.mark.sim
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", task_ids())
 def test_record_episode_writes_mp4_and_trajectory(env_id, tmp_path):
     env = make_env(
         env_id,
@@ -27,7 +29,7 @@ def test_record_episode_writes_mp4_and_trajectory(env_id, tmp_path):
     assert list(tmp_path.glob("*.h5")) and list(tmp_path.glob("*.json"))
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", task_ids())
 def test_cpu_gym_wrapper_unbatches(env_id):
     env = CPUGymWrapper(make_env(env_id, obs_mode="state", render_backend="none"), record_metrics=True)
     obs, info = env.reset(seed=1)

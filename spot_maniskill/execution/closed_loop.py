@@ -174,6 +174,7 @@ def plan_actions(
         new_cloud = result.cloud if result.cloud is not None else executor.observe()
         predicted = _predicted(plan, k, cloud, step)
         new_cloud, result.occluded = remember_occluded(new_cloud, predicted)
+        result.cloud = new_cloud
         result.deviation = object_deviations(new_cloud, predicted)
         worst = max(result.deviation.values(), default=0.0)
         cloud = new_cloud

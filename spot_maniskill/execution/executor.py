@@ -54,7 +54,7 @@ from spot_maniskill.execution.grasps import (
     upright_frame,
 )
 from spot_maniskill.observation import CloudConfig, cloud_from_observation, voxel_subsample
-from spot_maniskill.tasks.base import OBSERVE_QPOS
+from spot_maniskill.robot import OBSERVE_QPOS
 
 Actions = Generator[np.ndarray, None, Any]
 
@@ -114,7 +114,7 @@ class ExecutorConfig:
     unchecked_descents: bool = False
     """Plan the approach, place and retreat (the straight vertical moves at the grasp and the place) without
     the obstacle points: voxelised and inflated, they close the 2 cm finger gaps between packed blocks.
-    On for constrained packing (its env's ``executor_overrides``)."""
+    On for constrained packing (its task definition's ``executor`` fields)."""
     attach_held: bool = True
     """Model the held object as an attached box during the transit."""
     rrt_planning_time: float = 1.0
@@ -133,8 +133,10 @@ class ExecutorConfig:
 
 
 def executor_config_for(env) -> ExecutorConfig:
-    """The default executor config for this env: `ExecutorConfig` with the task's ``executor_overrides``."""
-    return ExecutorConfig(**getattr(env.unwrapped, "executor_overrides", {}))
+    """`ExecutorConfig` with the fields the env's task definition sets (`TaskDefinition.executor`)."""
+    from spot_maniskill.task import get_task
+
+    return ExecutorConfig(**get_task(env.unwrapped.env_id).executor)
 
 
 @dataclass

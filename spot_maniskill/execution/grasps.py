@@ -31,8 +31,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from spot_maniskill import se3
+from spot_maniskill.robot import PANDA_BASE
 from spot_maniskill.shapes import RIM_BAND, fit_circle, rim_points
-from spot_maniskill.tasks.base import PANDA_BASE
 
 GRIPPER_MAX_OPENING = 0.08
 """Panda finger opening (m) when fully open."""

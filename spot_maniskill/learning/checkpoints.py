@@ -33,6 +33,10 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing, unreadable or of the wrong kind; the message says how to train it."""
 
 
+class MissingCheckpointError(CheckpointError, FileNotFoundError):
+    """No trained model where one was looked for."""
+
+
 def _registry():
     from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig
     from spot_maniskill.learning.mde import MDE, MDEConfig
@@ -106,7 +110,7 @@ def _fail(path: Path, kind: str | None, env: str | None, why: str) -> Checkpoint
 def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None = None) -> dict:
     path = Path(path)
     if not path.is_file():
-        raise _fail(path, kind, env, "does not exist")
+        raise MissingCheckpointError(str(_fail(path, kind, env, "does not exist")))
     try:
         from torch.torch_version import TorchVersion  # a str subclass some older manifests hold
 

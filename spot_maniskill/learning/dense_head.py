@@ -29,7 +29,7 @@ from torch import nn
 from spot_maniskill.learning.dgcnn import DGCNN, DGCNNConfig
 from spot_maniskill.learning.ops import gather, knn, to_transform, wrap_angle, yaw_matrix
 from spot_maniskill.learning.placement import PlacementBatch
-from spot_maniskill.learning.symmetry import yaw_period
+from spot_maniskill.symmetry import yaw_period
 
 
 @dataclass

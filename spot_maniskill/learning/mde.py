@@ -7,7 +7,7 @@ the moved object. Many actions on one cloud are one batch: B copies of the cloud
 Label (SPOT `MDEChamferDistanceDataset`): for every movable object i,
     (CD(pred_next_i, actual_next_i) + eps) / (CD(pred_next_i, start_i) + eps),
 summed over objects, with CD the symmetric mean squared nearest-neighbour distance; then clipped to
-[clip_min, clip_max] and min-max scaled to [0, 1] (`LabelScaler`). eps / clip per task: `MDE_LABELS`.
+[clip_min, clip_max] and min-max scaled to [0, 1] (`LabelScaler`). ε / clip per task: `MDELabels`.
 """
 
 from __future__ import annotations
@@ -22,17 +22,31 @@ from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.learning.data import fixed_size_indices
 from spot_maniskill.learning.pointnet2 import PointNet2, PointNet2Config
 
-# eps / clipping of the raw label per env (paper: blocks eps 1, clip_max 3.2; bussing eps 0.01, clip 5000).
-# Bussing clips at 8 (4 objects: 3 is a clean move): with carried loads the raw labels reach 70, and
-# scaled over that range a dish that falls off its host (raw 4-5) would score only ~0.03.
-MDE_LABELS: dict[str, dict] = {
-    "SpotBlockStacking-v1": {"eps": 1.0, "clip_min": None, "clip_max": 3.2},
-    "SpotConstrainedPacking-v1": {"eps": 1.0, "clip_min": None, "clip_max": 3.2},
-    "SpotTableBussing-v1": {"eps": 0.01, "clip_min": None, "clip_max": 8.0},
-    # synthetic toy: CDs are squared metres, so eps 1 would hide everything; use a small eps
-    "SynthStacking": {"eps": 1e-4, "clip_min": None, "clip_max": 50.0},
-    "default": {"eps": 1e-4, "clip_min": None, "clip_max": 50.0},
-}
+
+@dataclass(frozen=True)
+class MDELabels:
+    """ε of the raw label and its clipping before min-max scaling (a task's `TaskDefinition.mde_labels`).
+    The paper uses ε 1 and clip 3.2 for blocks, ε 0.01 and clip 5000 for bussing."""
+
+    eps: float = 1e-4
+    clip_min: float | None = None
+    clip_max: float | None = 50.0
+
+
+SYNTHETIC_LABELS = MDELabels()
+"""For the synthetic toy data and any env without a task definition: CDs are squared metres, so ε 1 would
+hide everything."""
+
+
+def mde_labels_for(env_id: str) -> MDELabels:
+    """The task definition's label parameters, or `SYNTHETIC_LABELS` for an env that has none."""
+    from spot_maniskill.task import UnknownEnvError, get_task
+
+    try:
+        labels = get_task(env_id).mde_labels
+    except UnknownEnvError:
+        return SYNTHETIC_LABELS
+    return labels or SYNTHETIC_LABELS
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:

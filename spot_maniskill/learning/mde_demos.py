@@ -10,7 +10,7 @@ object there and letting physics settle (`demos.teleport` / `demos.settle`). Wit
 rests on the moved object is teleported along with it (a rim grasp carries the cup on a plate; left
 behind, the cup only drops by the plate's thickness, a deviation that table bussing's eps of 0.01 m²
 hides). The raw label is
-`mde.deviation_label(predicted, executed, start, eps)` with the env's eps from `mde.MDE_LABELS`.
+`mde.deviation_label(predicted, executed, start, eps)` with the task's ε (`TaskDefinition.mde_labels`).
 
     python -m spot_maniskill.learning.mde_demos --env SpotBlockStacking --episodes 100 --actions 5 \
         --seed 0 --out data/mde/SpotBlockStacking-v1
@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from spot_maniskill import se3
 from spot_maniskill.learning.data import DeviationSample, episode_path, write_mde_episode
-from spot_maniskill.learning.mde import MDE_LABELS, deviation_label
+from spot_maniskill.learning.mde import deviation_label, mde_labels_for
 
 GENERATOR = "spot-maniskill mde teleport-and-settle v1"
 
@@ -135,13 +135,12 @@ def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p
     from spot_maniskill.envs import make_env, resolve_env_id
 
     env_id = resolve_env_id(env_name)
-    eps = MDE_LABELS.get(env_id, MDE_LABELS["default"])["eps"]
+    eps = mde_labels_for(env_id).eps
     proposer = None
     if proposals == "learned":
-        import spot_maniskill.learning.suggesters  # noqa: F401  (registers the learned-model loaders)
-        from spot_maniskill.planners.factories import load_learned
+        from spot_maniskill.pipeline import placement_suggester
 
-        proposer = load_learned("placement", env_id)
+        proposer = placement_suggester(env_id)
     elif proposals != "random":
         raise ValueError(f"proposals must be 'random' or 'learned', got {proposals!r}")
     env = make_env(env_id)

@@ -13,7 +13,7 @@ from spot_maniskill.cloud import TABLE_ID
 from spot_maniskill.learning.data import Transition
 from spot_maniskill.learning.object_suggester import normalise
 from spot_maniskill.learning.placement import build_batch, transitions_to_items
-from spot_maniskill.learning.symmetry import symmetric_yaw_error
+from spot_maniskill.symmetry import symmetric_yaw_error
 
 
 @torch.no_grad()

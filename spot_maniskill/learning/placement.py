@@ -29,7 +29,7 @@ from spot_maniskill.learning.ops import (
     farthest_point_sample,
     invert_transform,
 )
-from spot_maniskill.learning.symmetry import symmetry_order
+from spot_maniskill.symmetry import symmetry_order
 
 
 @dataclass

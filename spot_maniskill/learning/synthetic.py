@@ -179,7 +179,7 @@ def write_synthetic_demos(directory: str | Path, env: str, seeds, meta: dict | N
 def make_deviation_sample(env: str, seed: int) -> DeviationSample:
     """A synthetic (cloud, action, executed) triple for the MDE: the stacking scene, the action puts a
     cube above another cube with an xy offset; beyond 2 cm overhang the cube "falls" to the table."""
-    from spot_maniskill.learning.mde import MDE_LABELS, deviation_label
+    from spot_maniskill.learning.mde import deviation_label, mde_labels_for
 
     rng = np.random.default_rng(10_000_000 + seed)
     poses, local, table, moved, _, _, _ = stacking_scene(rng)
@@ -209,8 +209,7 @@ def make_deviation_sample(env: str, seed: int) -> DeviationSample:
     ex_objects[moved] = (local[moved], executed_pose)
     executed = _cloud(ex_objects, table, BLOCK_CLASSES, rng, 0.001)
     predicted = start.transform_object(moved, T)
-    cfg = MDE_LABELS.get(env, MDE_LABELS["default"])
-    dev = deviation_label(predicted, executed, start, eps=cfg["eps"])
+    dev = deviation_label(predicted, executed, start, eps=mde_labels_for(env).eps)
     return DeviationSample(start, executed, moved, T, dev, env, seed)
 
 

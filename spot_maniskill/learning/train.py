@@ -200,7 +200,7 @@ def run_training(args: TrainArgs) -> dict:
     gen = torch.Generator().manual_seed(args.seed)
     scaler = None
     if kind == "mde":
-        from spot_maniskill.learning.mde import MDE_LABELS, LabelScaler
+        from spot_maniskill.learning.mde import LabelScaler, mde_labels_for
 
         if args.data.startswith("synthetic"):
             n = int(args.data.split(":", 1)[1]) if ":" in args.data else 512
@@ -210,7 +210,7 @@ def run_training(args: TrainArgs) -> dict:
         else:
             samples = load_mde_samples(args.data, args.env)
         train_s, val_s = split_by_seed(samples, args.val_fraction, args.split_seed)
-        lab = MDE_LABELS.get(args.env, MDE_LABELS["default"])
+        lab = asdict(mde_labels_for(args.env))
         scaler = LabelScaler(lab["clip_min"], lab["clip_max"]).fit([s.deviation for s in train_s])
         source, val, desc = (
             train_s,

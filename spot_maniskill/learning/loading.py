@@ -1,0 +1,101 @@
+"""The learned suggesters from checkpoints: ``<checkpoint_dir>/<env_id>/<stem>.pt``.
+
+``checkpoint_dir`` defaults to ``$SPOT_CHECKPOINT_DIR`` or the shipped ``assets/checkpoints``. A missing
+checkpoint raises `MissingCheckpointError` naming the commands that make the data and train the model; a
+corrupt one raises `CheckpointError` naming the training command.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from spot_maniskill.learning.checkpoints import (
+    CHECKPOINT_ROOT,
+    MissingCheckpointError,
+    load_checkpoint,
+    read_checkpoint,
+)
+from spot_maniskill.learning.mde import LabelScaler
+from spot_maniskill.learning.modes import ModeSampling
+from spot_maniskill.learning.refinement import PlacementRefiner
+from spot_maniskill.learning.suggesters import (
+    LearnedDeviationEstimator,
+    LearnedObjectSuggester,
+    LearnedPlacementSuggester,
+)
+
+PLACEMENT_MODELS = ("dense_head", "taxposed")
+"""Checkpoint stems of the placement models, the default first."""
+_TRAIN = {
+    "object_suggester": "object-suggester",
+    "dense_head": "placement",
+    "taxposed": "placement --model taxposed",
+}
+
+
+def default_checkpoint_dir() -> Path:
+    env = os.environ.get("SPOT_CHECKPOINT_DIR")
+    return Path(env) if env else CHECKPOINT_ROOT
+
+
+def checkpoint_path(env_id: str, stem: str, checkpoint_dir: str | Path | None = None) -> Path:
+    root = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+    return root / env_id / f"{stem}.pt"
+
+
+def _existing(env_id: str, stem: str, checkpoint_dir: str | Path | None) -> Path:
+    path = checkpoint_path(env_id, stem, checkpoint_dir)
+    if path.exists():
+        return path
+    deviation = stem.startswith("mde")
+    demos = "spot_maniskill.learning.mde_demos" if deviation else "spot_maniskill.learning.demos"
+    data = f"data/{'mde' if deviation else 'demos'}/{env_id}"
+    train = "mde" if deviation else _TRAIN.get(stem, "placement")
+    raise MissingCheckpointError(
+        f"no checkpoint {path}: record data with `python -m {demos} --env {env_id} --out {data}` and train "
+        f"it with `python -m spot_maniskill.train {train} --env {env_id} --data {data} --out {path}`, or "
+        "pass a suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the geometric "
+        "upper-bound baseline, for placement)"
+    )
+
+
+def load_object_suggester(env_id: str, checkpoint_dir: str | Path | None = None) -> LearnedObjectSuggester:
+    model, _ = load_checkpoint(
+        _existing(env_id, "object_suggester", checkpoint_dir), "object_suggester", env_id
+    )
+    return LearnedObjectSuggester(model)
+
+
+def load_placement_suggester(
+    env_id: str,
+    stem: str = "dense_head",
+    checkpoint_dir: str | Path | None = None,
+    yaw_snap: bool = True,
+    support_snap: bool = True,
+    refiners: Sequence[PlacementRefiner] = (),
+    modes: ModeSampling | None = None,
+) -> LearnedPlacementSuggester:
+    """The placement model in ``<stem>.pt`` (dense head or TAXPose-D-lite, read from the file) wrapped
+    with the given snaps, refiners and (dense head only) mode sampling."""
+    path = _existing(env_id, stem, checkpoint_dir)
+    kind = read_checkpoint(path, stem if stem in PLACEMENT_MODELS else None, env_id)["kind"]
+    if kind not in PLACEMENT_MODELS:
+        raise MissingCheckpointError(f"{path} holds a {kind!r} model, not a placement model")
+    model, _ = load_checkpoint(path, kind, env_id)
+    return LearnedPlacementSuggester(
+        model,
+        yaw_snap=yaw_snap,
+        support_snap=support_snap,
+        refiners=refiners,
+        modes=modes if kind == "dense_head" else None,
+    )
+
+
+def load_deviation_estimator(
+    env_id: str, stem: str = "mde", checkpoint_dir: str | Path | None = None
+) -> LearnedDeviationEstimator:
+    model, manifest = load_checkpoint(_existing(env_id, stem, checkpoint_dir), "mde", env_id)
+    scaler = LabelScaler(**manifest["scaler"]) if manifest.get("scaler") else None
+    return LearnedDeviationEstimator(model, scaler)

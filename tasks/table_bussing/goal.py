@@ -1,0 +1,96 @@
+"""Table bussing's goal on clouds: every dish on the reference plate, judged from the boxes of the visible
+points with the env's own tolerances (`config.TableBussingConfig`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from spot_maniskill.cloud import CloudError, SegmentedCloud
+from spot_maniskill.planners.goal import GoalSpec, GoalValues, box_centres, class_matches, column_of
+from spot_maniskill.tasks.table_bussing.config import TableBussingConfig
+
+BUSSING = TableBussingConfig()
+
+
+@dataclass
+class TableBussingGoal(GoalSpec):
+    """SPOT's table-bussing goal with bbox centres everywhere (heuristic and goal alike).
+
+    Reference = ``reference_id`` if given, else the lowest-id plate (else the lowest-id bowl).
+    ``heuristic_kind="distance"`` (the paper): h = Σ xy distances of the other plates/bowls/cups to the
+    reference centre (continuous, metres). ``"moves"`` (default): h counts moves, like the block-stacking
+    heuristic — objects not yet on the reference (outside tolerance or not above it), plus one if the
+    reference is not on the table, plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A move
+    costs about 1 in SPOT's g, while it shortens the distance sum by only 0.1-0.3 m, so the distance
+    heuristic leaves A* close to uniform-cost search.
+    Goal iff every plate and bowl is within ``stack_tol`` and every cup within ``cup_tol`` of it (with a
+    bowl reference cups use ``stack_tol``). h > 0 at most goal states: the goal test is `goal`, never h == 0.
+    Other classes are ignored. Score = −h.
+    """
+
+    reference_id: int | None = None
+    stack_tol: float = BUSSING.xy_tolerance["plate"]
+    cup_tol: float = BUSSING.xy_tolerance["cup"]
+    kinds: tuple[str, ...] = ("plate", "bowl", "cup")
+    table_z: float = 0.0
+    table_tol: float = BUSSING.table_tolerance + BUSSING.cloud_table_margin
+    """The reference counts as on the table when its lowest point is within this of the table top."""
+    min_rise: float = -0.001
+    """An object counts as on the reference when its lowest point is at least this above the reference's
+    (both lowest *visible* points: a bowl nested in the plate shows its lowest point only ~2 mm above
+    the plate's rim edge, its foot hidden inside; 3 mm ruled every such state out of the goal)."""
+    heuristic_kind: str = "moves"
+    """"moves" (objects still to move, in move units) or "distance" (the paper's Σ xy distances)."""
+    heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "distance")
+
+    def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
+        why = "the table-bussing goal needs it"
+        known = cloud.known_movable_ids
+        kind = {i: next((k for k in self.kinds if class_matches(cloud.classes[i], k)), None) for i in known}
+        ref = self.reference_id
+        if ref is None:
+            for want in ("plate", "bowl"):
+                cand = [i for i in known if kind[i] == want]
+                if cand:
+                    ref = cand[0]
+                    break
+        if ref is None:
+            raise CloudError(f"no plate or bowl to bus onto (classes: {cloud.classes})")
+        rcol = column_of(cloud, ids, ref, "it is the table-bussing reference")
+        cols, tols = [], []
+        for i in known:
+            if i == ref or kind[i] is None:
+                continue
+            cols.append(column_of(cloud, ids, i, why))
+            tols.append(self.cup_tol if kind[i] == "cup" and kind[ref] == "plate" else self.stack_tol)
+        return rcol, np.array(cols, dtype=int), np.array(tols)
+
+    def evaluate(self, boxes: np.ndarray, context: tuple[int, np.ndarray, np.ndarray]) -> GoalValues:
+        rcol, cols, tols = context
+        c = box_centres(boxes)[..., :2]
+        d = np.linalg.norm(c[:, cols] - c[:, rcol : rcol + 1], axis=2)  # (B, n)
+        dist = d.sum(axis=1)
+        # On it, not merely over it: every other object's bottom above the reference's, and the
+        # reference on the table (else sliding the reference under a tower would count as bussing).
+        bottoms = boxes[..., 0, 2]
+        ref_bottom = bottoms[:, rcol]
+        above_each = bottoms[:, cols] >= ref_bottom[:, None] + self.min_rise
+        ref_on_table = ref_bottom <= self.table_z + self.table_tol
+        goal = np.all(d < tols, axis=1) & np.all(above_each, axis=1) & ref_on_table
+        if self.heuristic_kind == "distance":
+            h = dist
+        else:
+            off = ((d >= tols) | ~above_each).sum(axis=1) + ~ref_on_table
+            h = off + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
+        return GoalValues(h, goal, -dist)
+
+
+def make_goal(scene_goal: Mapping[str, Any] | None = None, **params: Any) -> TableBussingGoal:
+    """The goal for a scene's ``goal`` dict (``reference``: the plate's id); ``params`` override fields."""
+    if scene_goal and "reference" in scene_goal:
+        params.setdefault("reference_id", int(scene_goal["reference"]))
+    return TableBussingGoal(**params)
