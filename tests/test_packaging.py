@@ -1,6 +1,7 @@
 """The package installs under one top-level name and a built wheel carries the assets."""
 
 import importlib
+import os
 import subprocess
 import sys
 import zipfile
@@ -60,3 +61,27 @@ def test_wheel_contains_code_and_assets(tmp_path):
     assert not any(n.startswith(("tasks/", "planners/", "assets/")) for n in names)
     scenes = [n for n in names if n.startswith("spot_maniskill/assets/scenes/") and n.endswith(".json")]
     assert len(scenes) >= 40
+    # installed from the wheel (not the source tree), the package finds its own scenes and checkpoints
+    target = tmp_path / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
+        check=True,
+        capture_output=True,
+    )
+    probe = (
+        "import spot_maniskill, spot_maniskill.suites as s, spot_maniskill.learning.loading as l\n"
+        "print(spot_maniskill.__file__)\n"
+        "print(sorted(p.name for p in l.default_checkpoint_dir().glob('*/*.pt'))[:1])\n"
+        "print(len(list(s.SCENES_DIR.rglob('*.json'))))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "SPOT_CHECKPOINT_DIR"}
+    out = subprocess.run(
+        [sys.executable, "-c", probe],
+        env={**env, "PYTHONPATH": str(target)},
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    where, ckpts, n_scenes = out.stdout.splitlines()
+    assert where.startswith(str(target)) and ckpts != "[]" and int(n_scenes) >= 40

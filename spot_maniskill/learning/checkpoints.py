@@ -17,8 +17,11 @@ from pathlib import Path
 
 import torch
 
+import spot_maniskill.assets
+
 FORMAT = "spot-maniskill-ckpt/1"
-CHECKPOINT_ROOT = Path(__file__).resolve().parents[2] / "assets" / "checkpoints"
+CHECKPOINT_ROOT = Path(spot_maniskill.assets.__file__).resolve().parent / "checkpoints"
+"""The shipped checkpoints (package data of `spot_maniskill.assets`, in a source checkout or a wheel)."""
 
 # kind -> (CLI sub-command and options that train it)
 TRAIN_COMMANDS = {
