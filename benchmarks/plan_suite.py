@@ -1,6 +1,6 @@
 """Planning benchmark: time and nodes by optimal plan length, per planner config.
 
-    .venv/bin/python benchmarks/plan_suite.py --out benchmarks/results/plan_suite_oracle
+    .venv/bin/python benchmarks/plan_suite.py --out out/plan_suite
 
 Writes ``results.json`` (one row per scene and config) and ``results.md`` (a table by plan length).
 The default suite is **synthetic** block-stacking clouds (`planners.synthetic.scene_of_length`) planned
@@ -74,8 +74,8 @@ def run_suite(
             plan = planner.plan(cloud)
             s = plan.stats
             goal_ok = bool(plan.found and planner.task.goal(plan.cloud_after(len(plan.steps))))
-            # recomputed with reference collision (whatever the config used), against the reference's
-            # (unused) pruning thresholds pick < 0.17, drop < 0.10 at every step
+            # recomputed with SPOT's collision semantics (lift 0, whatever the config used), against the
+            # pruning thresholds of SPOT's original code (which it leaves unused) pick < 0.17, drop < 0.10 at every step
             ratios = [
                 checker.action_ratios(plan.cloud_after(i), st.object_id, st.transform)
                 for i, st in enumerate(plan.steps)
@@ -110,7 +110,7 @@ def markdown(result: dict[str, Any]) -> str:
     rows = result["rows"]
     lines = [
         f"# Planning benchmark\n\n**Setup:** {result['label']}.\n\nMachine: {result['machine']}. "
-        f"Collision-free = every step within the reference thresholds pick < {PICK_MAX}, drop < {DROP_MAX}.\n",
+        f"Collision-free = every step within SPOT's original thresholds pick < {PICK_MAX}, drop < {DROP_MAX}.\n",
         "| config | optimal length | scenes | found | optimal-length plans | collision-free plans "
         "| median time (s) | max time (s) | median generated | median expanded |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -132,14 +132,16 @@ def markdown(result: dict[str, Any]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/plan_suite_oracle"))
+    ap.add_argument("--out", type=Path, default=Path("out/plan_suite"))
     ap.add_argument(
         "--configs",
         default="spot,beam,greedy,random_rollouts,no_collision,no_probability,no_duplicate_detection",
     )
     ap.add_argument("--per-length", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--lift", type=float, default=0.0, help="collision lift (0 = reference semantics)")
+    ap.add_argument(
+        "--lift", type=float, default=0.0, help="collision lift in m (0 = SPOT's original semantics)"
+    )
     ap.add_argument("--env", default="SpotBlockStacking-v1")
     ap.add_argument(
         "--scenes",
@@ -147,7 +149,9 @@ def main() -> None:
         help="module:function returning an iterable of (SegmentedCloud, optimal_length); default: synthetic blocks",
     )
     args = ap.parse_args()
-    label = ORACLE_LABEL + (f"; collision lift {args.lift} m" if args.lift else "; reference collision")
+    label = ORACLE_LABEL + (
+        f"; collision lift {args.lift} m" if args.lift else "; SPOT's collision semantics"
+    )
     make = oracle_planner_factory(args.env, collision=CollisionConfig(lift=args.lift))
     if args.scenes:
         module, func = args.scenes.split(":")

@@ -2,7 +2,7 @@
 
 `spot_maniskill.evaluate_models.adapter_metrics` scores a placement model by the winner-take-all error of
 k = 10 proposed transforms: min_i |T_i c - T_demo c|, with c the centroid of the moved block's points in
-``t.before``. The demonstrations' goals are random (`sample_demo_move` in ``tasks/block_stacking.py``):
+``t.before``. The demonstrations' goals are random (`SpotBlockStackingEnv.sample_demo_move` in ``tasks/block_stacking/env.py``):
 with probability 0.5, when another clear block exists, on a uniformly chosen clear block (its xy plus
 N(0, 4 mm)), else a table spot uniform in pile_centre +- pile_half_range, more than 1.6 block sizes from
 every other block. So no model can beat, per transition, the expected min-distance of the best 10-point
@@ -15,7 +15,7 @@ Reconstruction per held-out transition (simulator-free):
 - the point the metric tracks is T_demo c = p_goal + R_goal R_0^T (c - p_0): the centroid's offset from
   the block centre (about 9 mm, partial clouds) turns with the demonstration's random yaw, so the goal
   of the metric is the goal centre convolved with a ring of that radius (uniform angle). Both
-  "metric" (with the ring) and "centre" (block centre only, the brief's definition) floors are given;
+  "metric" (with the ring) and "centre" (the goal block centre alone, as if the metric tracked the block centre) floors are given;
 - the goal z is determined (table or block top; the centroid's z offset does not change under a yaw), so
   floors are in xy; the script reports the z the demonstrations produce against that prediction.
 

@@ -1,11 +1,11 @@
-"""Voxel-overlap collision cost (reference §3), vectorised.
+"""Voxel-overlap collision cost, vectorised.
 
-Semantics (same as the reference ``spot/collision.py``):
+Semantics (the same as SPOT's original implementation, its ``spot/collision.py``):
 
-- A grid of 1.25 cm voxels (the reference's 32³ over a 0.4 m cube, widened in xy; `CollisionConfig`).
-  The default box spans x, y ∈ centre ± 0.2 m and z ∈ [table_z − 0.125, table_z + 0.275]: the
-  reference grid (z ∈ [0.5, 0.9] with its table top at 0.625) shifted to our table height, so that
-  sweep lengths and hence ratio magnitudes (which the ×10 weight was tuned for) match the reference.
+- A grid of 1.25 cm voxels (SPOT's 32³ over a 0.4 m cube, widened in xy; `CollisionConfig`).
+  The default box spans x, y ∈ centre ± 0.2 m and z ∈ [table_z − 0.125, table_z + 0.275]: SPOT's
+  grid (z ∈ [0.5, 0.9] with its table top at 0.625) shifted to our table height, so that
+  sweep lengths and hence ratio magnitudes (which the ×10 weight was tuned for) match SPOT's.
 - Only movable objects count; the table and shelf are never obstacles. Action = the moved object's
   points, anchor = the points of all *other* movable objects.
 - Upward sweep: the action points are replicated at z offsets 0, v, 2v, ... (v = voxel edge),
@@ -17,7 +17,7 @@ Semantics (same as the reference ``spot/collision.py``):
 
 Implementation: a copy j of a point lands in voxel row ``iz0 + j`` of the point's column, so the hit
 count of a point is a range sum over that column of the anchor's occupancy, read from a cumulative
-sum along z. This replaces the reference's replicated clouds and ``np.add.at`` by O(points) lookups
+sum along z. This replaces SPOT's replicated clouds and ``np.add.at`` by O(points) lookups
 (identical up to floating-point rounding at voxel boundaries).
 """
 
@@ -33,7 +33,7 @@ from spot_maniskill.cloud import SegmentedCloud
 
 @dataclass(frozen=True)
 class CollisionConfig:
-    """Voxel grid of the collision cost. The reference uses 32³ voxels of 1.25 cm over a 0.4 m cube. We
+    """Voxel grid of the collision cost. SPOT's original implementation uses 32³ voxels of 1.25 cm over a 0.4 m cube. We
     keep the voxel and the height (which sets the sweep length, hence the ratio's scale) and widen the
     grid in xy to our tasks' workspace: 40 × 40 × 32 voxels over 0.5 × 0.5 × 0.4 m centred at
     (-0.05, 0) in xy, from 12.5 cm below the table top to 27.5 cm above it."""
@@ -44,20 +44,20 @@ class CollisionConfig:
     centre_xy: tuple[float, float] = (-0.05, 0.0)
     table_z: float = 0.0
     below_table: float = 0.125
-    """How far the grid reaches below the table top (reference: 0.625 − 0.5)."""
+    """How far the grid reaches below the table top (SPOT's original implementation: 0.625 − 0.5)."""
     lift: float = 0.0
-    """Raise the action points by this much before sweeping (0 = reference). Objects resting on each other
+    """Raise the action points by this much before sweeping (0 = SPOT's original semantics). Objects resting on each other
     share a voxel layer, so a block merely sitting on another costs ~0.02 pick/drop and A* wades through
     table moves first (4-step block stacking, geometric oracle: 1,753 generated nodes with 0 vs 448 with
     one voxel); but one voxel also cuts the cost of shallow overlapping drops below what keeps plans
-    collision-free (a synthetic 4-step problem was then "solved" in 2 colliding steps), so it stays 0."""
+    collision-free (a synthetic 4-step problem is then "solved" in 2 colliding steps), so the default is 0."""
 
     max_overhang: float | None = None
     """Top-down placement feasibility (m): a placement is dropped, not just costed, when its box reaches more
     than this far, in both x and y, under the box of another object whose bottom is ``overhang_gap`` above
     its own, i.e. it would be lowered into or under that object (a plate slid under the rim of a plate
     lying on a bowl tips it over). Boxes, not voxels: a lifted dish shows few points on its underside.
-    None: off (the reference has only the soft ratio)."""
+    None: off (SPOT's original implementation has only the soft ratio)."""
     overhang_gap: float = 0.01
     """Objects whose bottom is less than this above the placed object's bottom stand beside it, not over it."""
     accepts: frozenset[tuple[str, str]] | None = None

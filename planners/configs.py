@@ -6,15 +6,15 @@
 |---|---|
 | spot | weighted A*, f = g + 1.5 c h with c the cheapest root step cost, all four cost terms, lazy MDE scoring, duplicate detection, objects the suggester rules out (p < 0.2 / M) not expanded |
 | beam | beam width 1: follow the child with the best heuristic (paper's "Beam Search") |
-| greedy | beam width 1 ranked by f = g + h (the reference code's GreedyRollout) |
+| greedy | beam width 1 ranked by f = g + h (GreedyRollout in SPOT's original code) |
 | random_rollouts | child uniform among all candidates, roll out to the depth limit, repeat until the budget |
 | no_object_suggester | uniform p(x \\| o) = 1/M instead of the object suggester |
 | no_collision | collision term off (w_c = 0) |
 | no_deviation | deviation term off (no MDE) |
 | no_probability | probability term off (w_p = 0) |
 | no_duplicate_detection | revisited arrangements are not pruned |
-| no_object_pruning | every object but the last-moved one is expanded, whatever its probability (reference) |
-| unweighted | plain A*, f = g + h (reference) |
+| no_object_pruning | every object but the last-moved one is expanded, whatever its probability (as in SPOT's original code) |
+| unweighted | plain A*, f = g + h (as in SPOT's original code) |
 
 The baselines inherit everything else from ``spot`` (random rollouts draw among the candidates of the
 objects that survive pruning).
@@ -35,7 +35,7 @@ class PlannerConfig:
     strategy: str = "astar"
     """"astar", "beam" (width 1) or "random_rollouts"."""
     beam_key: str = "h"
-    """Beam ranking: "h" (paper) or "f" (reference GreedyRollout)."""
+    """Beam ranking: "h" (paper) or "f" (GreedyRollout in SPOT's original code)."""
     k: int = 10
     """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 3 bussing)."""
     max_expansions: int = 200

@@ -18,7 +18,7 @@ Action = tuple[int, np.ndarray]
 """(object id, world-frame 4x4 applied to that object's points)."""
 
 Suggestions = tuple[np.ndarray, np.ndarray]
-"""(T (k, 4, 4), p (k,)) for one object; p is normalised over its k suggestions (reference §5.1)."""
+"""(T (k, 4, 4), p (k,)) for one object; p is normalised over its k suggestions (as SPOT's original code normalises them)."""
 
 
 @runtime_checkable

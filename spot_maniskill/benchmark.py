@@ -6,10 +6,21 @@
 
 Every (scene, planner, seed) runs in a worker process (one env per process): reset to the scene, render
 the segmented cloud, plan, and optionally execute the plan with the Panda (``--execute open``, ``closed``
-or ``both``: open and closed loop from the same initial state). Writes ``rows.json`` (one row per run),
-``results.json`` (aggregates) and ``results.md``: success per planner as mean ± 95 % CI over seeds
-(1.96 σ/√n, σ the population std of the per-seed rates, as the paper), success by optimal plan length,
-and search time / generated / expanded nodes by plan length, plus ``success_by_length.png``.
+or ``both``: open and closed loop from the same initial state).
+
+Each finished row is appended to ``<out>/rows.jsonl`` as it completes (one JSON object a line, flushed), the
+one source of rows: ``results.json`` (aggregates), ``results.md`` and ``success_by_length.png`` are derived
+from it and rewritten atomically as the run goes, stating how many of the run's jobs they cover and whether
+the run completed. Success per planner is the mean ± 95 % CI over seeds (1.96 σ/√n, σ the population std of
+the per-seed rates, as the paper), then success by optimal plan length, and search time / generated /
+expanded nodes by plan length. A job that raised is an error row: reported (count and first message),
+excluded from the rates, and the command exits 1.
+
+Re-running into the same ``--out`` resumes: a (scene, planner, seed) that already has a row is skipped (an
+error row is retried). Every row stores the run's settings (env, placement, object suggester, deviation,
+disabled priors, execute, max replans); a folder holding rows of other settings is refused. Everything the
+run needs (``--out`` writable, names, scene files of ``--env``, checkpoints) is checked before the first job
+(exit 2).
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -29,7 +41,33 @@ from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
 from spot_maniskill.suites import SCENES_DIR
 
+ROWS = "rows.jsonl"
+SETTINGS = (
+    "env_id",
+    "placement",
+    "object_suggester",
+    "deviation",
+    "disabled_priors",
+    "execute",
+    "max_replans",
+)
+"""The run settings every row stores (``row["settings"]``): rows of one folder must agree on them."""
 _ENV_CACHE: dict = {}
+
+
+class SetupError(ValueError):
+    """The run cannot start: a scene file, a scene of another env, a planner or a checkpoint."""
+
+
+def scene_key(path: str | Path) -> str:
+    """How rows name a scene: its path under ``assets/scenes`` when it lies there, else its absolute path."""
+    p, root = Path(path).resolve(), SCENES_DIR.resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
+
+
+def row_key(row: dict) -> tuple:
+    """What a row (or job) is for: (scene, planner, seed); with the folder's settings, its resume key."""
+    return (row["scene"], row["planner"], row["seed"])
 
 
 def _env(env_id: str):
@@ -51,9 +89,7 @@ def run_one(job: dict) -> dict:
     from spot_maniskill.scene import Scene
     from spot_maniskill.task import get_task
 
-    row = {k: job[k] for k in ("planner", "seed", "placement")}
-    path = Path(job["scene"])
-    row["scene"] = str(path.relative_to(SCENES_DIR)) if path.is_relative_to(SCENES_DIR) else str(path)
+    row = {"scene": job["scene_key"], **{k: job[k] for k in ("planner", "seed", "placement")}}
     try:
         scene = Scene.load(job["scene"])
         row["plan_length_optimal"] = scene.meta.get("plan_length")
@@ -126,15 +162,156 @@ def result_metrics(execute: str, rule_names: list[str] = ()) -> list[str]:
     return ["found", *executed, *(f"{m}_{name}" for name in rule_names for m in executed)]
 
 
-def write_results(out: Path, rows: list[dict], info: dict, metrics: list[str], header: str) -> None:
-    """Write ``rows.json``, ``results.json``, ``results.md`` and ``success_by_length.png``; print the table."""
+def read_rows(path: Path, repair: bool = False) -> list[dict]:
+    """The rows of a ``rows.jsonl``, in file order ([] when there is none). A last line without its newline
+    (a run killed while writing it) is ignored, and with ``repair`` cut off the file so appends stay
+    line-aligned; any other line that is not JSON raises ValueError."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    rows, end = [], 0
+    for n, line in enumerate(data.splitlines(keepends=True), 1):
+        if not line.endswith(b"\n"):
+            break
+        end += len(line)
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}, line {n}: not a JSON row ({e})") from e
+    if end < len(data):
+        print(f"{path}: ignoring a torn last line ({len(data) - end} bytes, a run killed while writing it)")
+        if repair:
+            with open(path, "r+b") as f:
+                f.truncate(end)
+    return rows
+
+
+def append_row(f, row: dict) -> None:
+    """Append one row to an open ``rows.jsonl`` and push it to the disk."""
+    f.write(json.dumps(row, default=str) + "\n")
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def settings_conflict(rows: list[dict], settings: dict, where: Path) -> str | None:
+    """Why ``rows`` (of the folder ``where``) cannot be continued with ``settings``, or None."""
+    for n, r in enumerate(rows, 1):
+        theirs = r.get("settings") or {}
+        diff = [
+            f"{k} {theirs.get(k)!r} there, {settings[k]!r} now"
+            for k in SETTINGS
+            if theirs.get(k) != settings[k]
+        ]
+        if diff:
+            return (
+                f"{where / ROWS} holds rows of other settings (line {n}: {'; '.join(diff)}); "
+                "give another --out, or the same settings to resume that run"
+            )
+    return None
+
+
+def latest_rows(rows: list[dict], keys: list[tuple] | None = None) -> list[dict]:
+    """One row per (scene, planner, seed): the last one without an error, else the last error row; in the
+    order of ``keys`` (only those) or of first appearance."""
+    best: dict = {}
+    for r in rows:
+        k = row_key(r)
+        if "error" not in r or k not in best or "error" in best[k]:
+            best[k] = r
+    return [best[k] for k in (keys if keys is not None else best) if k in best]
+
+
+def check_out(out: Path) -> str | None:
+    """Why ``--out`` cannot take the results (not a directory, cannot be created, not writable), or None;
+    creates it."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out}: exists and is not a directory"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"--out {out}: cannot create it ({e.strerror or e})"
+    try:
+        fd, tmp = tempfile.mkstemp(dir=out, prefix=".write_check")
+        os.close(fd)
+        os.unlink(tmp)
+        if (out / ROWS).exists():
+            open(out / ROWS, "a").close()
+    except OSError as e:
+        return f"--out {out}: not writable ({e.strerror or e})"
+    return None
+
+
+def check_setup(
+    env_id: str,
+    scene_files: list[Path],
+    planners: list[str],
+    placement: str,
+    object_suggester: str,
+    deviation: str,
+    disabled: list[str],
+) -> None:
+    """Raise `SetupError` unless every scene file loads and is for ``env_id`` and every planner builds (names,
+    priors, checkpoints present and loadable): each distinct planner is built once, here."""
+    from spot_maniskill.learning.checkpoints import CheckpointError
+    from spot_maniskill.pipeline import UnknownPlannerError, build_planner
+    from spot_maniskill.priors import UnknownPriorError
+    from spot_maniskill.scene import Scene, SceneError
+
+    bad, goal = [], None
+    for f in scene_files:
+        try:
+            scene = Scene.load(f)
+        except SceneError as e:
+            bad.append(str(e))
+            continue
+        if scene.env_id != env_id:
+            bad.append(f"{f}: scene is for {scene.env_id!r}, not {env_id!r}")
+        elif goal is None:
+            goal = scene.goal
+    if bad:
+        raise SetupError(f"{len(bad)} of {len(scene_files)} scene files cannot run; first: {bad[0]}")
+    for name in dict.fromkeys(planners):
+        try:
+            build_planner(
+                env_id, goal, name, placement, object_suggester, deviation, disabled_priors=disabled
+            )
+        except (CheckpointError, UnknownPlannerError, UnknownPriorError) as e:
+            raise SetupError(f"planner {name!r}: {e}") from e
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_results(
+    out: Path,
+    rows: list[dict],
+    info: dict,
+    metrics: list[str],
+    header: str,
+    pictures: bool = True,
+    echo: bool = True,
+) -> dict:
+    """Write ``results.json``, ``results.md`` and (``pictures``) ``success_by_length.png`` from ``rows``, each
+    atomically (temp file + `os.replace`); print the table (``echo``). Returns the aggregates."""
     agg = aggregate(rows, metrics)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "rows.json").write_text(json.dumps(rows, indent=1, default=str))
-    (out / "results.json").write_text(json.dumps({"info": info, **agg}, indent=1))
-    (out / "results.md").write_text(markdown(agg, metrics, header))
-    plot(agg, metrics, out / "success_by_length.png")
-    print((out / "results.md").read_text())
+    _write_atomic(out / "results.json", json.dumps({"info": info, **agg}, indent=1, default=str))
+    md = markdown(agg, metrics, header)
+    _write_atomic(out / "results.md", md)
+    if pictures:
+        tmp = out / f".success_by_length.{os.getpid()}.tmp"
+        plot(agg, metrics, tmp)
+        os.replace(tmp, out / "success_by_length.png")
+    if echo:
+        print(md)
+    return agg
 
 
 def ci95(rates: list[float]) -> tuple[float, float]:
@@ -144,10 +321,22 @@ def ci95(rates: list[float]) -> tuple[float, float]:
 
 def aggregate(rows: list[dict], metrics: list[str]) -> dict:
     """Per planner: success mean ± CI over seeds; per planner and optimal length: success and search stats."""
-    out: dict = {"by_planner": {}, "by_length": {}}
+    errors = [r for r in rows if "error" in r]  # setup or code failures, not the planner's: not in the rates
+    out: dict = {
+        "errors": {
+            "n": len(errors),
+            "first": errors[0]["error"] if errors else None,
+            "by_planner": {
+                p: sum(r["planner"] == p for r in errors) for p in dict.fromkeys(r["planner"] for r in errors)
+            },
+        },
+        "by_planner": {},
+        "by_length": {},
+    }
     by_planner = defaultdict(list)
     for r in rows:
-        by_planner[r["planner"]].append(r)
+        if "error" not in r:
+            by_planner[r["planner"]].append(r)
     for name, rs in by_planner.items():
         entry = {}
         for m in metrics:
@@ -177,7 +366,15 @@ def aggregate(rows: list[dict], metrics: list[str]) -> dict:
 
 
 def markdown(agg: dict, metrics: list[str], header: str) -> str:
-    lines = [header, "", "| planner | " + " | ".join(metrics) + " |", "|---|" + "---|" * len(metrics)]
+    lines = [header, ""]
+    if agg.get("errors", {}).get("n"):
+        e = agg["errors"]
+        per = ", ".join(f"{p} {n}" for p, n in e["by_planner"].items())
+        lines += [
+            f"**{e['n']} error rows** ({per}), excluded from the rates below; first: `{e['first']}`",
+            "",
+        ]
+    lines += ["| planner | " + " | ".join(metrics) + " |", "|---|" + "---|" * len(metrics)]
     for name, e in agg["by_planner"].items():
         cells = [
             f"{100 * e[m]['mean']:.0f} ± {100 * e[m]['ci95']:.0f} % (n={e[m]['n_runs']})" for m in metrics
@@ -220,9 +417,10 @@ def plot(agg: dict, metrics: list[str], path: Path) -> None:
         ax.set_xlabel("optimal plan length")
         ax.set_ylabel(f"{m} (%)")
         ax.set_ylim(0, 105)
-    axes[0][0].legend(fontsize=8)
+    if agg["by_length"]:
+        axes[0][0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -261,68 +459,149 @@ def main(argv: list[str] | None = None) -> int:
     except (UnknownEnvError, UnknownPlannerError, UnknownPriorError) as e:
         p.error(str(e))
     env_id = task.env_id
-    scenes = []
+    scenes: dict[str, Path] = {}  # by scene_key: a scene named twice runs once
     for folder in args.suite:
         d = Path(folder) if Path(folder).exists() else SCENES_DIR / folder
         if not d.exists():
             p.error(f"no scene folder or file {folder!r} (here or under {SCENES_DIR})")
         files = sorted(d.glob("*.json")) if d.is_dir() else [d]  # a folder or one scene file
-        scenes += files[: args.max_scenes] if args.max_scenes else files
+        for f in files[: args.max_scenes] if args.max_scenes else files:
+            scenes.setdefault(scene_key(f), f)
     if not scenes:
         p.error("no scene files found")
-    jobs = [
-        dict(
-            env_id=env_id,
-            scene=str(s),
-            planner=pl,
-            seed=seed,
-            placement=args.placement,
-            object_suggester=args.object_suggester,
-            deviation=args.deviation,
-            disabled_priors=off,
-            execute=args.execute,
-            max_replans=args.max_replans,
-        )
-        for pl in args.planners
-        for seed in args.seeds
-        for s in scenes
-    ]
-    args.out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    rows = []
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        for i, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
-            rows.append(row)
-            status = "error" if "error" in row else ("found" if row["found"] else "no plan")
-            print(
-                f"[{i}/{len(jobs)}] {row['planner']} seed {row['seed']} {Path(row['scene']).parent.name}/"
-                f"{Path(row['scene']).name}: {status}"
-                + "".join(f", {k}={row[k]}" for k in ("exec_open", "exec_closed") if k in row),
-                flush=True,
-            )
-    wall = time.perf_counter() - t0
-    metrics = result_metrics(args.execute, list(task.episode_rules))
-    info = {
-        "env_id": env_id,
-        "suites": args.suite,
-        "planners": args.planners,
-        "placement": args.placement,
-        "object_suggester": args.object_suggester,
-        "deviation": args.deviation,
-        "disabled_priors": off,
-        "seeds": args.seeds,
-        "execute": args.execute,
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, no GPU",
-        "workers": args.workers,
-        "wall_s": wall,
-    }
-    header = (
-        f"## {env_id}: {', '.join(args.suite)}\n\nplacement={args.placement}, object suggester="
-        f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
-        f"seeds {args.seeds}; {info['machine']}; "
-        f"{args.workers} workers; wall {wall / 60:.1f} min"
+    if problem := check_out(args.out):
+        p.error(problem)
+    settings = dict(
+        env_id=env_id,
+        placement=args.placement,
+        object_suggester=args.object_suggester,
+        deviation=args.deviation,
+        disabled_priors=off,
+        execute=args.execute,
+        max_replans=args.max_replans,
     )
-    write_results(args.out, rows, info, metrics, header)
+    rows_path = args.out / ROWS
+    try:
+        rows = read_rows(rows_path, repair=True)
+    except ValueError as e:
+        p.error(str(e))
+    if problem := settings_conflict(rows, settings, args.out):
+        p.error(problem)
+    planners, seeds = list(dict.fromkeys(args.planners)), list(dict.fromkeys(args.seeds))
+    try:
+        check_setup(
+            env_id,
+            list(scenes.values()),
+            planners,
+            args.placement,
+            args.object_suggester,
+            args.deviation,
+            off,
+        )
+    except SetupError as e:
+        p.error(str(e))
+
+    jobs = [
+        dict(scene=str(f), scene_key=key, planner=pl, seed=seed, **settings)
+        for pl in planners
+        for seed in seeds
+        for key, f in scenes.items()
+    ]
+    keys = [(j["scene_key"], j["planner"], j["seed"]) for j in jobs]  # row_key of their rows
+    have = {row_key(r): "error" in r for r in latest_rows(rows, keys)}  # key -> only an error row so far
+    todo = [j for j, k in zip(jobs, keys) if have.get(k, True)]
+    skipped, retried = len(jobs) - len(todo), sum(have.values())
+    others = len(latest_rows(rows)) - len(have)
+    if rows:
+        print(
+            f"{rows_path}: resuming; skipping {skipped} of {len(jobs)} jobs that have rows, running {len(todo)}"
+            + (f" ({retried} retry an error row)" if retried else "")
+            + (
+                f"; it also holds rows of {others} other scene/planner/seed jobs, not in these results"
+                if others
+                else ""
+            ),
+            flush=True,
+        )
+    elif (args.out / "rows.json").exists():
+        print(f"{args.out / 'rows.json'} is from an older run and is not read; the results come from {ROWS}")
+
+    metrics = result_metrics(args.execute, list(task.episode_rules))
+    machine = f"{platform.machine()}, {os.cpu_count()} CPU cores, no GPU"
+    t0 = time.perf_counter()
+
+    def summarize(final: bool) -> dict:
+        covered = latest_rows(rows, keys)
+        n_err = sum("error" in r for r in covered)
+        done = len(covered) == len(jobs)
+        wall = time.perf_counter() - t0
+        info = {
+            "env_id": env_id,
+            "suites": args.suite,
+            "planners": planners,
+            "placement": args.placement,
+            "object_suggester": args.object_suggester,
+            "deviation": args.deviation,
+            "disabled_priors": off,
+            "seeds": seeds,
+            "execute": args.execute,
+            "max_replans": args.max_replans,
+            "machine": machine,
+            "workers": args.workers,
+            "wall_s": wall,
+            "n_jobs": len(jobs),
+            "n_rows": len(covered),
+            "n_rows_resumed": skipped,
+            "n_error_rows": n_err,
+            "completed": done,
+        }
+        header = (
+            f"## {env_id}: {', '.join(args.suite)}\n\nplacement={args.placement}, object suggester="
+            f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
+            f"seeds {seeds}; {machine}; {args.workers} workers; wall {wall / 60:.1f} min"
+            + (f" (this invocation; {skipped} rows from earlier runs into this folder)" if skipped else "")
+            + f"\n\n{len(covered)} of {len(jobs)} jobs have rows ({n_err} error rows): "
+            + ("run complete" if done else "**run incomplete**: re-run the same command to finish it")
+        )
+        return write_results(args.out, covered, info, metrics, header, pictures=final, echo=final)
+
+    summarize(final=False)  # a killed run's results.json says so, never an older run's
+    try:
+        if todo:
+            with (
+                open(rows_path, "a") as f,
+                mp.get_context("spawn").Pool(min(args.workers, len(todo))) as pool,
+            ):
+                for i, row in enumerate(pool.imap_unordered(run_one, todo), 1):
+                    row["settings"] = settings
+                    append_row(f, row)
+                    rows.append(row)
+                    status = (
+                        f"error: {row['error']}"
+                        if "error" in row
+                        else ("found" if row["found"] else "no plan")
+                    )
+                    print(
+                        f"[{i}/{len(todo)}] {row['planner']} seed {row['seed']} {Path(row['scene']).parent.name}/"
+                        f"{Path(row['scene']).name}: {status}"
+                        + "".join(f", {k}={row[k]}" for k in ("exec_open", "exec_closed") if k in row),
+                        flush=True,
+                    )
+                    summarize(final=False)
+    except KeyboardInterrupt:
+        summarize(final=True)
+        print(
+            f"interrupted: the finished rows are in {rows_path}; re-run the same command to resume",
+            flush=True,
+        )
+        return 130
+    except BaseException:
+        summarize(final=True)  # the aggregates of what finished, marked incomplete
+        raise
+    agg = summarize(final=True)
+    if agg["errors"]["n"]:
+        print(f"{agg['errors']['n']} jobs raised (error rows, first: {agg['errors']['first']}); exit 1")
+        return 1
     return 0
 
 

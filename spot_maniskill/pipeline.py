@@ -28,7 +28,7 @@ DEVIATIONS = ("learned", "teleport", "none")
 teleported a dish and left its load behind to drop (``mde_teleport.pt``), so it scores moving a loaded plate
 no higher than a free one; ``none``: no deviation cost."""
 PLACEMENTS = ("learned", "dense", "taxposed", "oracle")
-"""``learned``: the task's default placement checkpoint, the dense head (it measured better than
+"""``learned``: the task's default placement checkpoint, the dense head (it scores better than
 TAXPose-D-lite, `benchmarks/results/model_metrics`); ``dense`` / ``taxposed``: that model's checkpoint
 (``dense_head.pt`` / ``taxposed.pt``); ``oracle``: the geometric upper-bound baseline
 (`GeometricPlacementOracle`), which reads the cloud only but hand-codes the task."""

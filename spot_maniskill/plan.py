@@ -6,6 +6,8 @@
 
 Writes plan.json (+ plan.npz with the predicted clouds), stats.json, search_graph.png / plan_graph.png
 (+ .dot), plan_strip.png and the observed cloud's picture. The planner sees the segmented cloud only.
+``--seed`` means what it means in `spot_maniskill.run`: it seeds the env reset (with or without ``--scene``)
+and the planner; ``--plan-seed`` overrides the planner's seed alone.
 """
 
 from __future__ import annotations
@@ -38,15 +40,25 @@ from spot_maniskill.scene import Scene, SceneError
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m spot_maniskill.plan", description=__doc__.splitlines()[0])
     p.add_argument("--env", required=True, help="environment id or short name")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--scene", type=Path, help="scene JSON file")
-    src.add_argument("--seed", type=int, default=0, help="reset seed when no scene is given")
+    p.add_argument("--scene", type=Path, help="scene JSON file (default: a scene sampled from --seed)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the run, as in `spot_maniskill.run`: the env reset (the sampled scene without --scene, "
+        "the robot's start) and the planner's random choices",
+    )
     p.add_argument("--planner", default="spot", help=f"one of {', '.join(sorted(CONFIGS))}")
     p.add_argument("--placement", default="learned", choices=PLACEMENTS)
     p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
     p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
     add_prior_arguments(p)
-    p.add_argument("--plan-seed", type=int, default=0, help="seed of the planner's own random choices")
+    p.add_argument(
+        "--plan-seed",
+        type=int,
+        default=None,
+        help="override the seed of the planner's own random choices (default: --seed)",
+    )
     p.add_argument("--out", type=Path, default=Path("out/plan"))
     return p.parse_args(argv)
 
@@ -72,7 +84,7 @@ def main(argv=None) -> int:
         env = make_env(env_id)
         try:
             options = {"scene": scene} if scene is not None else None
-            obs, _ = env.reset(seed=None if scene is not None else args.seed, options=options)
+            obs, _ = env.reset(seed=args.seed, options=options)
             cloud = observe(env, obs)
         finally:
             env.close()
@@ -81,7 +93,8 @@ def main(argv=None) -> int:
         return 2
     save_cloud_picture(cloud, args.out / "cloud.png", title=f"{env_id}: observed cloud")
     t0 = time.perf_counter()
-    plan = planner.plan(cloud, np.random.default_rng(args.plan_seed))
+    plan_seed = args.seed if args.plan_seed is None else args.plan_seed
+    plan = planner.plan(cloud, np.random.default_rng(plan_seed))
     wall = time.perf_counter() - t0
     files = write_plan_outputs(plan, args.out)
     s = plan.stats

@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> dict:
     from mani_skill.utils.wrappers.record import RecordEpisode
 
     from spot_maniskill.execution.closed_loop import ExecutionResult, execute_plan
-    from spot_maniskill.execution.executor import cheap_steps, render_cloud
+    from spot_maniskill.execution.observe import cheap_steps, render_cloud
 
     env_id = resolve_env_id(args.env)
     check_choices(args.planner, args.placement, args.object_suggester, args.deviation)

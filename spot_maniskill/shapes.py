@@ -1,4 +1,4 @@
-"""Shape estimates from partial object points: footprint yaw and oriented boxes.
+"""Shape estimates from partial object points: the yaw of symmetric footprints and oriented boxes.
 
 A camera sees at most the top and the faces turned towards it, so an axis-aligned box of the visible
 points of a yawed block is biased towards the cameras (measured: 1.6 cm for a 40°-yawed cube under
@@ -19,14 +19,47 @@ from spot_maniskill import se3
 from spot_maniskill.symmetry import symmetry_order
 
 
+def angular_harmonic(points: np.ndarray, order: int, centre: str = "mean", weight: str = "r2"):
+    """The ``order``-th angular harmonic of a point set's xy, sum_i w_i exp(i * order * phi_i), as its
+    (real, imaginary) parts (numpy scalars of the points' precision): phi_i, r_i are the points' polar
+    coordinates about their centroid (``centre="mean"``) or the midpoint of their xy bounds (``"box"``);
+    the weights are w_i = r_i^2 (``weight="r2"``: outline corners dominate) or r_i^order
+    (``"r^order"``, summed as (x + iy)^order without trigonometry)."""
+    xy = points[:, :2]
+    if centre == "mean":
+        xy = xy - xy.mean(0)
+    elif centre == "box":
+        xy = xy - 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+    else:
+        raise ValueError(f"centre must be 'mean' or 'box', got {centre!r}")
+    if weight == "r^order":
+        m = np.sum((xy[:, 0] + 1j * xy[:, 1]) ** order)
+        return m.real, m.imag
+    if weight != "r2":
+        raise ValueError(f"weight must be 'r2' or 'r^order', got {weight!r}")
+    phi = np.arctan2(xy[:, 1], xy[:, 0])
+    r2 = (xy**2).sum(1)
+    return (r2 * np.cos(order * phi)).sum(), (r2 * np.sin(order * phi)).sum()
+
+
+def symmetric_yaw(points: np.ndarray, order: int, centre: str = "mean", weight: str = "r2") -> float:
+    """Orientation (mod 2*pi/order, in [-pi/order, pi/order]) of a point set with ``order``-fold symmetry
+    about z: the angle of its `angular_harmonic` over ``order``. For a square outline it points at a
+    corner, i.e. the edges lie at +-45 deg from it (`footprint_yaw` gives the edges). The yaw snap compares
+    it between two objects (`learning.refinement.snap_yaw`); `learning.ops.symmetric_yaw` is its batched
+    torch twin (centred points, r^2 weights) for training."""
+    c, s = angular_harmonic(points, order, centre, weight)
+    return float(np.arctan2(s, c) / order)
+
+
 def footprint_yaw(points: np.ndarray) -> float:
-    """Yaw (mod 90°, in [-45°, 45°)) of a box footprint from the 4-fold moment of its xy points; works
+    """Yaw (mod 90°, in [-45°, 45°)) of a box footprint's edges: the 4-fold `angular_harmonic` about the
+    xy bounds' midpoint with r^4 weights, turned from the corners to the edges (0 when it vanishes); works
     for a filled top face as well as for the L- or U-shaped traces of side faces."""
-    xy = points[:, :2] - 0.5 * (points[:, :2].min(axis=0) + points[:, :2].max(axis=0))
-    m = np.sum((xy[:, 0] + 1j * xy[:, 1]) ** 4)
-    if abs(m) < 1e-12:
+    c, s = angular_harmonic(points, 4, centre="box", weight="r^order")
+    if np.hypot(c, s) < 1e-12:
         return 0.0
-    return float(se3.wrap_angle(np.angle(m) - np.pi) / 4.0)
+    return float(se3.wrap_angle(np.arctan2(s, c) - np.pi) / 4.0)
 
 
 @dataclass(frozen=True)
@@ -86,7 +119,7 @@ def rim_circle(
 
 def oriented_box(points: np.ndarray, revolved: bool = False) -> OrientedBox:
     """Yaw-aligned bounding box of an object's points (yaw from `footprint_yaw`). A ``revolved`` object
-    such as a dish gets yaw 0 (its 4-fold moment is noise: a partial rim ring boxed at 45 deg came out
+    such as a dish gets yaw 0 (its 4-fold moment is noise, and a partial rim ring boxed at 45 deg comes out
     sqrt(2) too wide) and, when `rim_circle` fits, the xy square circumscribing its rim circle."""
     points = np.asarray(points, dtype=np.float64)
     yaw = 0.0 if revolved else footprint_yaw(points)

@@ -99,3 +99,44 @@ def test_wta_floor_k_medians_matches_the_hexagonal_bound_and_finds_point_masses(
     wm = np.full(len(masses), 1e-3)
     c = floor.solve(rng, masses, wm, [floor.kmeanspp(rng, masses, wm, floor.K)])
     assert floor.expected_min(masses, wm, c) < 1e-3
+
+
+@pytest.mark.parametrize(
+    "argv, reset_seed, plan_seed",
+    [
+        (["--seed", "5"], 5, 5),
+        (["--seed", "5", "--scene", "SCENE"], 5, 5),  # --seed seeds a scene's reset too, as in `run`
+        (["--seed", "5", "--plan-seed", "7"], 5, 7),
+        ([], 0, 0),
+    ],
+)
+def test_plan_seed_means_what_it_means_in_run(monkeypatch, tmp_path, argv, reset_seed, plan_seed):
+    """`plan --seed N` seeds the env reset and the planner (as `run --seed N` does); --plan-seed overrides."""
+    from spot_maniskill import plan as plan_cli
+    from spot_maniskill.suites import SCENES_DIR
+
+    seen = {}
+
+    class Env:
+        def reset(self, seed=None, options=None):
+            seen["reset"] = seed
+            return None, {}
+
+        def close(self):
+            pass
+
+    class Planner:
+        def plan(self, cloud, rng):
+            seen["draw"] = rng.random()
+            return Plan("SpotBlockStacking-v1", "spot", [], SearchStats(found=True), cloud, [])
+
+    monkeypatch.setattr(plan_cli, "make_env", lambda env_id: Env())
+    monkeypatch.setattr(plan_cli, "observe", lambda env, obs: None)
+    monkeypatch.setattr(plan_cli, "build_planner", lambda *a, **k: Planner())
+    monkeypatch.setattr(plan_cli, "save_cloud_picture", lambda *a, **k: None)
+    monkeypatch.setattr(plan_cli, "write_plan_outputs", lambda plan, out: {})
+    monkeypatch.setattr(Plan, "describe", lambda self: "")
+    argv = [str(SCENES_DIR / "block_stacking/len2/000.json") if a == "SCENE" else a for a in argv]
+    assert plan_cli.main(["--env", "SpotBlockStacking", *argv, "--out", str(tmp_path)]) == 0
+    assert seen["reset"] == reset_seed
+    assert seen["draw"] == np.random.default_rng(plan_seed).random()

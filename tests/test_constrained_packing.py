@@ -16,21 +16,16 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID
 from spot_maniskill.observation import observe
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.constrained_packing.env import (
-    ENV_ID,
-    GOAL_SEEDS,
-    SUITE_DIR,
-    SUITE_SEEDS,
-    ConstrainedPackingConfig,
-    _footprint_aabb,
+from spot_maniskill.tasks.constrained_packing.config import ENV_ID, ConstrainedPackingConfig
+from spot_maniskill.tasks.constrained_packing.layout import (
     disturbed_objects,
-    generate_suite,
-    pack_rows,
-    packed_board_spot,
+    footprint_aabb,
     placements_blocked,
-    sample_packing_scene,
 )
+from spot_maniskill.tasks.constrained_packing.packing import pack_rows, packed_board_spot
+from spot_maniskill.tasks.constrained_packing.samplers import sample_packing_scene
 from spot_maniskill.tasks.constrained_packing.shelf import ShelfConfig
+from spot_maniskill.tasks.constrained_packing.suites import GOAL_SEEDS, SUITE_DIR, SUITE_SEEDS, generate_suite
 
 SETTLE_STEPS = 5
 POINT_TOLERANCE = 0.006
@@ -259,7 +254,7 @@ def test_packed_board_spot_packs_back_first_with_clearances():
             if pose is None:
                 break
             new = SceneObject(o.id, o.cls, o.size, tuple(pose))
-            lo, hi = _footprint_aabb(new)
+            lo, hi = footprint_aabb(new)
             assert np.all(lo >= shelf.board_min_xy - 1e-3) and np.all(hi <= shelf.board_max_xy - 1e-3)
             yaw = float(se3.yaw_of(se3.pose_to_matrix(pose))) % np.pi  # the shorter side along x
             want = 0.5 * np.pi if o.size[0] >= o.size[1] else 0.0
@@ -268,7 +263,7 @@ def test_packed_board_spot_packs_back_first_with_clearances():
             if not placed:
                 assert hi[0] == pytest.approx(shelf.board_max_xy[0] - gaps.finger_gap, abs=0.0045)
             for e in placed:
-                elo, ehi = _footprint_aabb(e)
+                elo, ehi = footprint_aabb(e)
                 apart_x = lo[0] >= ehi[0] + gaps.finger_gap - 1e-6 or hi[0] <= elo[0] - gaps.finger_gap + 1e-6
                 apart_y = lo[1] >= ehi[1] + gaps.side_gap - 1e-6 or hi[1] <= elo[1] - gaps.side_gap + 1e-6
                 assert apart_x or apart_y
@@ -279,6 +274,23 @@ def test_packed_board_spot_packs_back_first_with_clearances():
         SceneObject(9, "block", (0.16, 0.18, 0.05), (shelf.board_centre_xy[0], 0.0, 0.145, 1, 0, 0, 0))
     ]
     assert packed_board_spot(scene.objects[0], crowded, shelf, gaps, np.random.default_rng(0)) is None
+
+
+def test_pack_rows_lines_rows_up_back_to_front():
+    """Each row's blocks share a back line a finger gap in front of the deepest block of the row behind
+    (the first: of the back wall), against the +y and the -y side wall."""
+    cfg, shelf = ConstrainedPackingConfig(), ShelfConfig()
+    gaps = cfg.layout
+    for seed in range(10):
+        goal = sample_packing_scene(cfg, shelf, np.random.default_rng(seed), "goal")
+        back = shelf.board_max_xy[0] - gaps.finger_gap
+        for row in goal.meta["packing"]["rows"]:
+            boxes = [footprint_aabb(goal.objects[i]) for i in row]
+            assert all(hi[0] == pytest.approx(back, abs=1e-9) for _, hi in boxes)
+            assert boxes[0][1][1] == pytest.approx(shelf.board_max_xy[1] - gaps.side_gap, abs=1e-9)
+            if len(row) > 1:
+                assert boxes[1][0][1] == pytest.approx(shelf.board_min_xy[1] + gaps.side_gap, abs=1e-9)
+            back = min(lo[0] for lo, _ in boxes) - gaps.finger_gap
 
 
 def test_pack_rows_rejects_oversized():

@@ -38,11 +38,10 @@ def test_demo_episode_moves_only_free_objects_and_records_labels(blocks_env):
 
 
 def test_mde_samples_from_the_placement_suggesters_proposals(blocks_env):
-    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
     from spot_maniskill.learning.mde_demos import generate_proposal_episode
-    from spot_maniskill.planners.factories import load_learned
+    from spot_maniskill.pipeline import placement_suggester
 
-    proposer = load_learned("placement", "SpotBlockStacking-v1")
+    proposer = placement_suggester("SpotBlockStacking-v1")
     eps = get_task("SpotBlockStacking-v1").mde_labels.eps
     samples = generate_proposal_episode(blocks_env, 5, 1, np.random.default_rng(5), proposer, eps)
     assert len(samples) == len(samples[0].start.movable_ids) == 3  # k = 1 proposal per object

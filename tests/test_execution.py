@@ -207,13 +207,110 @@ def test_grasps_near_a_failed_one_are_tried_last():
     assert all(np.linalg.norm(g.tcp[:3, 3] - failed) < 1e-9 for g in last_two)
 
 
+# --- Chamfer distance -----------------------------------------------------------------------------------
+def _reference_unsquared_chamfer(a, b, reduce="mean"):
+    """The closed loop's deviation (``reduce="min"``) and a step's ``StepResult.chamfer`` (``"mean"``):
+    float32, one ``knn`` per direction, inf when a set is empty."""
+    import torch
+
+    from spot_maniskill.learning.ops import knn
+
+    if len(a) == 0 or len(b) == 0:
+        return float("inf")
+    ta = torch.as_tensor(np.asarray(a, dtype=np.float32))[None]
+    tb = torch.as_tensor(np.asarray(b, dtype=np.float32))[None]
+    dab, _ = knn(ta, tb, 1)
+    dba, _ = knn(tb, ta, 1)
+    one, other = float(dab.sqrt().mean()), float(dba.sqrt().mean())
+    return min(one, other) if reduce == "min" else 0.5 * (one + other)
+
+
+def _reference_squared_chamfer(a, b):
+    """The MDE label's CD: float64, both directions from one distance matrix, 0 when a set is empty."""
+    import torch
+
+    if len(a) == 0 or len(b) == 0:
+        return 0.0
+    d = torch.cdist(torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)).pow(2)
+    return float(d.min(1).values.mean() + d.min(0).values.mean())
+
+
+def _chamfer_pairs():
+    rng = np.random.default_rng(0)
+    # sizes on both sides of the 25 points above which torch.cdist switches to a matrix product
+    for m, n in ((1, 1), (5, 20), (7, 40), (300, 30), (250, 400)):
+        a = (rng.normal(size=(m, 3)) * 0.05 + [0.1, -0.2, 0.05]).astype(np.float32)
+        b = (rng.normal(size=(n, 3)) * 0.05 + [0.12, -0.2, 0.06]).astype(np.float32)
+        yield a, b
+        yield a, b.astype(np.float64) + 1e-3  # a float64 prediction (T applied to float32 points)
+        part = a[rng.random(m) < 0.6]  # an overlapping partial view
+        if len(part):
+            yield a, part
+
+
+def test_chamfer_distance_reproduces_the_deviation_and_label_conventions():
+    from spot_maniskill.geometry import chamfer_distance
+
+    for a, b in _chamfer_pairs():
+        for reduction in ("mean", "min"):
+            got = chamfer_distance(a, b, squared=False, reduction=reduction, dtype=np.float32)
+            assert got == _reference_unsquared_chamfer(a, b, reduction)  # bit for bit
+            assert got == chamfer_distance(b, a, squared=False, reduction=reduction, dtype=np.float32)
+        # one matrix's column minima vs a second matrix's row minima: float64 rounding apart
+        got = chamfer_distance(a, b, squared=True, reduction="sum")
+        np.testing.assert_allclose(got, _reference_squared_chamfer(a, b), rtol=1e-12, atol=1e-15)
+        one = chamfer_distance(a, b, squared=True, reduction="min")
+        assert one <= 0.5 * got == chamfer_distance(a, b, squared=True, reduction="mean")
+    for a, b in ((np.zeros((0, 3)), np.ones((4, 3))), (np.ones((4, 3)), np.zeros((0, 3)))):
+        with pytest.raises(ValueError, match="empty"):
+            chamfer_distance(a, b)
+    with pytest.raises(ValueError, match="reduction"):
+        chamfer_distance(np.ones((2, 3)), np.ones((2, 3)), reduction="max")
+
+
+def test_chamfer_call_sites_keep_their_empty_set_conventions():
+    from spot_maniskill.cloud import SegmentedCloud
+    from spot_maniskill.learning.mde import deviation_label
+
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(40, 3)).astype(np.float32), rng.normal(size=(30, 3)).astype(np.float32)
+    classes = {0: "red_block", 1: "green_block"}
+    pred = SegmentedCloud(np.concatenate([a, b]), np.repeat([0, 1], [40, 30]), classes)
+    gone = pred.select(pred.object_ids == 0)  # object 1 vanished from view
+    dev = object_deviations(gone, pred)
+    assert dev[0] == _reference_unsquared_chamfer(a, a, "min") and dev[1] == float("inf")
+    start = pred.transform_object(1, se3.make_transform(translation=[0.05, 0.0, 0.0]))
+    eps = 1e-4
+    expected = (_reference_squared_chamfer(a, a) + eps) / (_reference_squared_chamfer(a, a) + eps)
+    expected += (0.0 + eps) / (_reference_squared_chamfer(b, start.object_points(1)) + eps)
+    assert deviation_label(pred, gone, start, eps) == pytest.approx(expected, rel=1e-12)
+
+
+def test_execution_does_not_import_the_learning_code():
+    import ast
+    from pathlib import Path
+
+    import spot_maniskill.execution as execution
+
+    for path in Path(execution.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            else:
+                continue
+            assert not any(n.startswith("spot_maniskill.learning") for n in names), path.name
+
+
 @pytest.mark.sim
 def test_task_executor_overrides_and_release_margin(packing):
     from types import SimpleNamespace
 
     from spot_maniskill.execution.executor import OPEN, ExecutorConfig, executor_config_for
 
-    assert executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace())) == ExecutorConfig()
+    stacking = SimpleNamespace(unwrapped=SimpleNamespace(env_id="SpotBlockStacking-v1"))
+    assert executor_config_for(stacking) == ExecutorConfig()  # its task definition sets no executor fields
     cfg = executor_config_for(packing)
     assert cfg.unchecked_descents and cfg.release_margin == pytest.approx(0.012)
     ex = StepExecutor(packing)
@@ -264,9 +361,8 @@ def executor_config_for_bussing():
     from types import SimpleNamespace
 
     from spot_maniskill.execution.executor import executor_config_for
-    from spot_maniskill.tasks.table_bussing import SpotTableBussingEnv
 
-    return executor_config_for(SimpleNamespace(unwrapped=SpotTableBussingEnv))
+    return executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace(env_id="SpotTableBussing-v1")))
 
 
 @pytest.mark.sim
@@ -277,7 +373,7 @@ def test_shelf_placement_lifts_over_the_wall_and_lands_on_target(packing):
     target."""
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.scene import Scene
-    from spot_maniskill.tasks.constrained_packing.env import SUITE_DIR
+    from spot_maniskill.tasks.constrained_packing.suites import SUITE_DIR
 
     scene = Scene.load(SUITE_DIR / "003.json")
     packing.reset(seed=1, options={"scene": scene})

@@ -74,7 +74,9 @@ def test_packing_goal_matches_evaluate(packing_env):
         assert sim == (scene.meta.get("sampler") == "goal")
         task = get_task(scene.env_id).make_goal(scene.goal)
         assert task.goal(cloud) == sim, scene.meta
-        assert task.shelf_surface(cloud).z == pytest.approx(0.12)
+        # the board height is estimated from the shelf's points, never read from the scene
+        assert "shelf_z" not in scene.goal and task.shelf_z is None
+        assert task.shelf_surface(cloud).z == pytest.approx(scene.goal["shelf_height"], abs=0.002)
 
 
 def test_packing_goal_false_with_one_block_left_on_table(packing_env):

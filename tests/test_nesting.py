@@ -1,5 +1,5 @@
 """Dishes nest: drop-to-contact on the visible points, the oracle's nesting and accept rule, and the dense
-head's context stages (wide EdgeConv, per-object pooling) with legacy checkpoints still loading."""
+head's context stages (wide EdgeConv, per-object pooling) with configs saved without them loading with them off."""
 
 import numpy as np
 import pytest
@@ -129,7 +129,7 @@ def test_a_bowl_nested_in_the_reference_plate_counts_as_on_it():
     )
     cloud = SegmentedCloud(pts, ids, {0: "plate", 1: "bowl", TABLE_ID: "table"})
     assert TableBussingGoal(reference_id=0).goal(cloud)
-    assert not TableBussingGoal(reference_id=0, min_rise=0.003).goal(cloud)  # the old rule
+    assert not TableBussingGoal(reference_id=0, min_rise=0.003).goal(cloud)  # a 3 mm minimum rise rejects it
 
 
 def test_oracle_tops_only_skips_a_bowl_holding_a_cup():

@@ -1,20 +1,23 @@
-"""Shelf-packing compaction of placements (`learning.suggesters.compact_on_board`, the oracle's
-``compact_shelf``) on synthetic clouds of the packing env's walled shelf."""
+"""Shelf-packing compaction of placements (`tasks.constrained_packing.compaction.compact_on_board`, also
+the oracle's `ShelfPacker`) on synthetic clouds of the packing env's walled shelf, and the symmetric-yaw
+estimate that the yaw snap reads."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from planner_synthetic import box_points, make_cloud, packing_scene
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID
+from spot_maniskill.learning import ops
 from spot_maniskill.learning.refinement import merge_duplicates
 from spot_maniskill.learning.suggesters import LearnedPlacementSuggester
 from spot_maniskill.pipeline import build_planner
 from spot_maniskill.planners.interfaces import UniformObjectSuggester, ZeroDeviation
 from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
-from spot_maniskill.shapes import object_corners, oriented_box
+from spot_maniskill.shapes import footprint_yaw, object_corners, oriented_box, symmetric_yaw
 from spot_maniskill.task import get_task
 from spot_maniskill.tasks.constrained_packing.compaction import (
     ShelfCompaction,
@@ -312,3 +315,23 @@ def test_learned_suggester_applies_compaction_merge_and_fallback():
     (U1, q1), (U2, _) = run(None)
     assert len(U1) == 3 and len(U2) == 3 and q1.tolist() == pytest.approx([0.5, 0.3, 0.2])
     assert footprint(cloud, 1, U1[0])[1][0] < board.xy_max[0] - 0.05  # still where the model put it
+
+
+def test_symmetric_yaw_numpy_and_batched_torch_twins_agree():
+    """`shapes.symmetric_yaw` (the yaw snap's estimate) and `learning.ops.symmetric_yaw` (training's,
+    batched) are one estimator; `footprint_yaw` is its 4-fold box-centred r^4 case, turned to the edges."""
+    rng = np.random.default_rng(0)
+    clouds = [rng.normal(size=(int(rng.integers(30, 300)), 3)) * [0.03, 0.02, 0.01] for _ in range(12)]
+    for order in (2, 3, 4):
+        period = 2 * np.pi / order
+        for p in clouds:
+            want = symmetric_yaw(p, order)
+            xy = torch.as_tensor(p[:, :2] - p[:, :2].mean(0))[None]
+            got = float(ops.symmetric_yaw(xy, order)[0])
+            assert abs((got - want + period / 2) % period - period / 2) < 1e-9
+    for yaw in np.linspace(-0.7, 0.7, 8):  # a block's outline: the edges at yaw (mod 90 deg)
+        pts = box_points((0.1, -0.05, 0.02), (0.06, 0.06, 0.04), yaw=yaw).astype(np.float64)
+        edges = ((yaw + np.pi / 4) % (np.pi / 2)) - np.pi / 4
+        assert footprint_yaw(pts) == pytest.approx(edges, abs=1e-6)
+        corner = symmetric_yaw(pts, 4, centre="box", weight="r^order")
+        assert (corner - edges) % (np.pi / 2) == pytest.approx(np.pi / 4, abs=1e-6)

@@ -18,7 +18,7 @@ from spot_maniskill.tasks.table_bussing.goal import TableBussingGoal
 
 # --- collision ------------------------------------------------------------------------------------
 def brute_force_ratio(action: np.ndarray, anchor: np.ndarray, cfg: CollisionConfig) -> float:
-    """Reference §3 literally: replicate the action upwards, voxelise both, count shared-voxel points."""
+    """SPOT's original collision check literally: replicate the action upwards, voxelise both, count shared-voxel points."""
     v, lo, G = cfg.voxel, cfg.lower, np.array(cfg.shape)
     n = max(int(np.ceil((cfg.z_upper - action[:, 2].max()) / v)) + 1, 1)
     swept = np.concatenate([action + np.array([0, 0, j * v]) for j in range(n)])
@@ -52,7 +52,7 @@ def test_collision_pick_high_under_another_block_drop_high_on_overlap_low_when_f
     top = box_points((0.0, 0.0, 1.5 * BLOCK))
     grid = col.anchor_grid(top)
     pick = float(col.ratio(bottom, grid))
-    assert pick > 0.1  # reference: ~0.2 for a block under a block
+    assert pick > 0.1  # SPOT's original implementation: ~0.2 for a block under a block
     free_grid = col.anchor_grid(box_points((0.15, 0.15, BLOCK / 2)))
     assert col.ratio(bottom, free_grid) < 1e-9  # nothing above or around it
     moves = np.stack([se3.make_transform(translation=t) for t in ([0.137, 0.143, 0], [-0.15, 0.1, 0])])
@@ -96,7 +96,7 @@ def test_block_stacking_tolerances_and_table_height():
     assert paper.heuristic(far) == 2  # blue in place, green 2 cm off -> green and red out of place
     assert (
         BlockStackingGoal(table_z=0.03, heuristic_kind="out_of_place").heuristic(near) == 3
-    )  # bottom no longer at table height
+    )  # the bottom block is not at this table height
     # moves: red sits on green, which must be re-placed first -> red leaves and comes back
     assert task.heuristic(far) == 3
     assert BlockStackingGoal(table_z=0.03).heuristic(near) == 5
@@ -295,14 +295,15 @@ def test_bussing_planner_drops_placements_under_a_raised_plate_and_keeps_k_feasi
             k=2,
             collision=CollisionConfig(**grid),
         )
-        cups = [n for n in planner.expand_root(cloud) if n.moved == 2]
+        search = planner.search(cloud)
+        cups = [n for n in search.expand_root() if n.moved == 2]
         xs = sorted(round(float(n.T[0, 3]), 3) for n in cups)
         assert len(cups) == expect
         if max_overhang is None:  # the first two as proposed, the one under the rim included
             assert xs == [round(-0.2 - (-0.2), 3), round(0.16 + 0.2, 3)]
         else:  # the one under the rim dropped, the next feasible one taken instead
             assert xs == [round(-0.25 + 0.2, 3), round(-0.2 + 0.2, 3)]
-            assert planner.stats.overhang_pruned == 1
+            assert search.stats.overhang_pruned == 1
 
 
 def test_rests_on_names_the_dish_underneath_stacked_or_nested():
@@ -357,12 +358,13 @@ def test_bussing_planner_drops_a_bowl_onto_a_cup_by_the_tasks_class_rule():
             k=2,
             collision=CollisionConfig(size_xy=0.8, accepts=accepts),
         )
-        bowls = [n for n in planner.expand_root(cloud) if n.moved == 2]
+        search = planner.search(cloud)
+        bowls = [n for n in search.expand_root() if n.moved == 2]
         xs = sorted(round(float(n.T[0, 3]) - 0.2, 3) for n in bowls)  # target x of the bowl's centre
         if accepts is None:  # onto the cup and into the plate, as proposed
-            assert xs == [-0.2, 0.25] and planner.stats.host_pruned == 0
+            assert xs == [-0.2, 0.25] and search.stats.host_pruned == 0
         else:  # the cup carries nothing: the next proposal, free table, instead
-            assert xs == [-0.25, 0.25] and planner.stats.host_pruned == 1
+            assert xs == [-0.25, 0.25] and search.stats.host_pruned == 1
 
 
 def test_disc_host_and_off_centre_read_round_footprints():
@@ -438,10 +440,9 @@ def test_bussing_planner_drops_placements_off_their_hosts_footprint(moved, spots
             k=2,
             collision=CollisionConfig(size_xy=0.8, accepts=ACCEPTS, support_tolerance=tol),
         )
-        xs = sorted(
-            round(float(n.T[0, 3]) + start_x, 3) for n in planner.expand_root(cloud) if n.moved == moved
-        )
-        pruned = planner.stats.host_pruned + planner.stats.off_centre_pruned
+        search = planner.search(cloud)
+        xs = sorted(round(float(n.T[0, 3]) + start_x, 3) for n in search.expand_root() if n.moved == moved)
+        pruned = search.stats.host_pruned + search.stats.off_centre_pruned
         if tol is None:  # the first two, as proposed
             assert xs == sorted(round(x, 3) for x, _, _ in spots[:2]) and pruned == 0
         else:  # the one off its host dropped, the next feasible one taken instead

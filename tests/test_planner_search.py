@@ -247,11 +247,12 @@ def test_yawed_block_moves_keep_rigidity():
 def test_batched_child_heuristics_match_per_cloud_evaluation():
     p = planner(placement=GeometricPlacementOracle())
     cloud = scene_of_length(3, np.random.default_rng(3))
-    kids = p.expand_root(cloud)
+    search = p.search(cloud)
+    kids = search.expand_root()
     task = get_task(STACK).make_goal()
     assert len(kids) > 10
     for kid in kids:
-        h, goal, score = task.evaluate_cloud(p.node_cloud(kid))
+        h, goal, score = task.evaluate_cloud(search.node_cloud(kid))
         assert kid.h == pytest.approx(h) and kid.goal == goal and kid.score == pytest.approx(score, abs=1e-6)
 
 
@@ -374,3 +375,48 @@ def test_objects_the_suggester_rules_out_are_not_expanded():
     assert all(n.moved != red for n in pruned.search_graph)
     full = planner(obj=RulesOutRed(), object_prune_ratio=0.0, max_expansions=30).plan(cloud)
     assert full.stats.objects_pruned == 0 and any(n.moved == red for n in full.search_graph)
+
+
+def _summary(plan):
+    steps = [(s.object_id, s.transform.tobytes(), tuple(sorted(s.costs.items()))) for s in plan.steps]
+    st = plan.stats
+    counts = (st.found, st.reason, st.expanded, st.generated, st.duplicates_pruned, st.deviations_scored)
+    nodes = [(n.id, n.parent, n.moved, n.g, n.h, n.key) for n in plan.search_graph]
+    return steps, counts, plan.cost, plan.score, nodes
+
+
+@pytest.mark.parametrize("name", ["spot", "random_rollouts"])
+def test_one_planner_plans_two_clouds_at_once_as_one_after_the_other(name):
+    import threading
+    import time
+
+    class Yielding(FixedSpotsSuggester):  # sleeps in every call so that the two searches interleave
+        def __init__(self):
+            super().__init__()
+            self.calls = []
+
+        def suggest(self, cloud, object_ids, k, rng):
+            self.calls.append(threading.get_ident())
+            time.sleep(0.002)
+            return super().suggest(cloud, object_ids, k, rng)
+
+    placement = Yielding()
+    p = planner(name, placement=placement, obj=SkewedObjectSuggester(), dev=HeightDeviation())
+    clouds = [scene_of_length(3), scene_of_length(4, np.random.default_rng(1))]
+    alone = [_summary(p.plan(c, np.random.default_rng(i))) for i, c in enumerate(clouds)]
+    placement.calls.clear()
+    together: list = [None, None]
+    start = threading.Barrier(2)
+
+    def work(i):
+        start.wait()
+        together[i] = _summary(p.plan(clouds[i], np.random.default_rng(i)))
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    switches = sum(a != b for a, b in zip(placement.calls, placement.calls[1:]))
+    assert switches > 1  # the calls of the two searches alternated
+    assert alone[0] != alone[1] and together == alone

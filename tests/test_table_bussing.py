@@ -282,14 +282,13 @@ def test_baked_meshes_match_specs():
 @pytest.mark.sim
 def test_default_mde_scores_moving_a_loaded_plate_high(env):
     """The same move of plate#1 onto plate#0: free, carrying the cup, carrying the bowl with the cup in it,
-    scored by the default MDE (trained on carried-load labels); the session-1 MDE (`--deviation teleport`)
-    does not tell them apart."""
-    import spot_maniskill.learning.suggesters  # noqa: F401  (registers the loaders)
+    scored by the default MDE (trained on carried-load labels); the MDE trained on labels that left
+    the load behind (`mde_teleport.pt`, `--deviation teleport`) does not tell them apart."""
     from spot_maniskill import se3
-    from spot_maniskill.planners.factories import default_checkpoint_dir, load_learned
+    from spot_maniskill.learning.loading import load_deviation_estimator
 
-    mde = load_learned("deviation", ENV_ID)
-    old = load_learned("deviation", ENV_ID, checkpoint=default_checkpoint_dir() / ENV_ID / "mde_teleport.pt")
+    mde = load_deviation_estimator(ENV_ID)
+    old = load_deviation_estimator(ENV_ID, "mde_teleport")
     scores, old_scores = {}, {}
     for name, towers in (
         ("free", [(0,), (1,), (2,), (3,)]),

@@ -23,16 +23,12 @@ from typing import Any
 import numpy as np
 
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.execution.executor import (
-    ExecutorConfig,
-    StepExecutor,
-    StepResult,
-    _jsonable,
-    chamfer_distance,
-    drive,
-    render_cloud,
-)
+from spot_maniskill.execution.drive import drive
+from spot_maniskill.execution.executor import ExecutorConfig, StepExecutor, StepResult
+from spot_maniskill.execution.observe import render_cloud
+from spot_maniskill.geometry import chamfer_distance
 from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
+from spot_maniskill.serialization import jsonable
 
 DEFAULT_MAX_REPLANS = 5
 """Replans allowed per episode (failed steps and deviations together): a 5-step bussing plan whose every
@@ -69,7 +65,7 @@ class ExecutionResult:
         return len(self.replans)
 
     def to_dict(self) -> dict[str, Any]:
-        return _jsonable(
+        return jsonable(
             {
                 "success": self.success,
                 "reason": self.reason,
@@ -111,11 +107,15 @@ def remember_occluded(
 
 def object_deviations(observed: SegmentedCloud, predicted: SegmentedCloud) -> dict[int, float]:
     """Deviation per movable object present in the prediction: the smaller of the two directed mean
-    nearest-neighbour distances (`chamfer_distance` with ``reduce="min"``), so that a bowl whose inside a
-    cup now hides does not count as moved; inf if the object vanished from view."""
+    nearest-neighbour distances (m, `chamfer_distance` with ``reduction="min"``, in float32), so that a bowl
+    whose inside a cup now hides does not count as moved; inf if the object vanished from view."""
     out = {}
     for oid in predicted.movable_ids:
-        out[oid] = chamfer_distance(observed.object_points(oid), predicted.object_points(oid), reduce="min")
+        seen, expected = observed.object_points(oid), predicted.object_points(oid)
+        if len(seen) == 0:
+            out[oid] = float("inf")
+            continue
+        out[oid] = chamfer_distance(seen, expected, squared=False, reduction="min", dtype=np.float32)
     return out
 
 

@@ -1,4 +1,4 @@
-"""Execute one SPOT plan step <object, T> on the Panda with ManiSkill's motion planner.
+"""Execute one SPOT plan step <object, T> on the Panda with ManiSkill's motion planner (`motion`).
 
 Everything the executor decides comes from the segmented point cloud and the robot's own state (joint
 positions, TCP forward kinematics, finger opening); simulator object poses are never read.
@@ -10,8 +10,7 @@ One step, with T the world-frame 4x4 applied to the object's points:
    first candidate whose every segment plans is kept: pre-grasp above -> descend -> (close) -> lift straight
    up -> transit (screw, else RRT-Connect) to above the place pose, high enough to clear the objects near
    the pick -> place corridor -> descend to the place pose (+ a few mm) -> (open) -> retreat up -> back to
-   the observation pose (`OBSERVE_QPOS`); every pose target is checked with IK first (mplib's screw loop
-   does not terminate for some unreachable targets);
+   the observation pose (`OBSERVE_QPOS`); every pose target is checked with IK first;
 3. the place pose is ``T @ grasp`` (the object is assumed rigidly held at its pre-grasp estimate, so the
    object ends at T applied to its pose, rotation included);
 4. other objects are obstacles for mplib from their observed points (voxel subsampled); the held object
@@ -21,22 +20,15 @@ One step, with T the world-frame 4x4 applied to the object's points:
    from T applied to its old points.
 
 The motion is a generator of ``pd_joint_pos`` actions (7 arm joints + gripper command), planned lazily
-from the robot's current joints: `execute_step` drives it with ``env.step`` (blocking) and
-`spot_maniskill.execution.policy.SpotPolicy` hands the same actions out one per ``act`` call.
-Failures are returned as a `StepResult` with ``ok=False`` and a reason, never raised.
-
-Rendering a point cloud costs ~0.3 s per ``env.step`` on this CPU (two 256^2 cameras); `cheap_steps`
-switches the env's step observations to ``state_dict`` while the arm moves, and `render_cloud` renders a
-cloud on demand in either mode (the env must be made with ``obs_mode="pointcloud"`` so the cameras have
-position and segmentation textures).
+from the robot's current joints: `spot_maniskill.execution.drive.execute_step` drives it with ``env.step``
+(blocking) and `spot_maniskill.execution.policy.SpotPolicy` hands the same actions out one per ``act``
+call. Failures are returned as a `StepResult` with ``ok=False`` and a reason, never raised.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
 import time
-from collections.abc import Generator, Iterator
+from collections.abc import Generator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -53,8 +45,12 @@ from spot_maniskill.execution.grasps import (
     order_after_failures,
     upright_frame,
 )
-from spot_maniskill.observation import CloudConfig, cloud_from_observation, voxel_subsample
+from spot_maniskill.execution.motion import MotionPlanner
+from spot_maniskill.execution.observe import render_cloud
+from spot_maniskill.geometry import chamfer_distance
+from spot_maniskill.observation import CloudConfig
 from spot_maniskill.robot import OBSERVE_QPOS
+from spot_maniskill.serialization import jsonable
 
 Actions = Generator[np.ndarray, None, Any]
 
@@ -82,15 +78,15 @@ class ExecutorConfig:
     """The object is released this far above its target pose."""
     joint_vel_limits: float = 0.9
     joint_acc_limits: float = 0.9
-    """Fractions of the Panda's limits for mplib's time parameterisation (0.5 for dishes, maniskill.md §4)."""
+    """Fractions of the Panda's joint velocity and acceleration limits for mplib's time parameterisation."""
     gripper_steps: int = 10
     rim_opening: float | None = None
     """Rim pinches: the fingers pre-shape to this many times the dish's estimated rim radius (capped at the
     full opening) at the pre-grasp pose and close from there, the command ramping to closed over
     ``soft_close_steps``. Fully open (8 cm) and closed in one control step, the inner finger of a cup pinch
-    hit the lip with ~0.04 N s (the 47 g cup jumped 5 mm and its foot shoved the plate under it 6 cm
-    sideways). Relative to the radius because the rim estimate of a large, partly seen plate is less
-    exact: a fixed 3 cm made plate pinches miss the lip. None: fully open, one-step close."""
+    hits the lip with ~0.04 N s (enough to make the 47 g cup jump 5 mm and its foot shove the plate under
+    it 6 cm sideways). Relative to the radius because the rim estimate of a large, partly seen plate is
+    less exact: a fixed 3 cm lets plate pinches miss the lip. None: fully open, one-step close."""
     soft_close_steps: int = 8
     settle_steps: int = 3
     """Extra steps holding a segment's last waypoint so the PD controller catches up."""
@@ -161,7 +157,8 @@ class StepResult:
     placement_error: float | None = None
     """Distance (m) of the re-observed object's bbox centre from its predicted one."""
     chamfer: float | None = None
-    """Symmetric mean Chamfer distance (m) between the re-observed and predicted object points."""
+    """Chamfer distance (m) between the re-observed and predicted object points: the average of the two
+    directed mean nearest-neighbour distances."""
     deviation: dict[int, float] = field(default_factory=dict)
     """Per-object deviation from the plan's prediction (filled in by the closed loop)."""
     retries: int = 0
@@ -174,64 +171,12 @@ class StepResult:
     def to_dict(self) -> dict[str, Any]:
         d = {k: v for k, v in asdict(self).items() if k != "cloud"}
         d["deviation"] = {str(k): float(v) for k, v in self.deviation.items()}
-        return _jsonable(d)
-
-
-# --- observations -----------------------------------------------------------------------------------------
-@contextlib.contextmanager
-def step_obs_mode(env, mode: str | None) -> Iterator[None]:
-    """Temporarily set what ``env.step``/``get_obs`` returns (e.g. ``"state_dict"``: no rendering); None
-    leaves it alone. The structure of the pointcloud observation mode (its cameras) is unchanged."""
-    base = env.unwrapped
-    old = base._obs_mode
-    if mode is not None:
-        base._obs_mode = mode
-    try:
-        yield
-    finally:
-        base._obs_mode = old
-
-
-def cheap_steps(env) -> contextlib.AbstractContextManager:
-    """``with cheap_steps(env): ...`` steps without rendering the cameras."""
-    return step_obs_mode(env, "state_dict")
-
-
-def render_cloud(env, config: CloudConfig | None = None) -> SegmentedCloud:
-    """Render the cameras now and segment the cloud (works while `cheap_steps` is active)."""
-    config = config or CloudConfig()
-    base = env.unwrapped
-    if base.obs_mode_struct.visual.position is False:
-        raise ValueError("render_cloud needs an env made with obs_mode='pointcloud'")
-    with step_obs_mode(env, "pointcloud"):
-        obs = base.get_obs()
-    return cloud_from_observation(obs, base.segmentation_map(), base.object_class_names, config)
+        return jsonable(d)
 
 
 # --- geometry helpers ------------------------------------------------------------------------------------
 def bbox_centre(points: np.ndarray) -> np.ndarray:
     return 0.5 * (points.min(axis=0) + points.max(axis=0))
-
-
-def chamfer_distance(a: np.ndarray, b: np.ndarray, reduce: str = "mean") -> float:
-    """Mean nearest-neighbour distance (m) between two point sets (`learning.ops.knn`), over both
-    directions: ``reduce="mean"`` their average (the symmetric Chamfer distance); ``"min"`` the smaller
-    one, which stays small when the views only differ by occlusion (points hidden by a dish put into
-    this one, or revealed by one taken out) but not when the object moved."""
-    import torch
-
-    from spot_maniskill.learning.ops import knn
-
-    if len(a) == 0 or len(b) == 0:
-        return float("inf")
-    ta = torch.as_tensor(np.asarray(a, dtype=np.float32))[None]
-    tb = torch.as_tensor(np.asarray(b, dtype=np.float32))[None]
-    dab, _ = knn(ta, tb, 1)
-    dba, _ = knn(tb, ta, 1)
-    one, other = float(dab.sqrt().mean()), float(dba.sqrt().mean())
-    if reduce == "min":
-        return min(one, other)
-    return 0.5 * (one + other)
 
 
 def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -241,28 +186,10 @@ def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     return np.linalg.norm(xy - (a + t[:, None] * d), axis=1)
 
 
-def _pose7(T: np.ndarray) -> np.ndarray:
-    return se3.matrix_to_pose(T)
-
-
 def _raise(T: np.ndarray, dz: float) -> np.ndarray:
     out = np.array(T, dtype=np.float64, copy=True)
     out[2, 3] += dz
     return out
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 @dataclass
@@ -285,8 +212,6 @@ class StepExecutor:
     """Pick-and-place executor for one ManiSkill SPOT env (``control_mode="pd_joint_pos"``, one sub-scene)."""
 
     def __init__(self, env, config: ExecutorConfig | None = None):
-        from mani_skill.examples.motionplanning.panda.motionplanner import PandaArmMotionPlanningSolver
-
         base = env.unwrapped
         if base.control_mode not in ("pd_joint_pos",):
             raise ValueError(f"the executor needs control_mode='pd_joint_pos', got {base.control_mode!r}")
@@ -295,20 +220,16 @@ class StepExecutor:
         self.env = env
         self.base = base
         self.config = config = config or executor_config_for(env)
-        self.solver = PandaArmMotionPlanningSolver(
+        self.motion = MotionPlanner(
             env,
-            debug=False,
-            vis=False,
-            base_pose=base.agent.robot.pose,
-            visualize_target_grasp_pose=False,
-            print_env_info=False,
             joint_vel_limits=config.joint_vel_limits,
             joint_acc_limits=config.joint_acc_limits,
+            rrt_planning_time=config.rrt_planning_time,
+            ik_restarts=config.ik_restarts,
+            obstacle_voxel=config.obstacle_voxel,
+            obstacle_radius=config.obstacle_radius,
         )
-        self.mp = self.solver.planner
-        self._attached = False
         self.gripper = OPEN
-        self.planning_time = 0.0
         self.observe_time = 0.0
         self.failed_grasps: dict[int, list[np.ndarray]] = {}
         """TCP positions of this episode's grasps that closed on nothing or dropped the object, per object."""
@@ -333,17 +254,8 @@ class StepExecutor:
         self.observe_time += time.perf_counter() - t0
         return cloud
 
-    # --- mplib ----------------------------------------------------------------------------------------------
-    def set_obstacles(self, points: np.ndarray | None) -> bool:
-        """Give mplib these world points as obstacles; returns whether there are any."""
-        if points is None or len(points) == 0:
-            return False
-        pts = np.asarray(points, dtype=np.float64)
-        pts = pts[voxel_subsample(pts, self.config.obstacle_voxel)]
-        self.mp.update_point_cloud(pts, radius=self.config.obstacle_radius)
-        return True
-
-    def attach_box(self, grasp: Grasp) -> bool:
+    # --- motion planning --------------------------------------------------------------------------------
+    def attach_held(self, grasp: Grasp) -> bool:
         """Model the held object as a box on the TCP for mplib (shrunk 2 mm a side so it clears the
         fingers); for a rim pinch only the part below the fingertips. Returns whether a box is attached."""
         cfg = self.config
@@ -354,95 +266,24 @@ class StepExecutor:
             size[2] = hi - lo
             centre[2] = 0.5 * (lo + hi)
         if np.min(size) < 0.005:
-            self.mp.planning_world.remove_attach()
-            self._attached = False
+            self.motion.detach()
             return False
-        obj = se3.invert(grasp.tcp) @ upright_frame(grasp.tcp, centre)
-        self.mp.update_attached_box(size.tolist(), _pose7(obj).tolist())
-        self._attached = True
+        self.motion.attach_box(size, se3.invert(grasp.tcp) @ upright_frame(grasp.tcp, centre))
         return True
-
-    def _quiet(self):
-        return contextlib.redirect_stdout(io.StringIO())
-
-    def plan_pose(self, target: np.ndarray, qpos: np.ndarray, method: str, obstacles: bool, attach: bool):
-        """mplib plan from ``qpos`` (9,) to the TCP pose ``target`` (world 4x4); the result dict or None."""
-        t0 = time.perf_counter()
-        dt = self.base.control_timestep
-        goal = _pose7(target)
-        attach = attach and self._attached
-        try:
-            with self._quiet():
-                # mplib's screw loop never ends for some unreachable targets: check IK first
-                if not self._reachable(goal, qpos, obstacles, attach):
-                    res = None
-                elif method == "screw":
-                    res = self.mp.plan_screw(
-                        goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach
-                    )
-                else:
-                    res = self.mp.plan_qpos_to_pose(
-                        goal,
-                        qpos,
-                        time_step=dt,
-                        use_point_cloud=obstacles,
-                        use_attach=attach,
-                        planning_time=self.config.rrt_planning_time,
-                        wrt_world=True,
-                    )
-        except Exception:  # mplib raises on some degenerate inputs; a failed plan either way
-            res = None
-        self.planning_time += time.perf_counter() - t0
-        if res is None or res.get("status") != "Success" or len(res["position"]) == 0:
-            return None
-        return res
-
-    def _reachable(self, goal7: np.ndarray, qpos: np.ndarray, obstacles: bool, attach: bool) -> bool:
-        world = self.mp.planning_world
-        world.set_use_point_cloud(obstacles)
-        world.set_use_attach(attach)
-        status, _ = self.mp.IK(
-            self.mp.transform_goal_to_wrt_base(goal7), qpos, n_init_qpos=self.config.ik_restarts
-        )
-        return status == "Success"
-
-    def plan_qpos(self, goal: np.ndarray, qpos: np.ndarray, obstacles: bool):
-        t0 = time.perf_counter()
-        try:
-            with self._quiet():
-                res = self.mp.plan_qpos_to_qpos(
-                    [np.asarray(goal, dtype=np.float64)],
-                    qpos,
-                    time_step=self.base.control_timestep,
-                    use_point_cloud=obstacles,
-                    planning_time=self.config.rrt_planning_time,
-                )
-        except Exception:
-            res = None
-        self.planning_time += time.perf_counter() - t0
-        if res is None or res.get("status") != "Success" or len(res["position"]) == 0:
-            return None
-        return res
 
     def _plan_segment(self, seg: _Segment, qpos: np.ndarray, obstacles: bool) -> dict | None:
         if seg.kind == "qpos":
-            res = self.plan_qpos(seg.target, qpos, obstacles)
+            res = self.motion.plan_qpos(seg.target, qpos, obstacles)
             if res is None:  # fall back to a screw motion to the observation TCP pose
-                res = self.plan_pose(self._observe_tcp(), qpos, "screw", obstacles, False)
+                res = self.motion.plan_pose(
+                    self.motion.tcp_pose(OBSERVE_QPOS), qpos, "screw", obstacles, False
+                )
             return res
         for method in seg.methods:
-            res = self.plan_pose(seg.target, qpos, method, obstacles, seg.attach)
+            res = self.motion.plan_pose(seg.target, qpos, method, obstacles, seg.attach)
             if res is not None:
                 return res
         return None
-
-    def _observe_tcp(self) -> np.ndarray:
-        q = np.array(OBSERVE_QPOS, dtype=np.float64)
-        self.mp.pinocchio_model.compute_forward_kinematics(q)
-        link = self.mp.link_name_2_idx[self.mp.move_group]
-        pose = np.asarray(self.mp.pinocchio_model.get_link_pose(link))
-        base = se3.pose_to_matrix(self.base.agent.robot.pose.raw_pose[0].cpu().numpy())
-        return base @ se3.pose_to_matrix(pose)
 
     # --- actions --------------------------------------------------------------------------------------------
     def follow(self, result: dict) -> Actions:
@@ -478,15 +319,15 @@ class StepExecutor:
     def recover(self, obstacles: np.ndarray | None = None) -> Actions:
         """After a failure: open the gripper, move up a little, return to the observation pose (best effort)."""
         yield from self.set_gripper(OPEN)
-        has = self.set_obstacles(obstacles)
+        has = self.motion.set_obstacles(obstacles)
         up = _raise(self.tcp(), self.config.pregrasp_height)
-        res = self.plan_pose(up, self.qpos(), "screw", False, False)
+        res = self.motion.plan_pose(up, self.qpos(), "screw", False, False)
         if res is not None:
             yield from self.follow(res)
         if self.config.return_to_observe:
-            res = self.plan_qpos(np.array(OBSERVE_QPOS[:7]), self.qpos(), has)
+            res = self.motion.plan_qpos(np.array(OBSERVE_QPOS[:7]), self.qpos(), has)
             if res is None:
-                res = self.plan_qpos(np.array(OBSERVE_QPOS[:7]), self.qpos(), False)
+                res = self.motion.plan_qpos(np.array(OBSERVE_QPOS[:7]), self.qpos(), False)
             if res is not None:
                 yield from self.follow(res)
 
@@ -522,7 +363,7 @@ class StepExecutor:
     ) -> Generator[np.ndarray, None, StepResult]:
         cfg = self.config
         t_start = time.perf_counter()
-        self.planning_time = self.observe_time = 0.0
+        self.motion.planning_time = self.observe_time = 0.0
         T = np.asarray(T, dtype=np.float64)
         cls = cloud.classes.get(object_id, "?")
         result = StepResult(False, "", step_index, int(object_id), cls, phase="plan")
@@ -531,7 +372,9 @@ class StepExecutor:
         def finish(ok: bool, reason: str) -> StepResult:
             result.ok, result.reason, result.env_steps = ok, reason, n_steps
             result.timings.update(
-                planning=self.planning_time, observe=self.observe_time, total=time.perf_counter() - t_start
+                planning=self.motion.planning_time,
+                observe=self.observe_time,
+                total=time.perf_counter() - t_start,
             )
             return result
 
@@ -551,14 +394,14 @@ class StepExecutor:
         # refuse grasps near it, and the arm never goes below its top
         others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
         placed = se3.apply(T, pts.astype(np.float64))
-        has_obstacles = self.set_obstacles(others.points)
+        has_obstacles = self.motion.set_obstacles(others.points)
 
         chosen, segments = None, None
         last_fail = "unreachable"
         for g in candidates:
             result.candidates_tried += 1
             if cfg.attach_held:
-                self.attach_box(g)
+                self.attach_held(g)
             segs = self._segments(g, T, pts, placed, others.points)
             failed = self._dry_run(segs, has_obstacles)
             if failed is None:
@@ -570,11 +413,11 @@ class StepExecutor:
             return finish(False, "unreachable")
         result.grasp = {
             "kind": chosen.kind,
-            "tcp": _pose7(chosen.tcp),
+            "tcp": se3.matrix_to_pose(chosen.tcp),
             "closing_yaw": chosen.closing_yaw,
             "width": chosen.width,
             "object_centre": chosen.object_centre,
-            "place_tcp": _pose7(T @ chosen.tcp),
+            "place_tcp": se3.matrix_to_pose(T @ chosen.tcp),
         }
 
         failure = None
@@ -584,9 +427,9 @@ class StepExecutor:
             res = seg.result
             if seg.start is None or np.max(np.abs(seg.start[:7] - q[:7])) > cfg.reuse_tolerance:
                 if seg.name == "return":  # the moved object is an obstacle now (at its prediction)
-                    has_obstacles = self.set_obstacles(np.concatenate([others.points, placed]))
+                    has_obstacles = self.motion.set_obstacles(np.concatenate([others.points, placed]))
                 if seg.attach and cfg.attach_held:
-                    self.attach_box(chosen)
+                    self.attach_held(chosen)
                 res = self._plan_segment(seg, q, has_obstacles and seg.check_obstacles)
                 if res is None:
                     failure = f"plan_failed:{seg.name}"
@@ -623,7 +466,7 @@ class StepExecutor:
                 result.placement_error = float("inf")
                 return finish(False, "off_target")
             result.placement_error = float(np.linalg.norm(bbox_centre(got) - bbox_centre(placed)))
-            result.chamfer = chamfer_distance(got, placed)
+            result.chamfer = chamfer_distance(got, placed, squared=False, reduction="mean", dtype=np.float32)
             if result.placement_error > cfg.target_tolerance:
                 return finish(False, "off_target")
         result.phase = "done"
@@ -694,39 +537,3 @@ class StepExecutor:
             q = q.copy()
             q[:7] = res["position"][-1]
         return None
-
-
-def drive(env, actions: Generator[np.ndarray, None, Any], cheap: bool = True) -> tuple[Any, int, float]:
-    """Step ``env`` with every action of the generator; returns (its return value, env steps, seconds in
-    ``env.step``). With ``cheap`` the steps return ``state_dict`` observations (no rendering)."""
-    n, t_env = 0, 0.0
-    with step_obs_mode(env, "state_dict" if cheap else None):
-        try:
-            action = next(actions)
-            while True:
-                t0 = time.perf_counter()
-                env.step(action)
-                t_env += time.perf_counter() - t0
-                n += 1
-                action = next(actions)
-        except StopIteration as stop:
-            return stop.value, n, t_env
-
-
-def execute_step(
-    env,
-    cloud: SegmentedCloud,
-    object_id: int,
-    T: np.ndarray,
-    step_index: int = 0,
-    executor: StepExecutor | None = None,
-    config: ExecutorConfig | None = None,
-) -> StepResult:
-    """Blocking: execute <object_id, T> observed in ``cloud``; never raises on a planning failure."""
-    executor = executor or StepExecutor(env, config)
-    t0 = time.perf_counter()
-    result, n, t_env = drive(env, executor.step_actions(cloud, object_id, T, step_index))
-    result.timings["motion"] = t_env
-    result.timings["total"] = time.perf_counter() - t0
-    result.env_steps = n
-    return result

@@ -9,8 +9,8 @@ ManiSkill's ``Panda.build_grasp_pose`` convention), here always top-down (approa
   ``block_depth`` below the top.
 - **dishes** (``plate``, ``bowl``, ``cup``): centre and rim radius from a least-squares circle through the
   points of the top band (the vertical lip), the rim top from the highest points; the fingers pinch the lip
-  on the far side from the robot base (closing axis radial), the TCP ``rim_depth`` below the rim top
-  (maniskill.md §4: robot-side rim grasps knocked the bowl). A revolved dish's yaw cannot be seen in a cloud,
+  on the far side from the robot base (closing axis radial; a pinch on the robot side knocks a bowl
+  with the hand), the TCP ``rim_depth`` below the rim top. A revolved dish's yaw cannot be seen in a cloud,
   so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim, and last come
   pinches at the sides of the rim with the hand leaned back towards the robot (``rim_tilt_deg``), for
   dishes on tall stacks at the edge of the workspace that no vertical approach reaches.
@@ -53,7 +53,7 @@ class GraspConfig:
     max_width: float = GRIPPER_MAX_OPENING - 0.006
     """Widest object side the fingers can close on (with clearance)."""
     rim_depth: float = 0.01
-    """TCP depth below a dish's rim top (maniskill.md §4: 1 cm below the top of a >= 2 cm lip)."""
+    """TCP depth below a dish's rim top: 1 cm, inside the dishes' lips, which are 2 cm or taller."""
     rim_band: float = RIM_BAND
     """Points within this of a dish's rim top are used for the circle fit."""
     rim_wall: float = 0.004

@@ -12,7 +12,7 @@
 On its first call the policy takes the cloud from ``obs`` (a pointcloud observation) or renders one,
 plans, and from then on returns one ``pd_joint_pos`` action (7 joint targets + gripper command) per call:
 the motion planner's trajectories are planned segment by segment from the robot's current joints (the
-same generator `execute_step` drives), re-observing and replanning between steps as in `closed_loop`.
+same generator `drive.execute_step` drives), re-observing and replanning between steps as in `closed_loop`.
 When the plan is finished (or failed) it holds the arm still and sets ``done``; ``result`` then holds the
 `ExecutionResult` (``success`` from the env's ``evaluate()``).
 
@@ -36,7 +36,8 @@ from spot_maniskill.execution.closed_loop import (
     _evaluate,
     plan_actions,
 )
-from spot_maniskill.execution.executor import ExecutorConfig, StepExecutor, render_cloud
+from spot_maniskill.execution.executor import ExecutorConfig, StepExecutor
+from spot_maniskill.execution.observe import render_cloud
 from spot_maniskill.observation import cloud_from_observation
 from spot_maniskill.planners.plan import Plan
 

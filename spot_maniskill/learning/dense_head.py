@@ -1,9 +1,9 @@
-"""Dense categorical placement head (taxposed.md §5.1): the cheap, fast suggester.
+"""Dense categorical placement head: the cheap, fast placement suggester (the default).
 
 One DGCNN over the whole scene (anchor + action points, with an is-action channel) in the canonical
 frame of `placement.py`, plus a global action-shape feature (tiny PointNet on the action centred on
 its centroid). The DGCNN sees only its k nearest neighbours, a few cm in a large scene, so two
-context stages follow (both optional, for the session-1/2 checkpoints): a wide EdgeConv over the
+context stages follow (both optional; checkpoints saved without them load with them off): a wide EdgeConv over the
 ``context_k`` nearest points (whether a dish carries something, where the free shelf slot is), and
 per-object pooling over each anchor segment (every point knows its whole object's shape). Per *anchor*
 point it predicts
@@ -53,7 +53,7 @@ class DenseHeadConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> DenseHeadConfig:
-        d = {"context_k": 0, "object_pool": False, **d}  # checkpoints from before these stages
+        d = {"context_k": 0, "object_pool": False, **d}  # configs saved without these stages
         d["encoder"] = DGCNNConfig(
             **{a: tuple(v) if isinstance(v, list) else v for a, v in d["encoder"].items()}
         )
@@ -147,7 +147,7 @@ class DenseHead(nn.Module):
 
         Modes are picked greedily by point probability with radius suppression: ``cfg.nms_radius``, or
         ``radius_scale`` times the moved object's xy radius if larger (placements of a 22 cm plate 3 cm
-        apart are one placement; with the fixed radius all k landed in one corner of the table). With
+        apart are one placement; a fixed radius puts all k in one corner of the table). With
         ``min_segment_mass`` > 0 (needs ``batch.anchor_ids``), every support segment (an object, the table)
         holding at least that much of the probability first gets its own mode, heaviest first: the softmax
         spreads a segment's mass over its visible points, so a large table or a fully visible plate

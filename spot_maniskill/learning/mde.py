@@ -6,8 +6,8 @@ the moved object. Many actions on one cloud are one batch: B copies of the cloud
 
 Label (SPOT `MDEChamferDistanceDataset`): for every movable object i,
     (CD(pred_next_i, actual_next_i) + eps) / (CD(pred_next_i, start_i) + eps),
-summed over objects, with CD the symmetric mean squared nearest-neighbour distance; then clipped to
-[clip_min, clip_max] and min-max scaled to [0, 1] (`LabelScaler`). ε / clip per task: `MDELabels`.
+summed over objects, with CD the Chamfer distance (the sum of the two directed mean squared
+nearest-neighbour distances); then clipped to [clip_min, clip_max] and min-max scaled to [0, 1] (`LabelScaler`). ε / clip per task: `MDELabels`.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.geometry import chamfer_distance
 from spot_maniskill.learning.data import fixed_size_indices
 from spot_maniskill.learning.pointnet2 import PointNet2, PointNet2Config
 
@@ -49,23 +50,22 @@ def mde_labels_for(env_id: str) -> MDELabels:
     return labels or SYNTHETIC_LABELS
 
 
-def chamfer(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric Chamfer distance: mean squared NN distance a->b plus b->a (pytorch3d convention)."""
-    if len(a) == 0 or len(b) == 0:
-        return 0.0
-    ta, tb = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
-    d = torch.cdist(ta, tb).pow(2)
-    return float(d.min(1).values.mean() + d.min(0).values.mean())
-
-
 def deviation_label(
     predicted: SegmentedCloud, actual: SegmentedCloud, start: SegmentedCloud, eps: float
 ) -> float:
-    """Raw (unscaled) deviation: sum over movable objects of (CD(pred, actual) + eps) / (CD(pred, start) + eps)."""
+    """Raw (unscaled) deviation: sum over movable objects of (CD(pred, actual) + eps) / (CD(pred, start) + eps),
+    CD the sum of the two directed mean squared nearest-neighbour distances (`chamfer_distance`, float64);
+    the CD of an object with no points in one of the two clouds is 0."""
+
+    def cd(x: np.ndarray, y: np.ndarray) -> float:
+        if len(x) == 0 or len(y) == 0:
+            return 0.0
+        return chamfer_distance(x, y, squared=True, reduction="sum", dtype=np.float64)
+
     total = 0.0
     for oid in sorted(set(predicted.movable_ids) | set(actual.movable_ids)):
         p, a, s = predicted.object_points(oid), actual.object_points(oid), start.object_points(oid)
-        total += (chamfer(p, a) + eps) / (chamfer(p, s) + eps)
+        total += (cd(p, a) + eps) / (cd(p, s) + eps)
     return total
 
 

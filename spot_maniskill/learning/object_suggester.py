@@ -1,4 +1,4 @@
-"""Object suggester: which object to move next (SPOT §4).
+"""Object suggester: which object to move next (the SPOT paper's object suggester).
 
 PointNet++ over the movable-object points (fixed count, mean-centred), one binary query-mask channel;
 one sigmoid score per object; p_i = s_i / sum_j s_j. All objects of a cloud are one batch (same

@@ -14,7 +14,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.shapes import drop_to_contact
+from spot_maniskill.shapes import drop_to_contact, symmetric_yaw
 
 
 @runtime_checkable
@@ -33,14 +33,6 @@ class PlacementRefiner(Protocol):
         """(k, 4, 4) transforms and (k,) probabilities in, possibly fewer out; ``order`` is the object's
         rotational symmetry (`symmetry_order`), ``corners`` the oriented-box corners of every object."""
         ...
-
-
-def _orientation(points: np.ndarray, order: int) -> float:
-    """numpy twin of `ops.symmetric_yaw` for one point set (orientation mod 2*pi/order)."""
-    xy = points[:, :2] - points[:, :2].mean(0)
-    phi = np.arctan2(xy[:, 1], xy[:, 0])
-    r2 = (xy**2).sum(1)
-    return float(np.arctan2((r2 * np.sin(order * phi)).sum(), (r2 * np.cos(order * phi)).sum()) / order)
 
 
 def snap_yaw(
@@ -66,7 +58,7 @@ def snap_yaw(
     if best is None:
         return T
     period = 2 * math.pi / order
-    delta = (_orientation(best, order) - _orientation(placed, order) + period / 2) % period - period / 2
+    delta = (symmetric_yaw(best, order) - symmetric_yaw(placed, order) + period / 2) % period - period / 2
     return se3.yaw_about(g, delta) @ T
 
 

@@ -1,6 +1,9 @@
-"""Synthetic demonstrations for tests and development (no simulator): clouds of boxes and discs.
+"""Synthetic demonstrations for tests and toy training (no simulator): clouds of boxes and discs.
 
-``stacking`` (env id ``SynthStacking``; also used for ``SpotBlockStacking-v1`` until sim demos exist):
+The simulator's env ids (``SpotBlockStacking-v1``, ``SpotTableBussing-v1``) are accepted as aliases of
+the matching generator, so a model for a task can be trained and tested end to end without rendering.
+
+``stacking`` (env id ``SynthStacking``):
 three 5 cm cubes (open bottom, surface points) on a table patch. With probability 1/2 all three stand
 free and the demo puts a random cube on one of the two others (two goal modes); otherwise two cubes
 form a stack and the demo puts the lone cube on top of it (one mode, and the object suggester can

@@ -1,4 +1,4 @@
-"""TAXPose-D-lite: the placement suggester at CPU size (taxposed.md §4.3).
+"""TAXPose-D-lite: TAXPose-D reduced to CPU size, the alternative placement suggester.
 
 Mechanisms kept from TAXPose-D (ICRA'24, as SPOT configures it):
 - discrete latent z = (action point i, anchor point j); decoder conditioning `pos_delta_l2norm` (one
@@ -54,7 +54,7 @@ class TAXPoseDConfig:
     ff: int = 256
     pose_fit: str = "yaw"  # "yaw" (SE(2)+z) or "se3"
     dual_flow: bool = True
-    # loss weights (mean-reduced, metre units; taxposed.md toy used 10/10/1/0.1)
+    # loss weights (mean-reduced losses, metre units)
     w_displace: float = 10.0
     w_flow: float = 10.0
     w_consistency: float = 1.0

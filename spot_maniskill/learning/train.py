@@ -189,7 +189,7 @@ def mde_eval(model, samples, scaler, seed=0) -> dict:
 def run_training(args: TrainArgs) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
-    # tiny softmax masses and Adam moments go subnormal; on CPU that made steps ~40x slower
+    # tiny softmax masses and Adam moments go subnormal, and subnormals make CPU steps ~40x slower
     torch.set_flush_denormal(True)
     kind = args.kind
     torch.manual_seed(args.seed)  # parameter init only; all data randomness below is explicit

@@ -2,7 +2,9 @@
 
 `TASK` is the task's definition: the env (`env.py`), the planner's goal on clouds (`goal.py`), the shelf
 (`shelf.py`), the shelf-compaction prior (`compaction.py`), Points2Plans' strict rule (`strict_rule.py`)
-and the settings of the planner, the learned models and the executor.
+and the settings of the planner, the learned models and the executor. Beside them: the configs
+(`config.py`), the board packer (`packing.py`), the footprint rules on true poses (`layout.py`), the scene
+sampler (`samplers.py`) and the shipped scenes (`suites.py`).
 """
 
 from spot_maniskill.learning.mde import MDELabels

@@ -1,8 +1,10 @@
 """Shelf compaction (the ``shelf_compaction`` prior): a block placement over the shelf board is turned to
 the board axes (grasp side along x), rested on the board and slid towards the back wall and a side wall
-until it touches a wall or a shelved block, keeping the fingers' clearance (`compact_on_board`). The
-board's free rectangle comes from the shelf points (`estimate_free_board`); everything here reads points
-only. Proposals that compact to the same pose are merged (their p summed).
+until it touches a wall or a shelved block, keeping the fingers' clearance (`compact_on_board`, which
+places the footprint with the board packer `packing.board_spot`). The board's free rectangle comes from
+the shelf points (`estimate_free_board`) and the blocks' boxes from their points: everything here reads
+points only. Proposals that compact to the same pose are merged (their p summed). `ShelfPacker` gives
+the geometric oracle the same placements.
 """
 
 from __future__ import annotations
@@ -16,29 +18,23 @@ from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
 from spot_maniskill.learning.refinement import merge_duplicates
 from spot_maniskill.shapes import corner_bounds, object_corners, oriented_box
 from spot_maniskill.surfaces import estimate_support_surface
+from spot_maniskill.tasks.constrained_packing.config import BoardGaps
+from spot_maniskill.tasks.constrained_packing.packing import FreeBoard, board_spot
 
 
 @dataclass(frozen=True)
-class ShelfCompaction:
+class ShelfCompaction(BoardGaps):
     """How `compact_on_board` packs a block onto the shelf board (metres).
 
-    The gaps are those of the env's own packer (``tasks.constrained_packing.PackingLayoutConfig``): the
-    block is turned so that its grasp side (the shorter one, closed on by the fingers) lies along x, so
-    the 15 mm fingertips need ``finger_gap`` behind it (to the back wall or the block behind) and the
-    sides only ``side_gap`` (to the side walls and the blocks beside it). When no spot has these gaps
-    (the points overestimate sizes by 0.5-2.5 mm and the sizes are drawn with ~6 mm to spare), the gaps
-    are scaled by the next of ``gap_scales``.
+    The gaps (`BoardGaps`) are those of the env's layout (`PackingLayoutConfig`), except that a footprint
+    may overhang the open front edge by ``edge_tolerance`` (the planner's goal allows 5 mm, the env
+    10 mm) and that, when no spot keeps the gaps (the points overestimate sizes by 0.5-2.5 mm and the
+    sizes are drawn with ~6 mm to spare), they are scaled by the next of ``gap_scales``.
     """
 
-    finger_gap: float = 0.02
-    side_gap: float = 0.008
-    edge_margin: float = 0.005
-    """Distance kept from an open board edge (the front) when the block is pushed against it."""
-    edge_tolerance: float = 0.004
-    """How far a footprint may overhang an open edge (the planner's goal allows 5 mm, the env 10 mm)."""
     gap_scales: tuple[float, ...] = (1.0, 0.75, 0.5)
     yaw: str = "grasp_x"
-    """"grasp_x": the shorter side along world x (as the env's packer); "nearest": the board axis
+    """"grasp_x": the shorter side along world x (as `packing.pack_rows`); "nearest": the board axis
     nearest the proposal's yaw."""
     capture_margin: float = 0.03
     """A proposal counts as a shelf placement when its footprint centre lies within this of the free
@@ -47,31 +43,12 @@ class ShelfCompaction:
     wall_height: float = 0.005
     """Shelf points this far above the board top are walls."""
     min_wall_points: int = 5
-    tie: float = 0.001
-    """Spots this close to the backmost one count as equally far back (then the proposal's side wins)."""
     merge: bool = True
     """Merge proposals that compact to the same pose, summing their probabilities."""
     fallback: bool = False
     """Off by default (it is a geometric proposal, not a refinement of a learned one): when none of a
     block's k proposals lands on the board, add its `board_placement` (side nearer its current
     position) with mass 1 / (k + 1)."""
-
-
-@dataclass(frozen=True)
-class FreeBoard:
-    """The free rectangle of a shelf board: between its walls' inner faces and its open edges."""
-
-    z: float
-    xy_min: np.ndarray
-    xy_max: np.ndarray
-    walls: tuple[bool, bool, bool, bool]
-    """Whether a wall bounds the -x, +x, -y, +y side (else it is an open edge)."""
-    back: int
-    """+1: the back wall (the side blocks are pushed to) is at +x; -1: at -x."""
-
-    @property
-    def centre(self) -> np.ndarray:
-        return 0.5 * (self.xy_min + self.xy_max)
 
 
 def estimate_free_board(points: np.ndarray, z: float | None = None, cfg: ShelfCompaction | None = None):
@@ -109,67 +86,6 @@ def estimate_free_board(points: np.ndarray, z: float | None = None, cfg: ShelfCo
     return FreeBoard(
         float(z), np.array([bounds[0], bounds[2]]), np.array([bounds[1], bounds[3]]), tuple(present), back
     )
-
-
-def board_spot(
-    size_xy: np.ndarray, occupied: np.ndarray, board: FreeBoard, cfg: ShelfCompaction, side: int
-) -> np.ndarray | None:
-    """Footprint centre (2,) for an axis-aligned footprint ``size_xy`` (dx, dy) on ``board``, as far
-    towards the back as it goes, then against a side wall (the one on side ``side``, +1: +y, -1: -y, if
-    both have room), else against the nearest block towards ``side``; it touches walls, open edges'
-    margins or ``occupied`` footprints ((n, 2, 2) xy min/max) with the gaps of ``cfg`` (or of the first
-    of its ``gap_scales`` that leaves a spot). Candidates are the contact positions along each axis
-    (vectorised); None if the board has no room."""
-    dx, dy = (float(v) for v in size_xy)
-    b = board.back
-    # work in a frame with the back at +u (u = b * x)
-    u_lo, u_hi = sorted((b * board.xy_min[0], b * board.xy_max[0]))
-    wall_front, wall_back = (board.walls[0], board.walls[1]) if b > 0 else (board.walls[1], board.walls[0])
-    (y_lo, y_hi), (wall_right, wall_left) = (board.xy_min[1], board.xy_max[1]), board.walls[2:]
-    occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 2, 2)
-    qu = np.sort(b * occ[:, :, 0], axis=1)  # (n, 2) u min/max
-    qy = occ[:, :, 1]
-    eps = 1e-9
-    for scale in cfg.gap_scales:
-        gx, gy = scale * cfg.finger_gap, scale * cfg.side_gap
-
-        def face(bound, wall, gap, inward):  # (contact face position, limit) of one side
-            if wall:
-                return bound + inward * gap, bound + inward * gap
-            return bound + inward * cfg.edge_margin, bound - inward * cfg.edge_tolerance
-
-        back_face, back_lim = face(u_hi, wall_back, gx, -1)
-        front_face, front_lim = face(u_lo, wall_front, gx, 1)
-        left_face, left_lim = face(y_hi, wall_left, gy, -1)
-        right_face, right_lim = face(y_lo, wall_right, gy, 1)
-        us = np.concatenate(
-            [[back_face - dx / 2, front_face + dx / 2], qu[:, 0] - gx - dx / 2, qu[:, 1] + gx + dx / 2]
-        )
-        ys = np.concatenate(
-            [[left_face - dy / 2, right_face + dy / 2], qy[:, 0] - gy - dy / 2, qy[:, 1] + gy + dy / 2]
-        )
-        cu, cy = (a.ravel() for a in np.meshgrid(us, ys, indexing="ij"))
-        ok = (
-            (cu + dx / 2 <= back_lim + eps)
-            & (cu - dx / 2 >= front_lim - eps)
-            & (cy + dy / 2 <= left_lim + eps)
-            & (cy - dy / 2 >= right_lim - eps)
-        )
-        if len(occ):
-            sep_u = np.abs(cu[:, None] - qu.mean(1)) >= 0.5 * (dx + qu[:, 1] - qu[:, 0]) + gx - eps
-            sep_y = np.abs(cy[:, None] - qy.mean(1)) >= 0.5 * (dy + qy[:, 1] - qy[:, 0]) + gy - eps
-            ok &= np.all(sep_u | sep_y, axis=1)
-        if not ok.any():
-            continue
-        cu, cy = cu[ok], cy[ok]
-        back = cu >= cu.max() - cfg.tie
-        cu, cy = cu[back], cy[back]
-        # against a side wall if there is room at this depth (the row's slack then stays between the
-        # blocks, where the fingers and the placement tolerance need it), then towards ``side``
-        walled = (np.abs(cy + dy / 2 - left_face) < 1e-6) | (np.abs(cy - dy / 2 - right_face) < 1e-6)
-        i = int(np.lexsort((-cu, -side * cy, ~walled))[0])
-        return np.array([b * cu[i], cy[i]])
-    return None
 
 
 def _board_occupants(corners: dict[int, np.ndarray], oid: int, board: FreeBoard, height: float) -> np.ndarray:

@@ -1,5 +1,5 @@
-"""Constrained packing's blocks, layout clearances and tolerances, shared by the env (`env.py`), the
-planner's goal (`goal.py`) and the packer."""
+"""Constrained packing's blocks, board clearances and tolerances, shared by the env (`env.py`), the
+planner's goal (`goal.py`) and the board packer (`packing.py`)."""
 
 from __future__ import annotations
 
@@ -10,22 +10,53 @@ BLOCK_CLASS = "block"
 
 
 @dataclass(frozen=True)
-class PackingLayoutConfig:
-    """Clearances of the back-to-front row packing (`pack_rows`).
+class BoardGaps:
+    """The clearances `packing.board_spot` keeps around a footprint on the shelf board (metres).
 
-    Every block is shelved with its grasp side (the shorter horizontal side, closed on by the fingers) along
-    x, so the fingers need room only in front of and behind it: a Panda fingertip is 15 mm thick, hence the
-    2 cm ``finger_gap`` behind each row (to the back wall, and between the rows). Along y the blocks only
-    need placement tolerance. Release such a block by opening the gripper a few mm, not fully.
+    A block goes on the board with its grasp side (the shorter horizontal side, closed on by the fingers)
+    along the board's depth axis x, so the 15 mm fingertips need ``finger_gap`` in front of and behind it
+    (to the back wall and to the blocks behind and in front) and its sides only ``side_gap`` (to the side
+    walls and the blocks beside it).
+    """
+
+    finger_gap: float = 0.02
+    side_gap: float = 0.008
+    edge_margin: float = 0.005
+    """Distance kept from an open board edge (the front) when the block is pushed against it."""
+    edge_tolerance: float = 0.004
+    """How far a footprint may overhang an open edge; negative: how far inside the edge it must stay."""
+    gap_scales: tuple[float, ...] = (1.0,)
+    """When no spot keeps the gaps, they are scaled by the next of these."""
+    tie: float = 0.001
+    """Spots this close to the backmost one count as equally far back (then the wall and the side pick)."""
+
+
+@dataclass(frozen=True)
+class PackingLayoutConfig:
+    """Clearances of the scene sampler's back-to-front row packing (`packing.pack_rows`) and of the
+    demonstrations' packed board moves (`packing.packed_board_spot`).
+
+    Every block is shelved with its grasp side along x, so the fingers need room only in front of and
+    behind it: a Panda fingertip is 15 mm thick, hence the 2 cm ``finger_gap`` behind each row (to the back
+    wall, and between the rows). Along y the blocks only need placement tolerance. Release such a block by
+    opening the gripper a few mm, not fully.
     """
 
     finger_gap: float = 0.02
     side_gap: float = 0.008
     front_margin: float = 0.005
+    """Distance every footprint keeps from the board's open front edge."""
     row_size: int = 2
     height_allowance: float = 0.01
     """Rows are preferably ordered short (back) to tall (front), within this: a hand placing a front-row
     block reaches over the back row, so the back row should not be taller."""
+
+    @property
+    def gaps(self) -> BoardGaps:
+        """These clearances as `BoardGaps`: the front edge open, each footprint ``front_margin`` inside it."""
+        return BoardGaps(
+            self.finger_gap, self.side_gap, edge_margin=self.front_margin, edge_tolerance=-self.front_margin
+        )
 
 
 @dataclass(frozen=True)
@@ -71,7 +102,7 @@ class ConstrainedPackingConfig:
     demo_shelf_prob: float = 0.6
     """Demonstrations (`sample_demo_move`): how often a move goes onto the board (else onto the table)."""
     demo_packed_prob: float = 0.6
-    """Of the board moves, how often the block is packed (`packed_board_spot`: pushed back against the
-    wall or the blocks already there, as a person tidying a shelf does) rather than dropped anywhere free.
+    """Of the board moves, how often the block is packed (`packing.packed_board_spot`: pushed back against
+    the wall or the blocks already there, as a person tidying a shelf does) rather than dropped anywhere free.
     Random board spots leave room for a fourth block < 1 % of the time, so without packed moves the
     demonstrations would hardly ever show a block going onto a partly filled board."""

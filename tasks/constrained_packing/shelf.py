@@ -4,10 +4,10 @@ The shelf is a horizontal board on four legs with a low back wall and two low si
 so the two static cameras on the +x side see the board and the blocks on it, and the Panda can place blocks
 top-down. The open front faces the robot (-x); the back wall is on the far side (+x).
 
-These dimensions are ours: Points2Plans' cupboard has no published dimensions (see
-``shared/reference/peers.md`` §1), only a usable board of roughly 0.3-0.4 m and object footprints of at most
-about 0.12 m. We keep P2P's ratios (four objects, tight enough that order and placement matter) but size
-everything for the Panda's 8 cm gripper and ManiSkill's table (robot base at (-0.615, 0, 0), table top z = 0).
+Points2Plans does not publish its cupboard's dimensions: it describes a usable board of roughly 0.3-0.4 m
+and object footprints of at most about 0.12 m. This shelf keeps those ratios (four objects, tight enough
+that order and placement matter) but is sized for the Panda's 8 cm gripper and ManiSkill's table (robot
+base at (-0.615, 0, 0), table top z = 0).
 """
 
 from __future__ import annotations

@@ -25,8 +25,9 @@ TASK = TaskDefinition(
     # open) and close from there over 8 control steps instead of closing 8 cm in one.
     executor={"rim_opening": 0.9},
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
-    # the reference plate back onto the table, carry 5-20 % of the mass but lost all k picks to the table
-    # or the fully visible plate, and a plate's table picks bunched within 3 cm of each other.
+    # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment
+    # lose all k picks to the table or the fully visible plate, and without a radius a plate's table
+    # picks bunch within 3 cm of each other.
     mode_sampling=ModeSampling(min_segment_mass=0.05, radius_scale=1.0),
     # 4 objects: 3 is a clean move. With carried loads the raw labels reach 70, and scaled over that range
     # a dish that falls off its host (raw 4-5) would score only ~0.03.

@@ -42,7 +42,7 @@ class TableBussingGoal(GoalSpec):
     min_rise: float = -0.001
     """An object counts as on the reference when its lowest point is at least this above the reference's
     (both lowest *visible* points: a bowl nested in the plate shows its lowest point only ~2 mm above
-    the plate's rim edge, its foot hidden inside; 3 mm ruled every such state out of the goal)."""
+    the plate's rim edge, its foot hidden inside; a 3 mm minimum would rule every such state out of the goal)."""
     heuristic_kind: str = "moves"
     """"moves" (objects still to move, in move units) or "distance" (the paper's Σ xy distances)."""
     heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "distance")

@@ -12,7 +12,7 @@ Every dish has the same profile family (r = radius, z = height above the dish's 
     0   +---+
         0   base_radius
 
-Collision (measured in ``maniskill.md`` §2: non-convex meshes fall through on dynamic actors) is one floor
+Collision (convex pieces, because non-convex meshes fall through the table on dynamic actors) is one floor
 disc plus, per angular wedge, the convex hull of the flare's and of the lip's cross-section swept over the
 wedge: ``1 + 2 * n_wedges`` convex pieces, each written as its own ``.obj``. A rim grasp should pinch the
 centre of a wedge (`wedge_centre_angles`), never a seam.
@@ -24,7 +24,7 @@ The column model (`column_bottom`, `column_top`) describes each upright dish as 
 vertical line at radius r; it gives exact-enough rest heights for stacking and an intersection test for
 nested objects whose bounding boxes overlap.
 
-Re-bake the meshes after changing a spec: ``python -m spot_maniskill.tasks.tableware``.
+Re-bake the meshes after changing a spec: ``python -m spot_maniskill.tasks.table_bussing.tableware``.
 """
 
 from __future__ import annotations
@@ -65,15 +65,15 @@ class TablewareSpec:
     density: float = 600.0
     """kg/m^3: light (melamine-like) tableware, plate 165 g, bowl 107 g, cup 47 g. The stock Panda's PD
     gripper squeezes a 4 mm lip with only ~12 N, which cannot hold a ceramic-weight (density 2000, 550 g)
-    plate pinched at one rim point 11 cm from its centre: it swung down 38 deg and dragged across the
+    plate pinched at one rim point 11 cm from its centre: it swings down 38 deg and drags across the
     table; at 600-700 it tilts <= 9 deg and lands within 3 mm."""
     static_friction: float = 0.8
     dynamic_friction: float = 0.6
     max_depenetration_velocity: float = 1.0
     """m/s, PhysX's cap on how fast contacts push the dish out of a penetration (unlimited by default). A rim
-    pinch on a seam between two wedge hulls threw a bowl 2.6-2.8 m off the table on closing (2 / 2); with
-    1 m/s every pinch of a sweep over the wedge (seam, 5 %, 10 %, 25 %, centre, 95 %) held and placed the
-    bowl within 3 mm. 0.3 m/s was too low: the lip slipped out of the fingers even at a wedge centre."""
+    pinch on a seam between two wedge hulls throws a bowl 2.6-2.8 m off the table on closing; with 1 m/s
+    every pinch of a sweep over the wedge (seam, 5 %, 10 %, 25 %, centre, 95 %) holds and places the bowl
+    within 3 mm. 0.3 m/s is too low: the lip slips out of the fingers even at a wedge centre."""
 
     @property
     def size(self) -> tuple[float, float, float]:

@@ -1,0 +1,208 @@
+"""The benchmark's bookkeeping without the simulator: rows stream to rows.jsonl, a re-run resumes, settings
+and setup are checked before any job, error rows are reported and make the command exit 1.
+
+The worker `run_one` is replaced by a fake in a throwaway module (importable by the spawned pool workers
+through ``sys.path``, and light: it does not import spot_maniskill); the setup checks are the real ones
+(scene files, planners built from the shipped checkpoints)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from spot_maniskill import benchmark
+
+FAKE = '''
+import os, time
+
+def run_one(job):
+    """A fast stand-in for the benchmark worker: seed 99 raises, $FAKE_SLOW seeds >= 1 hang."""
+    row = {"scene": job["scene_key"], **{k: job[k] for k in ("planner", "seed", "placement")}}
+    if os.environ.get("FAKE_SLOW") and job["seed"] >= 1:
+        time.sleep(60)
+    if job["seed"] == 99:
+        return {**row, "error": "RuntimeError: boom", "found": False}
+    return {**row, "plan_length_optimal": 2, "found": True, "path_length": 2, "planning_s": 0.01,
+            "generated": 3, "expanded": 2, "timing": {}}
+'''
+SCENE = "block_stacking/len2/000.json"
+BASE = ["--env", "SpotBlockStacking", "--suite", SCENE, "--workers", "1"]
+
+
+@pytest.fixture
+def fake(tmp_path, monkeypatch):
+    mod = tmp_path / "fakemod"
+    mod.mkdir()
+    (mod / "fake_bench_worker.py").write_text(FAKE)
+    monkeypatch.syspath_prepend(str(mod))
+    import fake_bench_worker
+
+    monkeypatch.setattr(benchmark, "run_one", fake_bench_worker.run_one)
+    return mod
+
+
+def _rows(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "rows.jsonl").read_text().splitlines()]
+
+
+def _keys(out: Path) -> list[tuple]:
+    return [benchmark.row_key(r) for r in _rows(out)]
+
+
+def _exit_code(argv) -> tuple[int, str]:
+    with pytest.raises(SystemExit) as e:
+        benchmark.main(argv)
+    return e.value.code
+
+
+def test_rows_stream_to_jsonl_and_a_rerun_resumes(fake, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert benchmark.main([*BASE, "--seeds", "0", "1", "--out", str(out)]) == 0
+    rows = _rows(out)
+    assert sorted(r["seed"] for r in rows) == [0, 1] and not (out / "rows.json").exists()
+    assert rows[0]["settings"]["placement"] == "learned" and rows[0]["scene"] == SCENE
+    info = json.loads((out / "results.json").read_text())["info"]
+    assert (info["n_rows"], info["n_jobs"], info["completed"]) == (2, 2, True)
+    assert "2 of 2 jobs have rows" in (out / "results.md").read_text()
+    assert (out / "success_by_length.png").exists()
+    capsys.readouterr()
+
+    assert benchmark.main([*BASE, "--seeds", "0", "1", "2", "--out", str(out)]) == 0
+    assert "skipping 2 of 3 jobs" in capsys.readouterr().out
+    assert sorted(_keys(out)) == [(SCENE, "spot", s) for s in (0, 1, 2)]  # nothing repeated
+    res = json.loads((out / "results.json").read_text())
+    assert (res["info"]["n_rows"], res["info"]["n_rows_resumed"], res["info"]["completed"]) == (3, 2, True)
+    assert res["by_planner"]["spot"]["found"]["n_runs"] == 3
+
+
+def test_a_folder_of_other_settings_is_refused(fake, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert benchmark.main([*BASE, "--seeds", "0", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert _exit_code([*BASE, "--seeds", "0", "--placement", "oracle", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "other settings" in err and "placement 'learned' there, 'oracle' now" in err
+    assert len(_rows(out)) == 1
+
+
+@pytest.mark.parametrize("where", ["/proc/self/x", "file"])
+def test_an_unusable_out_is_refused_before_any_work(fake, tmp_path, monkeypatch, capsys, where):
+    def no_work(*a, **k):
+        raise AssertionError("the setup ran before --out was checked")
+
+    monkeypatch.setattr(benchmark, "check_setup", no_work)
+    if where == "file":
+        where = tmp_path / "a_file"
+        where.write_text("")
+    assert _exit_code([*BASE, "--out", str(where)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--planners", "spot", "nonsense"], "unknown planner 'nonsense'"),
+        (["--placement", "nonsense"], "unknown placement suggester 'nonsense'"),
+        (["--suite", "constrained_packing/000.json"], "scene is for 'SpotConstrainedPacking-v1'"),
+        (["--suite", "BROKEN"], "not valid JSON"),
+        (["CHECKPOINTS"], "no checkpoint"),
+    ],
+)
+def test_setup_errors_exit_2_before_any_job(fake, tmp_path, monkeypatch, capsys, extra, message):
+    def no_job(job):
+        raise AssertionError("a job ran")
+
+    monkeypatch.setattr(benchmark, "run_one", no_job)
+    if extra == ["CHECKPOINTS"]:
+        monkeypatch.setenv("SPOT_CHECKPOINT_DIR", str(tmp_path / "no_checkpoints"))
+        extra = []
+    if "BROKEN" in extra:
+        (tmp_path / "broken.json").write_text("{not json")
+        extra = ["--suite", str(tmp_path / "broken.json")]
+    assert _exit_code([*BASE, *extra, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "rows.jsonl").exists() and not (tmp_path / "out" / "results.md").exists()
+
+
+def test_error_rows_are_reported_not_counted_and_exit_1(fake, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert benchmark.main([*BASE, "--seeds", "0", "99", "--out", str(out)]) == 1
+    res = json.loads((out / "results.json").read_text())
+    assert res["errors"]["n"] == 1 and res["errors"]["first"] == "RuntimeError: boom"
+    assert res["by_planner"]["spot"]["found"] == {"mean": 1.0, "ci95": 0.0, "n_runs": 1}  # not a failure
+    md = (out / "results.md").read_text()
+    assert "**1 error rows** (spot 1)" in md and "RuntimeError: boom" in md and "(n=1)" in md
+    capsys.readouterr()
+    assert benchmark.main([*BASE, "--seeds", "0", "99", "--out", str(out)]) == 1  # retried, fails again
+    assert "skipping 1 of 2 jobs" in capsys.readouterr().out and len(_rows(out)) == 3
+
+
+def test_a_killed_run_resumes_without_repeating_its_rows(fake, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(fake)!r})
+        import fake_bench_worker
+        from spot_maniskill import benchmark
+        benchmark.run_one = fake_bench_worker.run_one
+        sys.exit(benchmark.main({[*BASE, "--seeds", "0", "1", "2", "--out", str(out)]!r}))
+    """)
+    env = {**os.environ, "FAKE_SLOW": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while not ((out / "rows.jsonl").exists() and (out / "rows.jsonl").read_text().count("\n") >= 1):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read().decode()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 130, proc.stdout.read().decode()
+    finally:
+        proc.kill()
+    info = json.loads((out / "results.json").read_text())["info"]
+    assert (info["n_rows"], info["n_jobs"], info["completed"]) == (1, 3, False)
+    assert "**run incomplete**" in (out / "results.md").read_text()
+    assert _keys(out) == [(SCENE, "spot", 0)]
+
+    assert benchmark.main([*BASE, "--seeds", "0", "1", "2", "--out", str(out)]) == 0
+    assert "skipping 1 of 3 jobs" in capsys.readouterr().out
+    assert sorted(_keys(out)) == [(SCENE, "spot", s) for s in (0, 1, 2)]
+    assert json.loads((out / "results.json").read_text())["info"]["completed"] is True
+
+
+def test_a_torn_last_line_is_dropped_and_appends_stay_aligned(tmp_path):
+    path = tmp_path / "rows.jsonl"
+    path.write_text(json.dumps({"a": 1}) + "\n" + '{"a": 2, "b"')
+    assert benchmark.read_rows(path, repair=True) == [{"a": 1}]
+    assert path.read_text() == json.dumps({"a": 1}) + "\n"
+    path.write_text("{}\nnot json\n{}\n")
+    with pytest.raises(ValueError, match="line 2"):
+        benchmark.read_rows(path)
+
+
+def test_merge_runs_combines_the_rows_of_folders_run_side_by_side(fake, tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "merge_runs", Path(__file__).resolve().parents[1] / "benchmarks" / "merge_runs.py"
+    )
+    merge = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(merge)
+    for seed in (0, 1):
+        assert benchmark.main([*BASE, "--seeds", str(seed), "--out", str(tmp_path / f"p{seed}")]) == 0
+    assert merge.main([str(tmp_path / "p0"), str(tmp_path / "p1"), "--out", str(tmp_path / "m")]) == 0
+    assert sorted(_keys(tmp_path / "m")) == [(SCENE, "spot", 0), (SCENE, "spot", 1)]
+    res = json.loads((tmp_path / "m" / "results.json").read_text())
+    assert res["info"]["seeds"] == [0, 1] and res["info"]["completed"] is True
+    assert res["by_planner"]["spot"]["found"]["n_runs"] == 2
+    assert benchmark.main([*BASE, "--seeds", "2", "--deviation", "none", "--out", str(tmp_path / "p2")]) == 0
+    with pytest.raises(SystemExit) as e:  # a part of other settings
+        merge.main([str(tmp_path / "p0"), str(tmp_path / "p2"), "--out", str(tmp_path / "m2")])
+    assert e.value.code == 2
