@@ -80,6 +80,10 @@ class ConstrainedPackingGoal(GoalSpec):
 
 
 def make_goal(scene_goal: Mapping[str, Any] | None = None, **params: Any) -> ConstrainedPackingGoal:
-    """The goal for a scene's ``goal`` dict. Its ``shelf_height`` is not read: the planner estimates the
-    board from the shelf's points; ``params`` override fields (e.g. a known ``shelf_z``)."""
+    """The goal for a scene's ``goal`` dict: its ``shelf_height`` (fixed furniture, like the table height)
+    is the board height; the board's extent is estimated from the shelf's points. ``params`` override
+    fields. Estimating the height from points too fails on a packed board: the blocks hide the board and
+    the wall tops (3 cm higher) become the largest layer."""
+    if scene_goal and "shelf_height" in scene_goal:
+        params.setdefault("shelf_z", float(scene_goal["shelf_height"]))
     return ConstrainedPackingGoal(**params)
