@@ -21,7 +21,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, TABLE_ID, SegmentedCloud
 from spot_maniskill.planners.interfaces import Suggestions, normalise_probabilities
 from spot_maniskill.shapes import drop_to_contact, footprint_yaw, object_boxes, object_corners
-from spot_maniskill.surfaces import SupportSurface, estimate_support_surface
+from spot_maniskill.surfaces import SupportSurface, SurfaceMemory
 from spot_maniskill.symmetry import symmetry_order
 
 
@@ -57,8 +57,7 @@ class OracleConfig:
     """Table/shelf spots closer than this (xy) to where the object already is, and stacking onto the
     object it already rests on, are skipped (near no-op moves)."""
     shelf: SupportSurface | None = None
-    """Shelf surface to place onto; None = estimated from the SHELF_ID points (``shelf_layer`` layer)."""
-    shelf_layer: str = "highest"
+    """Shelf surface to place onto; None = estimated from the SHELF_ID points (`estimate_support_surface`)."""
     weights: tuple[float, float, float] = (2.0, 1.0, 1.0)
     """Unnormalised probability of a stack, shelf and table proposal."""
     accepts: frozenset[tuple[str, str]] | None = None
@@ -81,7 +80,7 @@ class GeometricPlacementOracle:
 
     def __init__(self, config: OracleConfig | None = None) -> None:
         self.config = config or OracleConfig()
-        self._shelf_cache: dict[int, SupportSurface | None] = {}
+        self._shelf = SurfaceMemory()
 
     def _compacted(self, cloud, oid, board, first_side, box, corners) -> list[np.ndarray]:
         """The packed board placements of ``oid`` (first ``first_side``, then the other side), without
@@ -104,10 +103,7 @@ class GeometricPlacementOracle:
         if "shelf" in cfg.targets and cfg.shelf is not None:
             out.append(("shelf", cfg.shelf))
         elif "shelf" in cfg.targets and len(shelf):
-            key = hash((len(shelf), shelf[0].tobytes(), shelf[-1].tobytes()))  # the shelf never moves
-            if key not in self._shelf_cache:
-                self._shelf_cache[key] = estimate_support_surface(shelf, which=cfg.shelf_layer)
-            out.append(("shelf", self._shelf_cache[key]))
+            out.append(("shelf", self._shelf(shelf)))
         if "table" in cfg.targets:
             table = cloud.object_points(TABLE_ID)
             lo, hi = np.array(cfg.workspace_min), np.array(cfg.workspace_max)

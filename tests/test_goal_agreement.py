@@ -6,6 +6,7 @@ import pytest
 from spot_maniskill.envs import make_env
 from spot_maniskill.observation import observe
 from spot_maniskill.suites import load_suite
+from spot_maniskill.surfaces import HiddenSurfaceError
 from spot_maniskill.task import get_task
 
 pytestmark = pytest.mark.sim
@@ -65,18 +66,43 @@ def packing_env():
 
 
 def test_packing_goal_matches_evaluate(packing_env):
-    goals = load_suite("constrained_packing")
-    assert any(s.meta.get("sampler") == "goal" for s in goals)
-    for scene in goals:
+    suite = load_suite("constrained_packing")
+    goals = [s for s in suite if s.meta.get("sampler") == "goal"]
+    starts = [s for s in suite if s.meta.get("sampler") != "goal"]
+    assert goals and starts
+    for scene in suite:
+        packed = scene.meta.get("sampler") == "goal"
+        task = get_task(scene.env_id).make_goal(scene.goal)
+        if packed:  # the board as a planner sees it first: empty, before the blocks cover it
+            obs, _ = packing_env.reset(seed=0, options={"scene": starts[0]})
+            task.shelf_surface(observe(packing_env, obs))
         obs, _ = packing_env.reset(seed=0, options={"scene": scene})
         cloud = observe(packing_env, obs)
         sim = bool(packing_env.unwrapped.evaluate()["success"][0])
-        assert sim == (scene.meta.get("sampler") == "goal")
-        task = get_task(scene.env_id).make_goal(scene.goal)
+        assert sim == packed
         assert task.goal(cloud) == sim, scene.meta
-        board = task.shelf_surface(cloud)  # height from the scene's goal, extent from the shelf's points
-        assert board.z == scene.goal["shelf_height"]
+        board = task.shelf_surface(cloud)  # height and extent from the shelf's points
+        assert board.z == pytest.approx(scene.goal["shelf_height"], abs=0.002)
         assert board.xy_min[0] < -0.09 and board.xy_max[0] > 0.05 and board.xy_max[1] - board.xy_min[1] > 0.17
+
+
+def test_packing_board_hidden_by_blocks_is_remembered_not_guessed(packing_env):
+    """On a packed board that hides the whole board top the height is not observable: a goal that never
+    saw the board says so; one that saw it keeps its estimate."""
+    suite = load_suite("constrained_packing")
+    hidden = []
+    for scene in (s for s in suite if s.meta.get("sampler") == "goal"):
+        obs, _ = packing_env.reset(seed=0, options={"scene": scene})
+        cloud = observe(packing_env, obs)
+        try:
+            get_task(scene.env_id).make_goal(scene.goal).shelf_surface(cloud)
+        except HiddenSurfaceError:
+            hidden.append(cloud)
+    assert hidden, "no shipped goal scene hides the whole board"
+    task = get_task("SpotConstrainedPacking-v1").make_goal()
+    obs, _ = packing_env.reset(seed=0, options={"scene": suite[0]})
+    seen = task.shelf_surface(observe(packing_env, obs))
+    assert task.shelf_surface(hidden[0]) == seen and task.goal(hidden[0])
 
 
 def test_packing_goal_false_with_one_block_left_on_table(packing_env):

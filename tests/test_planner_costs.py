@@ -9,7 +9,7 @@ from planner_synthetic import BLOCK, block_scene, box_points, make_cloud, packin
 from spot_maniskill import se3
 from spot_maniskill.cloud import CloudError
 from spot_maniskill.planners.collision import CollisionConfig, VoxelCollision
-from spot_maniskill.surfaces import estimate_support_surface
+from spot_maniskill.surfaces import HiddenSurfaceError, SurfaceMemory, estimate_support_surface
 from spot_maniskill.task import get_task
 from spot_maniskill.tasks.block_stacking.goal import BlockStackingGoal
 from spot_maniskill.tasks.constrained_packing.goal import ConstrainedPackingGoal
@@ -188,6 +188,33 @@ def test_shelf_surface_estimate():
     s = estimate_support_surface(shelf_points(0.15))
     assert s.z == pytest.approx(0.15, abs=0.005)
     assert s.xy_min[0] == pytest.approx(0.05, abs=0.01) and s.xy_max[1] == pytest.approx(0.15, abs=0.01)
+
+
+def _walled_board(z: float, covered: float) -> np.ndarray:
+    """A 20 x 30 cm board at ``z`` on legs with 3 cm walls on three sides (more wall than visible board
+    once blocks cover it); blocks hide every board point more than ``covered`` m inside the outline."""
+    from planner_synthetic import shelf_points
+
+    pts = shelf_points(z).astype(np.float64)
+    board = np.isclose(pts[:, 2], z)
+    x, y = pts[:, 0], pts[:, 1]
+    wall = board & ((x > 0.245) | (np.abs(y) > 0.145))
+    walls = np.concatenate([pts[wall] + [0.0, 0.0, h] for h in (0.01, 0.02, 0.03)])
+    inside = (x > 0.05 + covered) & (x < 0.25 - covered) & (np.abs(y) < 0.15 - covered)
+    return np.concatenate([pts[~(board & inside)], walls])
+
+
+def test_shelf_surface_is_the_board_not_the_wall_tops_and_is_remembered_when_hidden():
+    s = estimate_support_surface(_walled_board(0.12, covered=0.04))  # a ring of board shows between blocks
+    assert s.z == pytest.approx(0.12, abs=0.003)
+    hidden = _walled_board(0.12, covered=0.0)
+    with pytest.raises(HiddenSurfaceError, match="hide"):
+        estimate_support_surface(hidden)
+    memory = SurfaceMemory()
+    with pytest.raises(HiddenSurfaceError):
+        memory(hidden)
+    seen = memory(_walled_board(0.12, covered=0.1))  # the empty board
+    assert memory(hidden) == seen and seen.z == pytest.approx(0.12, abs=0.003)
 
 
 def test_packing_heuristic_and_goal():

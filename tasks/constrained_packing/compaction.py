@@ -17,7 +17,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
 from spot_maniskill.learning.refinement import merge_duplicates
 from spot_maniskill.shapes import corner_bounds, object_corners, oriented_box
-from spot_maniskill.surfaces import estimate_support_surface
+from spot_maniskill.surfaces import SurfaceMemory, estimate_support_surface
 from spot_maniskill.tasks.constrained_packing.config import BoardGaps
 from spot_maniskill.tasks.constrained_packing.packing import FreeBoard, board_spot
 
@@ -52,8 +52,8 @@ class ShelfCompaction(BoardGaps):
 
 
 def estimate_free_board(points: np.ndarray, z: float | None = None, cfg: ShelfCompaction | None = None):
-    """The free board rectangle from a shelf's points (SHELF_ID): the board top is the largest dense
-    layer (`estimate_support_surface`, or ``z``); shelf points ``cfg.wall_height`` above it are walls.
+    """The free board rectangle from a shelf's points (SHELF_ID): the board top is
+    `estimate_support_surface`'s height (or ``z``); shelf points ``cfg.wall_height`` above it are walls.
     Each side's bound is the inner face (nearest point) of the wall points in a central band on that
     side, or, if there are none, the board layer's 1st/99th percentile (an open edge). The back is the
     walled x side opposite an open one (+x when both or neither are walled). None without points."""
@@ -63,7 +63,7 @@ def estimate_free_board(points: np.ndarray, z: float | None = None, cfg: ShelfCo
     if len(pts) == 0:
         return None
     if z is None:
-        z = estimate_support_surface(pts, which="largest").z
+        z = estimate_support_surface(pts).z
     layer = pts[np.abs(pts[:, 2] - z) < 0.004]
     if len(layer) == 0:
         return None
@@ -174,19 +174,21 @@ def board_placement(
 
 
 class _BoardCache:
-    """The free board of the last shelf seen (the shelf never moves; planners call with node clouds)."""
+    """The free board of the last shelf seen (the shelf never moves; planners call with node clouds). The
+    board height is remembered from a view where the board was visible (`SurfaceMemory`)."""
 
     def __init__(self, cfg: ShelfCompaction):
         self.cfg, self._key, self._board = cfg, None, None
+        self._surface = SurfaceMemory()
 
     def __call__(self, cloud: SegmentedCloud) -> FreeBoard | None:
         shelf = cloud.object_points(SHELF_ID)
         if len(shelf) == 0:
             return None
-        key = (len(shelf), shelf[0].tobytes(), shelf[-1].tobytes(), shelf[len(shelf) // 2].tobytes())
+        key = hash((shelf.shape, np.ascontiguousarray(shelf).tobytes()))
         if key != self._key:
             try:
-                self._board = estimate_free_board(shelf, cfg=self.cfg)
+                self._board = estimate_free_board(shelf, z=self._surface(shelf).z, cfg=self.cfg)
             except CloudError:
                 self._board = None
             self._key = key

@@ -1,17 +1,17 @@
 """Constrained packing's goal on clouds: every block on the shelf board, whose height and extent are
-estimated from the shelf's points (`estimate_support_surface`), with the env's tolerances."""
+estimated from the shelf's points (`spot_maniskill.surfaces`), with the env's tolerances."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from spot_maniskill.cloud import SHELF_ID, CloudError, SegmentedCloud
 from spot_maniskill.planners.goal import GoalSpec, GoalValues, box_centres, class_matches, column_of
-from spot_maniskill.surfaces import SupportSurface, estimate_support_surface
+from spot_maniskill.surfaces import SupportSurface, SurfaceMemory
 from spot_maniskill.tasks.constrained_packing.config import BLOCK_CLASS, ConstrainedPackingConfig
 
 PACKING = ConstrainedPackingConfig()
@@ -22,7 +22,8 @@ class ConstrainedPackingGoal(GoalSpec):
     """Every object whose class starts with ``block_prefix`` must rest on the shelf surface.
 
     The surface (height, xy extent) is ``shelf_z``/``shelf_xy_min``/``shelf_xy_max`` if given, else
-    estimated from the SHELF_ID points (`estimate_support_surface`, the layer covering most of the board). A block is on
+    estimated from the SHELF_ID points (`estimate_support_surface`: the most common height seen inside the
+    shelf's outline) and remembered for clouds whose blocks hide the whole board (`SurfaceMemory`). A block is on
     the shelf when its bbox bottom is within ``z_tol`` of the surface and its bbox footprint lies inside
     the extent (see ``footprint``) — which also rules out blocks stacked on each other. h = number of blocks
     not on the shelf + a tie-breaker < 0.1 (their mean distance to the surface, capped at 1 m, × 0.1).
@@ -33,13 +34,14 @@ class ConstrainedPackingGoal(GoalSpec):
     shelf_z: float | None = None
     shelf_xy_min: tuple[float, float] | None = None
     shelf_xy_max: tuple[float, float] | None = None
-    surface: str = "largest"
     z_tol: float = PACKING.z_tolerance
     footprint: bool = True
     """Require the whole bbox footprint inside the surface extent (± ``xy_tol``), as the env's
     ``evaluate()`` does; False = only the bbox centre inside the extent shrunk by ``margin``."""
     xy_tol: float = PACKING.plan_xy_tolerance
     margin: float = 0.0
+    board: SurfaceMemory = field(default_factory=SurfaceMemory, repr=False, compare=False)
+    """The board as last seen: a goal that has seen the empty board keeps its height once blocks cover it."""
 
     def shelf_surface(self, cloud: SegmentedCloud) -> SupportSurface:
         if self.shelf_z is not None and self.shelf_xy_min is not None and self.shelf_xy_max is not None:
@@ -47,7 +49,7 @@ class ConstrainedPackingGoal(GoalSpec):
         shelf = cloud.object_points(SHELF_ID)
         if len(shelf) == 0:
             raise CloudError("no shelf points (id SHELF_ID=-2) and no shelf_z/shelf_xy_* given")
-        est = estimate_support_surface(shelf, which=self.surface)
+        est = self.board(shelf)
         return SupportSurface(
             est.z if self.shelf_z is None else self.shelf_z,
             est.xy_min if self.shelf_xy_min is None else tuple(self.shelf_xy_min),
@@ -80,10 +82,6 @@ class ConstrainedPackingGoal(GoalSpec):
 
 
 def make_goal(scene_goal: Mapping[str, Any] | None = None, **params: Any) -> ConstrainedPackingGoal:
-    """The goal for a scene's ``goal`` dict: its ``shelf_height`` (fixed furniture, like the table height)
-    is the board height; the board's extent is estimated from the shelf's points. ``params`` override
-    fields. Estimating the height from points too fails on a packed board: the blocks hide the board and
-    the wall tops (3 cm higher) become the largest layer."""
-    if scene_goal and "shelf_height" in scene_goal:
-        params.setdefault("shelf_z", float(scene_goal["shelf_height"]))
+    """The goal for a scene's ``goal`` dict. Its ``shelf_height`` is for judging only (the env's
+    ``evaluate()``): the planner estimates the board from the shelf's points. ``params`` override fields."""
     return ConstrainedPackingGoal(**params)
