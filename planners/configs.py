@@ -39,6 +39,9 @@ class PlannerConfig:
     k: int = 10
     """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 3 bussing)."""
     max_expansions: int = 200
+    max_seconds: float | None = None
+    """Wall-time budget of one planning call (None: expansions only). A search out of time stops with
+    reason "time_budget"; off by default, since a time limit makes results depend on the machine."""
     max_depth: int = 6
     heuristic_weight: float = 1.0
     """f = g + heuristic_weight * move_cost * h; > 1 is weighted A* (fewer nodes, plans may be longer)."""

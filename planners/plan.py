@@ -33,7 +33,8 @@ class PlanStep:
 class SearchStats:
     found: bool = False
     reason: str = ""
-    """Why the search stopped: "max_goals", "budget", "open_list_empty", "dead_end", "root_is_goal"."""
+    """Why the search stopped: "max_goals", "budget", "time_budget", "open_list_empty", "dead_end",
+    "root_is_goal"."""
     expanded: int = 0
     generated: int = 0
     goals_found: int = 0

@@ -104,6 +104,15 @@ class Search:
         )
         self.root = self._make_root()
 
+    def _exhausted(self) -> str | None:
+        """Why the search must stop now ("budget": expansions, "time_budget": wall time), or None."""
+        cfg = self.config
+        if self.stats.expanded >= cfg.max_expansions:
+            return "budget"
+        if cfg.max_seconds is not None and time.perf_counter() - self.t_start > cfg.max_seconds:
+            return "time_budget"
+        return None
+
     @property
     def stats(self) -> SearchStats:
         return self.state.stats
@@ -253,8 +262,8 @@ class Search:
             if not open_list:
                 st.reason = "open_list_empty"
                 break
-            if st.expanded >= cfg.max_expansions:
-                st.reason = "budget"
+            if (why := self._exhausted()) is not None:
+                st.reason = why
                 break
             _, _, nid = heapq.heappop(open_list)
             node = self.nodes[nid]
@@ -283,8 +292,8 @@ class Search:
         cfg, st = self.config, self.stats
         node = self.root
         while True:
-            if st.expanded >= cfg.max_expansions:
-                st.reason = "budget"
+            if (why := self._exhausted()) is not None:
+                st.reason = why
                 return []
             st.expanded += 1
             if node.goal:
@@ -301,10 +310,10 @@ class Search:
     def rollouts(self) -> list[Node]:
         cfg, st = self.config, self.stats
         goals: list[Node] = []
-        while st.expanded < cfg.max_expansions and len(goals) < cfg.max_goals:
+        while self._exhausted() is None and len(goals) < cfg.max_goals:
             st.rollouts += 1
             node = self.root
-            while st.expanded < cfg.max_expansions:
+            while self._exhausted() is None:
                 st.expanded += 1
                 if node.goal:
                     node.expanded = True
@@ -314,7 +323,7 @@ class Search:
                 if not kids:
                     break
                 node = kids[0]
-        st.reason = "max_goals" if len(goals) >= cfg.max_goals else "budget"
+        st.reason = "max_goals" if len(goals) >= cfg.max_goals else (self._exhausted() or "budget")
         return goals
 
     # --- result --------------------------------------------------------------------------------------

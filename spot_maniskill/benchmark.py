@@ -37,6 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
+from spot_maniskill.cli import (
+    EXIT_CODES,
+    add_verify_argument,
+    apply_verify_argument,
+    nonnegative_int,
+    run_cli,
+)
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
 from spot_maniskill.suites import SCENES_DIR
@@ -84,7 +91,7 @@ def run_one(job: dict) -> dict:
 
     torch.set_num_threads(1)
     from spot_maniskill.execution.closed_loop import execute_plan
-    from spot_maniskill.observation import observe
+    from spot_maniskill.observation import observe, require_visible
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.scene import Scene
     from spot_maniskill.task import get_task
@@ -97,6 +104,7 @@ def run_one(job: dict) -> dict:
         env = _env(job["env_id"])
         obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
         cloud = observe(env, obs)
+        require_visible(env, cloud)
         planner = build_planner(
             task.env_id,
             scene.goal,
@@ -426,7 +434,7 @@ def plot(agg: dict, metrics: list[str], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m spot_maniskill.benchmark", description=__doc__.splitlines()[0]
+        prog="python -m spot_maniskill.benchmark", description=__doc__.splitlines()[0], epilog=EXIT_CODES
     )
     p.add_argument("--env", required=True)
     p.add_argument(
@@ -440,13 +448,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--object-suggester", default="learned")
     p.add_argument("--deviation", default="learned")
     add_prior_arguments(p)
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    add_verify_argument(p)
+    p.add_argument("--seeds", nargs="+", type=nonnegative_int, default=[0, 1, 2, 3, 4])
     p.add_argument("--execute", choices=["none", "open", "closed", "both"], default="none")
-    p.add_argument("--max-scenes", type=int, default=0, help="per suite folder; 0 = all")
-    p.add_argument("--max-replans", type=int, default=DEFAULT_MAX_REPLANS, help="closed loop, per episode")
+    p.add_argument("--max-scenes", type=nonnegative_int, default=0, help="per suite folder; 0 = all")
+    p.add_argument(
+        "--max-replans", type=nonnegative_int, default=DEFAULT_MAX_REPLANS, help="closed loop, per episode"
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
+    return run_cli(lambda: _benchmark(p, args), args.out)
+
+
+def _benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    apply_verify_argument(args)
 
     from spot_maniskill.pipeline import UnknownPlannerError, check_choices
     from spot_maniskill.task import UnknownEnvError, get_task

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
+from spot_maniskill.cloud import TABLE_ID, CloudError, SegmentedCloud
 
 
 @dataclass(frozen=True)
@@ -82,6 +82,17 @@ def observe(env, obs: dict | None = None, config: CloudConfig = CloudConfig()) -
     if obs is None:
         obs = base.get_obs()
     return cloud_from_observation(obs, base.segmentation_map(), base.object_class_names, config)
+
+
+def require_visible(env, cloud: SegmentedCloud) -> None:
+    """Raise `CloudError` naming every object of the scene that no camera sees (no points), and the
+    cameras: nothing can be planned for an object the robot cannot see."""
+    hidden = [f"{cls}#{i}" for i, cls in sorted(cloud.classes.items()) if i >= 0 and not cloud.mask(i).any()]
+    if hidden:
+        cameras = ", ".join(env.unwrapped.scene.sensors) or "none"
+        raise CloudError(
+            f"{', '.join(hidden)} not seen by any camera ({cameras}): move it into view or out of the scene"
+        )
 
 
 def time_observation(env, repeats: int = 5) -> float:

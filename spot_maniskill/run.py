@@ -8,7 +8,12 @@ renders the segmented point cloud, plans on it (shipped learned models by defaul
 with ManiSkill's Panda motion planner — closed loop by default: re-observe after every step and replan
 when the observation deviates from the prediction or a step fails — and writes to ``--out``: plan.json
 (+ npz), stats.json, search_graph.png, plan_graph.png, plan_strip.png, cloud.png, execution.json,
-video/episode.mp4, video/trajectory.{h5,json} (ManiSkill's trajectory format) and summary.json. Exit status 0 on success, 1 on a failed or unplanned episode, 2 on bad input.
+video/episode.mp4, video/trajectory.{h5,json} (ManiSkill's trajectory format) and summary.json.
+
+``--out`` holds one run: a folder an earlier run wrote (it has a summary.json) is cleared first, any other
+non-empty folder is refused unless ``--overwrite``. summary.json is written when the run starts and
+rewritten, atomically, when it ends, also on failure (with the error). Exit status: 0 success, 1 a failed
+or unplanned episode, 2 bad input or configuration, 3 an internal error (traceback in OUT/error.log).
 """
 
 from __future__ import annotations
@@ -18,51 +23,81 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from spot_maniskill.envs import UnknownEnvError, make_env, resolve_env_id
-from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
-from spot_maniskill.learning.checkpoints import CheckpointError
-from spot_maniskill.pipeline import (
-    DEVIATIONS,
-    OBJECT_SUGGESTERS,
-    PLACEMENTS,
-    UnknownPlannerError,
-    build_planner,
-    check_choices,
-    write_plan_outputs,
+from spot_maniskill.cli import (
+    EXIT_CODES,
+    EXIT_FAILED,
+    EXIT_OK,
+    SUMMARY,
+    add_planner_arguments,
+    nonnegative_int,
+    planner_from_args,
+    prepare_out,
+    run_cli,
+    write_json_atomic,
 )
-from spot_maniskill.planners.configs import CONFIGS
+from spot_maniskill.envs import make_env, resolve_env_id
+from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
+from spot_maniskill.observation import require_visible
+from spot_maniskill.pipeline import write_plan_outputs
 from spot_maniskill.plotting import save_cloud_picture
-from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
+from spot_maniskill.priors import disabled_priors
 from spot_maniskill.scene import Scene, SceneError
 
 VIDEO_SIZE = 256
 VIDEO_EVERY = 3
 """Record every third control step (20 Hz control -> ~6.7 frames per simulated second, played at 10 fps)."""
+PLAN_BUDGET_S = 120.0
+"""Default wall-time budget of one planning call (the first plan and each replan)."""
+EPISODE_BUDGET_S = 900.0
+"""Default budget of an episode's execution and replanning: no replan starts after it."""
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m spot_maniskill.run", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m spot_maniskill.run", description=__doc__.splitlines()[0], epilog=EXIT_CODES
+    )
     p.add_argument("--env", default="SpotBlockStacking", help="environment id or short name")
     p.add_argument(
         "--seed",
-        type=int,
+        type=nonnegative_int,
         default=0,
-        help="reset seed: the sampled scene (without --scene) and the robot's start",
+        help="seed of the run: the env reset (the sampled scene without --scene, the robot's start) and the "
+        "planner's random choices",
+    )
+    p.add_argument(
+        "--plan-seed",
+        type=nonnegative_int,
+        default=None,
+        help="override the seed of the planner's own random choices (default: --seed)",
     )
     p.add_argument("--scene", type=Path, help="scene JSON file")
-    p.add_argument("--planner", default="spot", help=f"one of {', '.join(sorted(CONFIGS))}")
-    p.add_argument("--placement", default="learned", choices=PLACEMENTS)
-    p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
-    p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
-    add_prior_arguments(p)
+    add_planner_arguments(p)
     p.add_argument("--open-loop", action="store_true", help="execute the first plan without replanning")
-    p.add_argument("--max-replans", type=int, default=DEFAULT_MAX_REPLANS)
+    p.add_argument("--max-replans", type=nonnegative_int, default=DEFAULT_MAX_REPLANS)
+    p.add_argument(
+        "--plan-budget",
+        type=float,
+        default=PLAN_BUDGET_S,
+        help="seconds one planning call (plan or replan) may take; 0 = expansions only (default %(default)s)",
+    )
+    p.add_argument(
+        "--episode-budget",
+        type=float,
+        default=EPISODE_BUDGET_S,
+        help="seconds of execution and replanning after which no replan starts; 0 = none (default %(default)s)",
+    )
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out/run"))
-    return p.parse_args(argv)
+    p.add_argument("--overwrite", action="store_true", help="clear a non-empty --out that no run wrote")
+    args = p.parse_args(argv)
+    for flag in ("plan_budget", "episode_budget"):
+        if getattr(args, flag) < 0:
+            p.error(f"--{flag.replace('_', '-')} must be >= 0")
+    return args
 
 
 def _log(msg: str) -> None:
@@ -71,18 +106,45 @@ def _log(msg: str) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     """One episode; returns the summary dict (also written to ``summary.json``)."""
+    env_id = resolve_env_id(args.env)
+    scene = Scene.load(args.scene) if args.scene else None
+    if scene is not None and scene.env_id != env_id:
+        raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
+    planner = planner_from_args(
+        env_id,
+        scene.goal if scene is not None else None,  # a sampled scene has the task's default goal
+        args,
+        max_seconds=args.plan_budget or None,
+    )
+    prepare_out(args.out, args.overwrite)
+    summary: dict[str, Any] = {
+        "status": "running",
+        "env_id": env_id,
+        "seed": args.seed,
+        "scene": str(args.scene) if args.scene else None,
+        "planner": args.planner,
+        "placement": args.placement,
+        "disabled_priors": sorted(disabled_priors(args.no_prior, args.learned_only)),
+        "closed_loop": not args.open_loop,
+    }
+    write_json_atomic(args.out / SUMMARY, summary)
+    try:
+        summary.update(_episode(args, env_id, scene, planner))
+        summary["status"] = "done"
+    except BaseException as e:
+        summary.update(status="error", success=False, error=f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        write_json_atomic(args.out / SUMMARY, summary)
+    return summary
+
+
+def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner) -> dict[str, Any]:
     from mani_skill.utils.wrappers.record import RecordEpisode
 
     from spot_maniskill.execution.closed_loop import ExecutionResult, execute_plan
     from spot_maniskill.execution.observe import cheap_steps, render_cloud
 
-    env_id = resolve_env_id(args.env)
-    check_choices(args.planner, args.placement, args.object_suggester, args.deviation)
-    off = disabled_priors(args.no_prior, args.learned_only)
-    scene = Scene.load(args.scene) if args.scene else None
-    if scene is not None and scene.env_id != env_id:
-        raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
-    args.out.mkdir(parents=True, exist_ok=True)
     _log(f"creating {env_id} (CPU simulation and rendering)")
     t0 = time.perf_counter()
     video = not args.no_video
@@ -116,18 +178,10 @@ def run(args: argparse.Namespace) -> dict:
         t0 = time.perf_counter()
         cloud = render_cloud(env)
         times["observe"] = time.perf_counter() - t0
+        require_visible(env, cloud)
         save_cloud_picture(cloud, args.out / "cloud.png", title=f"{env_id}: observed cloud")
         _log(f"observed {cloud.summary()}")
-        planner = build_planner(
-            env_id,
-            scene.goal if scene is not None else None,  # a sampled scene has the task's default goal
-            args.planner,
-            args.placement,
-            args.object_suggester,
-            args.deviation,
-            disabled_priors=off,
-        )
-        rng = np.random.default_rng(args.seed)
+        rng = np.random.default_rng(args.seed if args.plan_seed is None else args.plan_seed)
         t0 = time.perf_counter()
         plan = planner.plan(cloud, rng)
         times["planning"] = time.perf_counter() - t0
@@ -142,7 +196,11 @@ def run(args: argparse.Namespace) -> dict:
 
         def replan(new_cloud):
             _log("replanning from the new observation")
-            return planner.plan(new_cloud, rng)
+            t1 = time.perf_counter()
+            new = planner.plan(new_cloud, rng)
+            what = f"{len(new.steps)} steps" if new.found else f"no plan ({new.stats.reason})"
+            _log(f"  replan: {what} in {time.perf_counter() - t1:.1f} s, {new.stats.expanded} expanded nodes")
+            return new
 
         def after_step(_env, step) -> None:
             state = "ok" if step.ok else f"FAILED ({step.reason})"
@@ -158,6 +216,7 @@ def run(args: argparse.Namespace) -> dict:
                 max_replans=args.max_replans,
                 cloud=cloud,
                 after_step=after_step,
+                max_seconds=args.episode_budget or None,
             )
         else:  # nothing to execute: report the search statistics, don't plan the same cloud again
             result = ExecutionResult(success=False, reason="no_plan", closed_loop=not args.open_loop)
@@ -169,44 +228,40 @@ def run(args: argparse.Namespace) -> dict:
             # RecordEpisode.close() consults the frame trigger before flushing, so it may skip the video.
             env.flush_video(name="episode")
         env.close()
-    videos = sorted(str(p) for p in (args.out / "video").glob("*.mp4")) if video else []
-    summary = {
-        "env_id": env_id,
-        "seed": args.seed,
-        "scene": str(args.scene) if args.scene else None,
-        "planner": args.planner,
-        "placement": args.placement,
-        "disabled_priors": sorted(off),
-        "closed_loop": not args.open_loop,
+    return {
         "plan_found": plan.found,
         "plan": plan.describe().splitlines(),
-        "planning": {"generated": s.generated, "expanded": s.expanded, "timing": s.timing},
+        "planning": {
+            "generated": s.generated,
+            "expanded": s.expanded,
+            "reason": s.reason,
+            "timing": s.timing,
+        },
         "success": result.success,
         "execution_reason": result.reason,
         "replans": result.n_replans,
         "env_steps": result.env_steps,
         "times_s": {k: round(v, 3) for k, v in times.items()},
-        "videos": videos,
+        "videos": sorted(str(p) for p in (args.out / "video").glob("*.mp4")) if video else [],
         "trajectory": str(args.out / "video" / "trajectory.h5"),
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
-    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    try:
+
+    def body() -> int:
         summary = run(args)
-    except (UnknownEnvError, UnknownPlannerError, UnknownPriorError, SceneError, CheckpointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    t = summary["times_s"]
-    print(
-        f"\n{summary['env_id']}: {'SUCCESS' if summary['success'] else 'FAILED'} "
-        f"({summary['execution_reason']}, {summary['replans']} replans); planning {t.get('planning', 0):.2f} s, "
-        f"execution {t.get('execution', 0):.1f} s, {summary['env_steps']} env steps; outputs in {args.out}"
-    )
-    return 0 if summary["success"] else 1
+        t = summary["times_s"]
+        print(
+            f"\n{summary['env_id']}: {'SUCCESS' if summary['success'] else 'FAILED'} "
+            f"({summary['execution_reason']}, {summary['replans']} replans); planning "
+            f"{t.get('planning', 0):.2f} s, execution {t.get('execution', 0):.1f} s, {summary['env_steps']} env "
+            f"steps; outputs in {args.out}"
+        )
+        return EXIT_OK if summary["success"] else EXIT_FAILED
+
+    return run_cli(body, args.out)
 
 
 if __name__ == "__main__":

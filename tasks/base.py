@@ -316,3 +316,53 @@ def boxes_overlap(a: SceneObject, b: SceneObject, slack: float = 0.0) -> bool:
         if abs(d @ axis) > ra + rb:
             return False
     return True
+
+
+@dataclass(frozen=True)
+class RestingRule:
+    """How a box-shaped object must rest in a scene: a face down, on the table or on what is under it."""
+
+    max_tilt_deg: float = 5.0
+    """Largest angle between the box's nearest-vertical axis and the vertical."""
+    float_tolerance: float = 0.005
+    """Largest gap (m) between the box's bottom and the highest support top under it."""
+    sink_tolerance: float = 0.002
+    """Deepest the box's bottom may go below the table top (m)."""
+
+
+def box_corners(o: SceneObject) -> np.ndarray:
+    """(8, 3) world corners of an object's box."""
+    T = se3.pose_to_matrix(np.array(o.pose))
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    return se3.apply(T, signs * np.array(o.size) / 2)
+
+
+def check_resting_boxes(
+    objects: tuple[SceneObject, ...], fixed: tuple[SceneObject, ...] = (), rule: RestingRule = RestingRule()
+) -> None:
+    """Raise `SceneError` naming the first object that is tilted off its faces, sunk into the table or
+    floating above the table, the other objects and the ``fixed`` boxes (a shelf's parts) under it."""
+    boxes = [(o, box_corners(o)) for o in (*objects, *fixed)]
+    for o, corners in boxes[: len(objects)]:
+        R = se3.quat_to_matrix(np.array(o.pose[3:]))
+        tilt = float(np.degrees(np.arccos(np.clip(np.abs(R[2]).max(), -1.0, 1.0))))
+        if tilt > rule.max_tilt_deg:
+            raise SceneError(
+                f"object {o.id} ({o.cls}) is tilted {tilt:.0f} degrees off resting on a face "
+                f"(at most {rule.max_tilt_deg:g})"
+            )
+        bottom, lo, hi = corners[:, 2].min(), corners[:, :2].min(0), corners[:, :2].max(0)
+        if bottom < -rule.sink_tolerance:
+            raise SceneError(f"object {o.id} ({o.cls}) is sunk {1000 * -bottom:.1f} mm into the table")
+        support = 0.0
+        for b, other in boxes:
+            if b is o:
+                continue
+            top, blo, bhi = other[:, 2].max(), other[:, :2].min(0), other[:, :2].max(0)
+            overlaps = np.all((lo < bhi - 1e-3) & (blo + 1e-3 < hi))
+            if overlaps and top <= bottom + rule.sink_tolerance:
+                support = max(support, top)
+        if bottom - support > rule.float_tolerance:
+            raise SceneError(
+                f"object {o.id} ({o.cls}) floats {100 * (bottom - support):.1f} cm above what is under it"
+            )

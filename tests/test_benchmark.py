@@ -132,7 +132,8 @@ def test_plan_seed_means_what_it_means_in_run(monkeypatch, tmp_path, argv, reset
 
     monkeypatch.setattr(plan_cli, "make_env", lambda env_id: Env())
     monkeypatch.setattr(plan_cli, "observe", lambda env, obs: None)
-    monkeypatch.setattr(plan_cli, "build_planner", lambda *a, **k: Planner())
+    monkeypatch.setattr(plan_cli, "require_visible", lambda env, cloud: None)
+    monkeypatch.setattr(plan_cli, "planner_from_args", lambda *a, **k: Planner())
     monkeypatch.setattr(plan_cli, "save_cloud_picture", lambda *a, **k: None)
     monkeypatch.setattr(plan_cli, "write_plan_outputs", lambda plan, out: {})
     monkeypatch.setattr(Plan, "describe", lambda self: "")

@@ -246,7 +246,9 @@ def test_mde_label_orders_good_and_bad_executions():
 def test_loading_wraps_a_placement_checkpoint_in_the_suggester(tmp_path):
     from spot_maniskill.learning.loading import load_placement_suggester
 
-    path = save_checkpoint(tmp_path / "SynthStacking" / "dense_head.pt", small_dense(), {"steps": 1})
+    path = save_checkpoint(
+        tmp_path / "SynthStacking" / "dense_head.pt", small_dense(), {"steps": 1, "env": "SynthStacking"}
+    )
     sugg = load_placement_suggester("SynthStacking", checkpoint_dir=tmp_path)
     assert isinstance(sugg, LearnedPlacementSuggester)
     assert path.is_file()
@@ -356,7 +358,7 @@ def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_pat
 
     scene = Scene.load(SCENES_DIR / "block_stacking/len2/000.json")
     env_dir = tmp_path / scene.env_id
-    save_checkpoint(env_dir / "dense_head.pt", small_dense(), {"steps": 1})
+    save_checkpoint(env_dir / "dense_head.pt", small_dense(), {"steps": 1, "env": scene.env_id})
 
     def placement_model(choice):
         planner = build_planner(
@@ -367,5 +369,5 @@ def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_pat
     assert placement_model("learned") is DenseHead and placement_model("dense") is DenseHead
     with pytest.raises(MissingCheckpointError, match="placement --model taxposed .*taxposed.pt"):
         placement_model("taxposed")
-    save_checkpoint(env_dir / "taxposed.pt", small_taxposed(), {"steps": 1})
+    save_checkpoint(env_dir / "taxposed.pt", small_taxposed(), {"steps": 1, "env": scene.env_id})
     assert placement_model("taxposed") is TAXPoseD and placement_model("learned") is DenseHead

@@ -48,7 +48,7 @@ class ExecutionResult:
 
     success: bool
     reason: str
-    """"done" (all steps executed), "no_plan", "step_failed", "replan_failed", "max_replans"."""
+    """"done" (all steps executed), "no_plan", "step_failed", "replan_failed", "max_replans", "episode_budget"."""
     closed_loop: bool
     steps: list[StepResult] = field(default_factory=list)
     replans: list[dict[str, Any]] = field(default_factory=list)
@@ -148,8 +148,10 @@ def plan_actions(
     max_replans: int = DEFAULT_MAX_REPLANS,
     deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
     after_step: AfterStep | None = None,
+    max_seconds: float | None = None,
 ) -> Generator[np.ndarray, None, ExecutionResult]:
-    """The actions of a whole plan execution; returns the `ExecutionResult` (without ``success``)."""
+    """The actions of a whole plan execution; returns the `ExecutionResult` (without ``success``). With
+    ``max_seconds``, no replan starts once the episode has run that long (reason "episode_budget")."""
     t0 = time.perf_counter()
     env = executor.env
     out = ExecutionResult(False, "", closed_loop)
@@ -197,6 +199,9 @@ def plan_actions(
             continue
         if out.n_replans >= max_replans:
             out.reason = "max_replans"
+            break
+        if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+            out.reason = "episode_budget"
             break
         t1 = time.perf_counter()
         new_plan = planner_fn(cloud)
@@ -246,11 +251,13 @@ def execute_plan(
     executor: StepExecutor | None = None,
     config: ExecutorConfig | None = None,
     after_step: AfterStep | None = None,
+    max_seconds: float | None = None,
 ) -> ExecutionResult:
     """Blocking execution of ``plan`` from the env's current state (``cloud``: the observation it was
     planned from; default the plan's initial cloud, else a fresh render). ``plan=None`` with a
     ``planner_fn`` plans from a fresh observation first. ``after_step(env, step_result)`` runs after each
-    step, before the re-observation (tests use it to disturb the scene)."""
+    step, before the re-observation (tests use it to disturb the scene). ``max_seconds``: the episode's
+    budget for execution and replanning (`plan_actions`)."""
     t0 = time.perf_counter()
     executor = executor or StepExecutor(env, config)
     t_plan = 0.0
@@ -260,7 +267,15 @@ def execute_plan(
         plan = planner_fn(cloud)
         t_plan = time.perf_counter() - t1
     gen = plan_actions(
-        executor, plan, cloud, planner_fn, closed_loop, max_replans, deviation_threshold, after_step
+        executor,
+        plan,
+        cloud,
+        planner_fn,
+        closed_loop,
+        max_replans,
+        deviation_threshold,
+        after_step,
+        max_seconds,
     )
     result, n, t_env = drive(env, gen)
     result.env_steps = n

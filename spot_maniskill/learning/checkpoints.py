@@ -5,14 +5,18 @@ A checkpoint is one ``torch.save`` dict (format ``spot-maniskill-ckpt/1``)::
     {"format", "kind", "config": model config dict, "state_dict", "manifest": {...}}
 
 and a human-readable copy of the manifest next to it (``<name>.manifest.json``). The manifest holds
-the training command, env, data source and split seed, seed, steps, metrics, model config and
-(for the MDE) the label scaler. Shipped checkpoints live at ``assets/checkpoints/<env>/<kind>.pt``.
+the training command, env, model kind, the sha256 of the weights (`weights_sha256`), data source and split
+seed, seed, steps, metrics, model config and (for the MDE) the label scaler. Loading checks the kind, the
+env and the sha256 and fails naming the file and the command that retrains it; ``verify=False`` (the
+tools' ``--no-verify``, or ``SPOT_CHECKPOINT_NO_VERIFY=1``) skips the env and sha256 checks for experiments. Shipped checkpoints live at ``assets/checkpoints/<env>/<kind>.pt``.
 Resumable training state (optimizer, scheduler, RNGs) is kept apart in ``<name>.state.pt``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -80,19 +84,37 @@ def state_path(path: str | Path) -> Path:
     return p.with_name(p.stem + ".state.pt")
 
 
+NO_VERIFY_ENV = "SPOT_CHECKPOINT_NO_VERIFY"
+"""Set to 1 to load checkpoints without the env and sha256 checks (what ``--no-verify`` sets)."""
+
+
+def weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:
+    """sha256 over a state dict's names, dtypes, shapes and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        t = state_dict[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def save_checkpoint(path: str | Path, model: torch.nn.Module, manifest: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     kind = kind_of(model)
+    state = model.state_dict()
     # plain JSON types only, so the file loads with torch.load(weights_only=True)
     manifest = json.loads(
-        json.dumps({"kind": kind, "model_config": model.cfg.to_dict(), **manifest}, default=str)
+        json.dumps(
+            {"kind": kind, "model_config": model.cfg.to_dict(), **manifest, "sha256": weights_sha256(state)},
+            default=str,
+        )
     )
     blob = {
         "format": FORMAT,
         "kind": kind,
         "config": model.cfg.to_dict(),
-        "state_dict": model.state_dict(),
+        "state_dict": state,
         "manifest": manifest,
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -110,8 +132,14 @@ def _fail(path: Path, kind: str | None, env: str | None, why: str) -> Checkpoint
     return CheckpointError(f"checkpoint {path} {why}; {how}")
 
 
-def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None = None) -> dict:
+def read_checkpoint(
+    path: str | Path, kind: str | None = None, env: str | None = None, verify: bool | None = None
+) -> dict:
+    """The checkpoint's dict, checked: its format and ``kind``; with ``verify`` (default: unless
+    `NO_VERIFY_ENV` is set) also the manifest's env against ``env`` and the weights against its sha256."""
     path = Path(path)
+    if verify is None:
+        verify = os.environ.get(NO_VERIFY_ENV, "") in ("", "0")
     if not path.is_file():
         raise MissingCheckpointError(str(_fail(path, kind, env, "does not exist")))
     try:
@@ -130,12 +158,27 @@ def read_checkpoint(path: str | Path, kind: str | None = None, env: str | None =
         raise _fail(path, kind, env, "is not a spot-maniskill checkpoint")
     if kind is not None and blob["kind"] != kind:
         raise _fail(path, kind, env, f"holds a {blob['kind']!r} model, not {kind!r}")
+    manifest = blob.get("manifest") or {}
+    if verify:
+        if env is not None and manifest.get("env") != env:
+            raise _fail(path, blob["kind"], env, f"was trained for {manifest.get('env')!r}, not {env!r}")
+        if "sha256" not in manifest:
+            raise _fail(path, blob["kind"], env, "has no sha256 of its weights in its manifest")
+        if weights_sha256(blob["state_dict"]) != manifest["sha256"]:
+            raise _fail(
+                path,
+                blob["kind"],
+                env,
+                "holds weights that do not match the sha256 in its manifest (corrupted)",
+            )
     return blob
 
 
-def load_checkpoint(path: str | Path, kind: str | None = None, env: str | None = None):
+def load_checkpoint(
+    path: str | Path, kind: str | None = None, env: str | None = None, verify: bool | None = None
+):
     """-> (model in eval mode, manifest). Raises `CheckpointError` naming the training command."""
-    blob = read_checkpoint(path, kind, env)
+    blob = read_checkpoint(path, kind, env, verify)
     cls, cfg_cls = _registry()[blob["kind"]]
     try:
         model = cls(cfg_cls.from_dict(blob["config"]))

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ENV_ID = "SpotBlockStacking-v1"
+GOAL_TYPE = "stack"
+"""The ``goal.type`` of a block stacking scene: one stack in ``goal.order``, bottom first."""
 BLOCK_COLORS = {
     "red_block": (255 / 255, 87 / 255, 89 / 255, 1.0),
     "green_block": (89 / 255, 161 / 255, 79 / 255, 1.0),

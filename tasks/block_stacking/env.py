@@ -7,9 +7,9 @@ from mani_skill.utils.structs.actor import Actor
 
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.base import SpotRearrangementEnv
+from spot_maniskill.tasks.base import SpotRearrangementEnv, check_resting_boxes
 from spot_maniskill.tasks.block_stacking import samplers as block_samplers
-from spot_maniskill.tasks.block_stacking.config import BLOCK_COLORS, ENV_ID, BlockStackingConfig
+from spot_maniskill.tasks.block_stacking.config import BLOCK_COLORS, ENV_ID, GOAL_TYPE, BlockStackingConfig
 
 SAMPLERS = ("piles", "piles_shuffled", "plan_length")
 
@@ -77,7 +77,7 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         objects = tuple(SceneObject(i, c, (s, s, s), pose_of[c]) for i, c in enumerate(classes))
         length = block_samplers.plan_lengths(cfg.stack_order)[frozenset(piles)]
         meta = {"sampler": self.sampler, "piles": [list(p) for p in piles], "plan_length": length}
-        return Scene(self.env_id, objects, {"type": "stack", "order": list(cfg.stack_order)}, meta)
+        return Scene(self.env_id, objects, {"type": GOAL_TYPE, "order": list(cfg.stack_order)}, meta)
 
     def _validate_task(self, scene: Scene) -> None:
         classes = sorted(o.cls for o in scene.objects)
@@ -88,9 +88,13 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
                 raise SceneError(
                     f"object {o.id} ({o.cls}): blocks are {self.cfg.block_size} m cubes, got {o.size}"
                 )
+        goal_type = scene.goal.get("type", GOAL_TYPE)
+        if goal_type != GOAL_TYPE:
+            raise SceneError(f"goal.type must be {GOAL_TYPE!r}, got {goal_type!r}")
         order = scene.goal.get("order", list(self.cfg.stack_order))
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
+        check_resting_boxes(scene.objects)
 
     def load_on(self, object_id: int, env_index: int = 0) -> list[int]:
         s = self.cfg.block_size

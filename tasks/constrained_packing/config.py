@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 ENV_ID = "SpotConstrainedPacking-v1"
 BLOCK_CLASS = "block"
+GOAL_TYPE = "shelve_all"
+"""The ``goal.type`` of a packing scene: every block on the shelf board."""
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,11 @@ from mani_skill.utils.structs.actor import Actor
 from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.base import SpotRearrangementEnv, boxes_overlap
+from spot_maniskill.tasks.base import SpotRearrangementEnv, boxes_overlap, check_resting_boxes
 from spot_maniskill.tasks.constrained_packing.config import (
     BLOCK_CLASS,
     ENV_ID,
+    GOAL_TYPE,
     ConstrainedPackingConfig,
     PackingLayoutConfig,
 )
@@ -134,11 +135,16 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
                     f"object {o.id} ({o.cls}): shorter horizontal side {grasp_side(o.size):.3f} m exceeds the "
                     f"gripper's {cfg.max_grasp_width} m"
                 )
+        goal_type = scene.goal.get("type", GOAL_TYPE)
+        if goal_type != GOAL_TYPE:
+            raise SceneError(f"goal.type must be {GOAL_TYPE!r}, got {goal_type!r}")
         super().validate_scene(scene)  # classes, ids, table bounds, block-block overlaps
+        shelf = tuple(part.as_scene_object() for part in self.shelf_cfg.boxes())
         for o in scene.objects:
-            for part in self.shelf_cfg.boxes():
-                if self._overlap(o, part.as_scene_object()):
+            for part, box in zip(self.shelf_cfg.boxes(), shelf):
+                if self._overlap(o, box):
                     raise SceneError(f"object {o.id} ({o.cls}) overlaps the shelf ({part.name})")
+        check_resting_boxes(scene.objects, shelf)
 
     def _object_states(self, env_index: int) -> list[SceneObject]:
         poses = self.object_poses()[env_index].cpu().numpy().astype(float)

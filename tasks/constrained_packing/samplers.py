@@ -10,7 +10,12 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.constrained_packing.config import BLOCK_CLASS, ENV_ID, ConstrainedPackingConfig
+from spot_maniskill.tasks.constrained_packing.config import (
+    BLOCK_CLASS,
+    ENV_ID,
+    GOAL_TYPE,
+    ConstrainedPackingConfig,
+)
 from spot_maniskill.tasks.constrained_packing.packing import pack_rows
 from spot_maniskill.tasks.constrained_packing.shelf import ShelfConfig
 
@@ -94,5 +99,5 @@ def sample_packing_scene(
     meta = {"sampler": sampler, "packing": packing}
     # The board height is fixed furniture, known to the planner like the table height; the board's
     # extent and everything else it reads come from the points.
-    goal = {"type": "shelve_all", "support": "shelf", "shelf_height": shelf.board_top}
+    goal = {"type": GOAL_TYPE, "support": "shelf", "shelf_height": shelf.board_top}
     return Scene(env_id, objects, goal, meta)

@@ -1,0 +1,182 @@
+"""What the command-line tools share: exit codes, the planner options, the ``--out`` folder of one run,
+and how errors are reported.
+
+Exit status of every tool: 0 success; 1 the task failed or no plan was found; 2 bad input or
+configuration (a message naming the flag or file, no traceback); 3 an internal error (one line on
+stderr naming ``<out>/error.log``, which holds the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_INTERNAL = 3
+EXIT_CODES = (
+    "exit status: 0 success, 1 the task failed or no plan was found, 2 bad input or configuration, "
+    "3 an internal error (traceback in OUT/error.log)"
+)
+SUMMARY = "summary.json"
+"""The file that marks a folder as one run's output (written first, rewritten last)."""
+
+
+class UsageError(ValueError):
+    """Bad input named by the tool itself: a flag, a file, an output folder."""
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions that are the user's input, reported with exit 2 and no traceback."""
+    from spot_maniskill.cloud import CloudError
+    from spot_maniskill.learning.checkpoints import CheckpointError
+    from spot_maniskill.pipeline import UnknownPlannerError
+    from spot_maniskill.priors import UnknownPriorError
+    from spot_maniskill.scene import SceneError
+    from spot_maniskill.task import UnknownEnvError
+
+    return (
+        UsageError,
+        UnknownEnvError,
+        UnknownPlannerError,
+        UnknownPriorError,
+        SceneError,
+        CheckpointError,
+        CloudError,
+    )
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds, counts)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def add_planner_arguments(p: argparse.ArgumentParser) -> None:
+    """--planner, --placement, --object-suggester, --deviation and the prior flags."""
+    from spot_maniskill.pipeline import DEVIATIONS, OBJECT_SUGGESTERS, PLACEMENTS
+    from spot_maniskill.planners.configs import CONFIGS
+    from spot_maniskill.priors import add_prior_arguments
+
+    p.add_argument("--planner", default="spot", help=f"one of {', '.join(sorted(CONFIGS))}")
+    p.add_argument("--placement", default="learned", choices=PLACEMENTS)
+    p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
+    p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
+    add_prior_arguments(p)
+    add_verify_argument(p)
+
+
+def add_verify_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-verify",
+        action="store_true",
+        help="load checkpoints without checking their env and the sha256 of their weights (experiments)",
+    )
+
+
+def apply_verify_argument(args: argparse.Namespace) -> None:
+    """``--no-verify`` for this process and the workers it starts (`learning.checkpoints.NO_VERIFY_ENV`)."""
+    from spot_maniskill.learning.checkpoints import NO_VERIFY_ENV
+
+    if args.no_verify:
+        os.environ[NO_VERIFY_ENV] = "1"
+
+
+def planner_from_args(env_id: str, goal: dict | None, args: argparse.Namespace, **overrides: Any):
+    """The planner the `add_planner_arguments` flags name, for ``env_id`` and a scene's ``goal`` (None: the
+    task's default goal). Raises the user errors of `user_errors`."""
+    from spot_maniskill.pipeline import build_planner, check_choices
+    from spot_maniskill.priors import disabled_priors
+
+    check_choices(args.planner, args.placement, args.object_suggester, args.deviation)
+    apply_verify_argument(args)
+    return build_planner(
+        env_id,
+        goal,
+        args.planner,
+        args.placement,
+        args.object_suggester,
+        args.deviation,
+        disabled_priors=disabled_priors(args.no_prior, args.learned_only),
+        **overrides,
+    )
+
+
+def prepare_out(out: Path, overwrite: bool = False) -> None:
+    """Make ``out`` the folder of one run: created if missing; cleared if it holds an earlier run's
+    `SUMMARY` (or with ``overwrite``); refused (`UsageError`) if it is a file, is not writable, or holds
+    anything else."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not (overwrite or (out / SUMMARY).is_file()):
+            raise UsageError(
+                f"--out {out} is not empty and holds no {SUMMARY} of an earlier run; choose another folder "
+                "or pass --overwrite to clear it"
+            )
+        for child in out.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise UsageError(f"--out {out} is not writable ({e.strerror or e})") from None
+
+
+def write_json_atomic(path: Path, obj: Any) -> Path:
+    """Write ``obj`` as JSON through a temporary file and a rename: readers never see half a file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+    return path
+
+
+def run_cli(body: Callable[[], int], out: Path | None) -> int:
+    """Run a tool's ``body`` and turn its errors into exit codes (module docstring)."""
+    try:
+        return body()
+    except user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - the last resort: keep the traceback, say where it is
+        log = _error_log(out)
+        log.write_text(traceback.format_exc())
+        print(f"internal error: {type(e).__name__}: {e} (traceback in {log})", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _error_log(out: Path | None) -> Path:
+    if out is not None:
+        try:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            path = Path(out) / "error.log"
+            path.touch()
+            return path
+        except OSError:
+            pass
+    fd, name = tempfile.mkstemp(prefix="spot_maniskill_error_", suffix=".log")
+    os.close(fd)
+    return Path(name)
