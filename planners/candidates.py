@@ -164,27 +164,37 @@ class Feasibility:
             self.max_overhang is not None or self.accepted is not None or self.support_tolerance is not None
         )
 
-    def feasible(self, boxes: np.ndarray, j: int, stats: SearchStats) -> np.ndarray:
-        """(B,) whether moving column ``j`` to each arrangement ``boxes`` (B, M, 2, 3) is feasible; counts
-        the first k placements each check drops in ``stats``."""
-        k = self.k
-        ok = np.ones(len(boxes), dtype=bool)
+    def verdicts(self, boxes: np.ndarray, j: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The host column (B,) that object ``j`` rests on in each arrangement ``boxes`` (B, M, 2, 3) (-1:
+        none) and, per active check ("overhang", "class", "centred"), whether each placement passes it."""
+        passes = {}
         if self.max_overhang is not None:
-            ok &= ~lowered_under(boxes, j, self.max_overhang, self.overhang_gap)
-            stats.overhang_pruned += int((~ok[:k]).sum())
+            passes["overhang"] = ~lowered_under(boxes, j, self.max_overhang, self.overhang_gap)
         # with centred support, objects are round and the host is read from footprint discs
         if self.support_tolerance is None:
             host = rests_on(boxes, j)
         else:
             host = disc_host(boxes, self.radius, j)
         if self.accepted is not None:
-            fits = (host < 0) | self.accepted[host, j]
-            stats.host_pruned += int((ok & ~fits)[:k].sum())
-            ok &= fits
+            passes["class"] = (host < 0) | self.accepted[np.maximum(host, 0), j]
         if self.support_tolerance is not None:
-            centred = ~off_centre(boxes, self.radius, j, host, self.support_tolerance)
-            stats.off_centre_pruned += int((ok & ~centred)[:k].sum())
-            ok &= centred
+            passes["centred"] = ~off_centre(boxes, self.radius, j, host, self.support_tolerance)
+        return host, passes
+
+    def feasible(self, boxes: np.ndarray, j: int, stats: SearchStats) -> np.ndarray:
+        """(B,) whether moving column ``j`` to each arrangement ``boxes`` (B, M, 2, 3) is feasible; counts
+        the first k placements each check drops in ``stats``."""
+        k = self.k
+        _, passes = self.verdicts(boxes, j)
+        ok = np.ones(len(boxes), dtype=bool)
+        for rule, counter in (
+            ("overhang", "overhang_pruned"),
+            ("class", "host_pruned"),
+            ("centred", "off_centre_pruned"),
+        ):
+            if rule in passes:
+                setattr(stats, counter, getattr(stats, counter) + int((ok & ~passes[rule])[:k].sum()))
+                ok &= passes[rule]
         return ok
 
 
@@ -302,6 +312,8 @@ class CandidateGenerator:
         with self.state.timed("collision"):
             pick, drop = self.collision_ratios(pts, j, obj, new)
             boxes = moved_boxes(node, pb.corners0[j], j, Ts)
+            if self.state.trace is not None:
+                self.state.trace.append(self.trace_record(node, j, Ts, ps, boxes))
             if feas.active:
                 keep = np.flatnonzero(feas.feasible(boxes, j, self.state.stats))[: self.config.k]
                 Ts, ps, drop, boxes = Ts[keep], ps[keep], drop[keep], boxes[keep]
@@ -310,6 +322,23 @@ class CandidateGenerator:
             return None
         p_obj = float(probs.get(pb.ids[j], 0.0))
         return ObjectChildren(j, Ts, Ts @ node.cum[j], boxes, pick, drop, p_obj, ps)
+
+    def trace_record(self, node: Node, j: int, Ts: np.ndarray, ps: np.ndarray, boxes: np.ndarray) -> dict:
+        """What one object's proposals at ``node`` became (`SearchState.trace`): each proposal's host
+        column (disc footprints), its probability and which feasibility checks it passes."""
+        host, passes = self.feasibility.verdicts(boxes, j)
+        if self.feasibility.support_tolerance is None:
+            host = disc_host(boxes, self.problem.radius0, j)
+        return {
+            "node": node.id,
+            "object": self.problem.ids[j],
+            "column": j,
+            "p": ps.copy(),
+            "host": host,
+            "passes": passes,
+            "k": self.config.k,
+            "T": Ts.copy(),
+        }
 
     def collision_ratios(
         self, pts: np.ndarray, j: int, obj: np.ndarray, new: np.ndarray

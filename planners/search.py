@@ -66,7 +66,6 @@ class Planner:
         self.task, self.config, self.name, self.task_name = goal, config, name, task_name
         self.placement, self.object_suggester, self.deviation = placement, object_suggester, deviation
         self.collision = VoxelCollision(config.collision)
-        self.k = config.k
 
     def search(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> Search:
         """A new search from ``cloud`` (its root generated, nothing expanded); ``rng`` defaults to one

@@ -128,6 +128,9 @@ class SearchState:
         self.timing = dict.fromkeys(TIMERS, 0.0)
         self.h_weight = h_weight
         self.lazy_deviation = lazy_deviation
+        self.trace: list[dict] | None = None
+        """Set to a list to record every object's proposals at every expansion
+        (`CandidateGenerator.trace_record`), for failure analysis; None (off) in planning."""
         """Children are pushed without their deviation cost, which is scored when first popped."""
 
     @contextmanager

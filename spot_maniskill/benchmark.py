@@ -85,6 +85,20 @@ def _env(env_id: str):
     return _ENV_CACHE[env_id]
 
 
+def plan_fields(plan, seconds: float) -> dict:
+    """A row's planning fields: found, path length, wall seconds, node counts, stop reason, time split."""
+    s = plan.stats
+    return {
+        "found": plan.found,
+        "path_length": len(plan.steps) if plan.found else None,
+        "planning_s": seconds,
+        "generated": s.generated,
+        "expanded": s.expanded,
+        "reason": s.reason,
+        "timing": s.timing,
+    }
+
+
 def run_one(job: dict) -> dict:
     """Plan (and execute) one scene with one planner and seed; never raises (errors become rows)."""
     import torch
@@ -117,14 +131,7 @@ def run_one(job: dict) -> dict:
         rng = np.random.default_rng(job["seed"])
         t0 = time.perf_counter()
         plan = planner.plan(cloud, rng)
-        row.update(
-            found=plan.found,
-            path_length=len(plan.steps) if plan.found else None,
-            planning_s=time.perf_counter() - t0,
-            generated=plan.stats.generated,
-            expanded=plan.stats.expanded,
-            timing=plan.stats.timing,
-        )
+        row.update(plan_fields(plan, time.perf_counter() - t0))
         if task.judge_episode is not None and plan.found:
             row["plan_rules"] = task.judge_episode(cloud, plan, None, scene)
         for mode in {"open": ["open"], "closed": ["closed"], "both": ["open", "closed"]}.get(

@@ -232,9 +232,13 @@ class SpotRearrangementEnv(BaseEnv):
             for b in scene.objects[i + 1 :]:
                 if self._overlap(a, b):
                     raise SceneError(f"objects {a.id} ({a.cls}) and {b.id} ({b.cls}) overlap")
+        self._validate_placement(scene)
 
     def _validate_task(self, scene: Scene) -> None:
         """Task-specific checks (composition, sizes, goal), run before the geometric ones."""
+
+    def _validate_placement(self, scene: Scene) -> None:
+        """Task-specific checks of where the objects are (e.g. `check_resting_boxes`), run last."""
 
     def _overlap(self, a: SceneObject, b: SceneObject) -> bool:
         """Oriented-box intersection (separating axes), with 2 mm slack for resting contact."""

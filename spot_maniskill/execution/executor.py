@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Generator
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -169,7 +169,7 @@ class StepResult:
     """Cloud observed after the step (not serialised)."""
 
     def to_dict(self) -> dict[str, Any]:
-        d = {k: v for k, v in asdict(self).items() if k != "cloud"}
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "cloud"}  # no copy of the cloud
         d["deviation"] = {str(k): float(v) for k, v in self.deviation.items()}
         return jsonable(d)
 

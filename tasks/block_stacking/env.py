@@ -94,6 +94,8 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         order = scene.goal.get("order", list(self.cfg.stack_order))
         if sorted(order) != sorted(BLOCK_COLORS):
             raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
+
+    def _validate_placement(self, scene: Scene) -> None:
         check_resting_boxes(scene.objects)
 
     def load_on(self, object_id: int, env_index: int = 0) -> list[int]:

@@ -138,7 +138,9 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         goal_type = scene.goal.get("type", GOAL_TYPE)
         if goal_type != GOAL_TYPE:
             raise SceneError(f"goal.type must be {GOAL_TYPE!r}, got {goal_type!r}")
-        super().validate_scene(scene)  # classes, ids, table bounds, block-block overlaps
+        super().validate_scene(scene)  # classes, ids, table bounds, block-block overlaps, then the below
+
+    def _validate_placement(self, scene: Scene) -> None:
         shelf = tuple(part.as_scene_object() for part in self.shelf_cfg.boxes())
         for o in scene.objects:
             for part, box in zip(self.shelf_cfg.boxes(), shelf):
