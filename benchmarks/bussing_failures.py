@@ -12,11 +12,13 @@ failed search, the deepest expanded node on an optimal path is where the search 
 needed moves there (to any state one move closer) were
 
 - ``never_proposed``: no proposal of the needed object lands on the needed host (or the table);
+  ``wrong_height`` when one lies over the host's footprint but at another height (resting on an object
+  below the host, or lowered into it);
   ``object_excluded`` when the object was the last one moved (it cannot move twice in a row) or the
   object suggester pruned it;
 - ``pruned:<rule>``: proposed, and dropped by that feasibility check (``overhang``, ``class``,
   ``centred``); ``cut_by_k`` when feasible but not among the first k feasible proposals;
-- ``costed_out``: a child makes the move and lowers h, but its cost kept it off the open list's front;
+- ``costed_out``: a child makes the move (without colliding, `MAX_DROP_COLLISION`) and lowers h, but its cost kept it off the open list's front;
 - ``heuristic``: a child makes the move but h does not fall: the heuristic leads elsewhere;
 - ``unparsed``: the start state read from the cloud is not the scene's (or not a valid state).
 
@@ -43,6 +45,9 @@ from spot_maniskill.suites import SCENES_DIR
 from spot_maniskill.tasks.table_bussing.samplers import plan_lengths, successors
 
 _ENV = {}
+MAX_DROP_COLLISION = 0.1
+"""A child whose moved points collide more than this (drop ratio) is not read as stacked: its boxes
+overlap a neighbour's without resting on it."""
 
 
 def symbolic_state(boxes: np.ndarray, radius: np.ndarray, ids: list[int]) -> frozenset | None:
@@ -119,7 +124,13 @@ def classify(search, scene, dist: dict, classes: tuple[str, ...]) -> dict:
     out = {"depth": best.depth, "remaining": dist[s], "state": sorted(map(list, s)), "needed": need}
     # a child that makes a needed move?
     kids = [nodes[c] for c in best.children]
-    making = [k for k in kids if state_of(k) is not None and dist.get(state_of(k)) == dist[s] - 1]
+    making = [
+        k
+        for k in kids
+        if state_of(k) is not None
+        and dist.get(state_of(k)) == dist[s] - 1
+        and k.costs.get("collision_drop", 0.0) <= MAX_DROP_COLLISION
+    ]
     if making:
         k = min(making, key=lambda n: n.f)
         expanded_f = [n.f for n in nodes if n.expanded]
@@ -141,6 +152,13 @@ def classify(search, scene, dist: dict, classes: tuple[str, ...]) -> dict:
             continue
         hosts = np.array([ids[h] if h >= 0 else -1 for h in rec["host"]])
         hit = np.flatnonzero(hosts == (-1 if host is None else host))
+        if len(hit) == 0 and host is not None:  # over the host's footprint, but resting on something else?
+            h = ids.index(host)
+            centre = best.boxes[h].mean(axis=0)[:2]
+            over = np.linalg.norm(rec["centre"][:, :2] - centre, axis=1) < radius[h]
+            if over.any():
+                verdicts.append("wrong_height")
+                continue
         if len(hit) == 0:
             verdicts.append("never_proposed")
             continue
@@ -162,6 +180,7 @@ def classify(search, scene, dist: dict, classes: tuple[str, ...]) -> dict:
         "pruned:centred",
         "pruned:class",
         "pruned:overhang",
+        "wrong_height",
         "never_proposed",
         "object_excluded",
     ]

@@ -324,12 +324,13 @@ class CandidateGenerator:
         return ObjectChildren(j, Ts, Ts @ node.cum[j], boxes, pick, drop, p_obj, ps)
 
     def trace_record(self, node: Node, j: int, Ts: np.ndarray, ps: np.ndarray, boxes: np.ndarray) -> dict:
-        """What one object's proposals at ``node`` became (`SearchState.trace`): each proposal's host
-        column (disc footprints), its probability and which feasibility checks it passes."""
+        """What one object's proposals at ``node`` became (`SearchState.trace`): each proposal's box centre,
+        host column (disc footprints), probability and which feasibility checks it passes."""
         host, passes = self.feasibility.verdicts(boxes, j)
         if self.feasibility.support_tolerance is None:
             host = disc_host(boxes, self.problem.radius0, j)
         return {
+            "centre": boxes[:, j].mean(axis=1),
             "node": node.id,
             "object": self.problem.ids[j],
             "column": j,
