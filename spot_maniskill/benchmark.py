@@ -26,10 +26,12 @@ run needs (``--out`` writable, names, scene files of ``--env``, checkpoints) is 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
 import platform
+import signal
 import tempfile
 import time
 from collections import defaultdict
@@ -468,7 +470,30 @@ def main(argv: list[str] | None = None) -> int:
     return run_cli(lambda: _benchmark(p, args), args.out)
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """SIGINT and SIGTERM both stop the run with its aggregates written, also when it was started in the
+    background (where a shell starts it with SIGINT ignored); the caller's handlers come back after."""
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
 def _benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    with _stop_on_signals():
+        return _run_benchmark(p, args)
+
+
+def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     apply_verify_argument(args)
 
     from spot_maniskill.pipeline import UnknownPlannerError, check_choices

@@ -143,7 +143,8 @@ def test_error_rows_are_reported_not_counted_and_exit_1(fake, tmp_path, capsys):
     assert "skipping 1 of 2 jobs" in capsys.readouterr().out and len(_rows(out)) == 3
 
 
-def test_a_killed_run_resumes_without_repeating_its_rows(fake, tmp_path, capsys):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_killed_run_resumes_without_repeating_its_rows(fake, tmp_path, capsys, sig):
     out = tmp_path / "out"
     code = textwrap.dedent(f"""
         import sys
@@ -162,7 +163,7 @@ def test_a_killed_run_resumes_without_repeating_its_rows(fake, tmp_path, capsys)
         while not ((out / "rows.jsonl").exists() and (out / "rows.jsonl").read_text().count("\n") >= 1):
             assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read().decode()
             time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         assert proc.wait(60) == 130, proc.stdout.read().decode()
     finally:
         proc.kill()
