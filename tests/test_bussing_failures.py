@@ -9,6 +9,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from planner_synthetic import FixedSpotsSuggester, make_cloud, tableware
 
 from spot_maniskill.pipeline import build_planner
@@ -78,3 +79,60 @@ def test_a_move_the_placement_model_never_proposes_is_classified_never_proposed(
     assert out["remaining"] <= 3 and all(host is not None for _, host in out["needed"])
     record = search.state.trace[0]
     assert {"node", "object", "host", "passes", "p"} <= set(record) and np.all(record["host"] == -1)
+
+
+def test_a_dish_snapped_onto_a_tower_rests_in_its_top_dish_even_where_its_points_are_hidden():
+    """The first failing kind (`wrong_height`): a cup proposed over a plate-bowl-bowl tower whose bowls
+    were seen with their middles hidden. Dropped onto the visible points alone it falls through to the
+    plate; the support snap rests it in the top bowl."""
+    from spot_maniskill import se3
+    from spot_maniskill.cloud import SegmentedCloud
+    from spot_maniskill.learning.refinement import snap_to_support
+    from spot_maniskill.shapes import object_corners
+
+    full = make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0)),
+            ("bowl", tableware("bowl", 0.0, 0.0, z0=0.02)),
+            ("bowl", tableware("bowl", 0.005, 0.0, z0=0.08)),
+            ("cup", tableware("cup", 0.3, 0.0)),
+        ]
+    )
+    hidden = np.isin(full.object_ids, [1, 2]) & (np.linalg.norm(full.points[:, :2], axis=1) < 0.065)
+    cloud = SegmentedCloud(full.points[~hidden], full.object_ids[~hidden], full.classes)
+    ids = cloud.known_movable_ids
+    corners = dict(zip(ids, object_corners(cloud, ids)))
+    T = snap_to_support(se3.make_transform(translation=[-0.29, 0.01, 0.3]), cloud, 3, corners, order=0)
+    cup = se3.apply(T, cloud.object_points(3).astype(np.float64))
+    top_bowl_bottom = cloud.object_points(2)[:, 2].min()
+    assert cup[:, 2].min() == pytest.approx(top_bowl_bottom, abs=0.003)
+    assert np.linalg.norm(cup[:, :2].mean(axis=0) - [0.005, 0.0]) < 0.005  # on the top bowl's axis
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize(
+    "scene",
+    [
+        "table_bussing/diagnose/two_bowls/len4/004.json",  # was wrong_height: a cup onto plate-bowl-bowl
+        "table_bussing/diagnose/two_plates/len4/022.json",  # was wrong_height: a cup onto plate-bowl-plate
+        "table_bussing/diagnose/two_plates/len4/002.json",  # was pruned:centred: a plate onto the reference
+    ],
+)
+def test_start_states_of_the_failing_kinds_plan_within_the_budget(scene, bussing_env):
+    from spot_maniskill.observation import observe
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.suites import SCENES_DIR
+
+    s = Scene.load(SCENES_DIR / scene)
+    obs, _ = bussing_env.reset(seed=0, options={"scene": s})
+    plan = build_planner(BUSSING, s.goal).plan(observe(bussing_env, obs), np.random.default_rng(0))
+    assert plan.found and plan.stats.expanded < 200 and len(plan.steps) <= s.meta["plan_length"] + 1
+
+
+@pytest.fixture(scope="module")
+def bussing_env():
+    from spot_maniskill.envs import make_env
+
+    env = make_env(BUSSING)
+    yield env
+    env.close()

@@ -94,15 +94,20 @@ def snap_to_support(
     stacking needs < 1.5 cm): if the placed object's centre lands over another object's footprint with
     its bottom near that object's top, centre it there in xy and rest it on that top; else, if its bottom
     is near the support points (table, shelf) under it, rest it on them. Dishes (``order`` 0) nest, so
-    they are centred in xy on the dish they land over and then dropped onto the visible points under them
-    (`drop_to_contact`: into the dish, or onto the table). ``corners``: oriented-box corners per id."""
+    they are centred in xy on the top dish of the tower they land over (`_tower_top`) and then dropped onto
+    the visible points under them (`drop_to_contact`: into the dish, or onto the table), but never below
+    that dish's bottom: where its points were hidden when it was seen (a cup stood in it), the drop would
+    fall through into the dishes below. ``corners``: oriented-box corners per id."""
     if order == 0:
         centre = se3.apply(T, corners[oid])[:, :2].mean(axis=0)
-        host = next(_hosts_under(centre, corners, oid), None)
+        host = _tower_top(centre, corners, oid)
         if host is not None:
             T = se3.make_transform(np.eye(3), [*(host[0] - centre), 0.0]) @ T
         pts = se3.apply(T, cloud.object_points(oid).astype(np.float64))
         dz = drop_to_contact(pts, cloud.points[cloud.object_ids != oid])
+        if host is not None:
+            floor = float(host[1][:, 2].min()) - float(pts[:, 2].min())
+            dz = floor if dz is None else max(dz, floor)
         return se3.make_transform(np.eye(3), [0.0, 0.0, dz]) @ T if dz is not None else T
     placed = se3.apply(T, corners[oid])
     bottom, centre = placed[:, 2].min(), placed[:, :2].mean(axis=0)
@@ -119,6 +124,28 @@ def snap_to_support(
     if len(under):
         shift[2] = float(np.median(under[:, 2])) - bottom
     return se3.make_transform(np.eye(3), shift) @ T
+
+
+def _tower_top(centre: np.ndarray, corners: dict[int, np.ndarray], oid: int):
+    """(footprint centre, corners) of the top dish of the tower under ``centre``: the highest host under
+    it, then the highest under that host's centre, up the tower (nested dishes are off each other's axes
+    by centimetres). Centring on a lower dish would drop the placement through the holes that partial
+    clouds leave in the dishes above it, into the tower."""
+    host, seen = None, set()
+    while True:
+        above = [
+            h
+            for h in _hosts_under(centre, corners, oid)
+            if host is None or h[1][:, 2].max() > host[1][:, 2].max()
+        ]
+        if not above:
+            return host
+        host = max(above, key=lambda h: h[1][:, 2].max())
+        key = tuple(np.round(host[0], 6))
+        if key in seen:
+            return host
+        seen.add(key)
+        centre = host[0]
 
 
 def _hosts_under(centre: np.ndarray, corners: dict[int, np.ndarray], oid: int):
