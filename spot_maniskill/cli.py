@@ -9,13 +9,14 @@ stderr naming ``<out>/error.log``, which holds the traceback).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
 import sys
 import tempfile
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +115,34 @@ def planner_from_args(env_id: str, goal: dict | None, args: argparse.Namespace, 
         disabled_priors=disabled_priors(args.no_prior, args.learned_only),
         **overrides,
     )
+
+
+def scene_for(env: str, path: Path | None):
+    """(env id of ``--env``, the ``--scene`` file or None), the scene checked to be one of that env."""
+    from spot_maniskill.envs import resolve_env_id
+    from spot_maniskill.scene import Scene, SceneError
+
+    env_id = resolve_env_id(env)
+    scene = Scene.load(path) if path else None
+    if scene is not None and scene.env_id != env_id:
+        raise SceneError(f"{path}: scene is for {scene.env_id!r}, not {env_id!r}")
+    return env_id, scene
+
+
+@contextlib.contextmanager
+def recorded_run(out: Path, summary: dict[str, Any], **on_error: Any) -> Iterator[dict[str, Any]]:
+    """`SUMMARY` of one run: written now with ``"status": "running"``, rewritten atomically when the block
+    ends, with ``"status": "done"``, or ``"error"`` plus the error and ``on_error`` (the error re-raised)."""
+    summary["status"] = "running"
+    write_json_atomic(out / SUMMARY, summary)
+    try:
+        yield summary
+        summary["status"] = "done"
+    except BaseException as e:
+        summary.update(status="error", error=f"{type(e).__name__}: {e}", **on_error)
+        raise
+    finally:
+        write_json_atomic(out / SUMMARY, summary)
 
 
 def prepare_out(out: Path, overwrite: bool = False) -> None:

@@ -26,19 +26,18 @@ from spot_maniskill.cli import (
     EXIT_CODES,
     EXIT_FAILED,
     EXIT_OK,
-    SUMMARY,
     add_planner_arguments,
     nonnegative_int,
     planner_from_args,
     prepare_out,
+    recorded_run,
     run_cli,
-    write_json_atomic,
+    scene_for,
 )
-from spot_maniskill.envs import make_env, resolve_env_id
+from spot_maniskill.envs import make_env
 from spot_maniskill.observation import observe, require_visible
 from spot_maniskill.pipeline import write_plan_outputs
 from spot_maniskill.plotting import save_cloud_picture
-from spot_maniskill.scene import Scene, SceneError
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -67,20 +66,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def plan_scene(args: argparse.Namespace) -> int:
-    env_id = resolve_env_id(args.env)
-    scene = Scene.load(args.scene) if args.scene else None
-    if scene is not None and scene.env_id != env_id:
-        raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
+    env_id, scene = scene_for(args.env, args.scene)
     planner = planner_from_args(env_id, scene.goal if scene is not None else None, args)
     prepare_out(args.out, args.overwrite)
-    summary = {
-        "status": "running",
-        "env_id": env_id,
-        "seed": args.seed,
-        "scene": args.scene and str(args.scene),
-    }
-    write_json_atomic(args.out / SUMMARY, summary)
-    try:
+    summary = {"env_id": env_id, "seed": args.seed, "scene": args.scene and str(args.scene)}
+    with recorded_run(args.out, summary, plan_found=False):
         env = make_env(env_id)
         try:
             obs, _ = env.reset(seed=args.seed, options={"scene": scene} if scene is not None else None)
@@ -96,17 +86,11 @@ def plan_scene(args: argparse.Namespace) -> int:
         files = write_plan_outputs(plan, args.out)
         s = plan.stats
         summary.update(
-            status="done",
             plan_found=plan.found,
             plan=plan.describe().splitlines(),
             planning={"generated": s.generated, "expanded": s.expanded, "reason": s.reason, "seconds": wall},
             files=files,
         )
-    except BaseException as e:
-        summary.update(status="error", plan_found=False, error=f"{type(e).__name__}: {e}")
-        raise
-    finally:
-        write_json_atomic(args.out / SUMMARY, summary)
     print(plan.describe())
     print(
         f"{'found' if plan.found else 'no plan'} ({s.reason}) in {wall:.2f} s: {s.generated} generated, "

@@ -31,21 +31,21 @@ from spot_maniskill.cli import (
     EXIT_CODES,
     EXIT_FAILED,
     EXIT_OK,
-    SUMMARY,
     add_planner_arguments,
     nonnegative_int,
     planner_from_args,
     prepare_out,
+    recorded_run,
     run_cli,
-    write_json_atomic,
+    scene_for,
 )
-from spot_maniskill.envs import make_env, resolve_env_id
+from spot_maniskill.envs import make_env
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.observation import require_visible
 from spot_maniskill.pipeline import write_plan_outputs
 from spot_maniskill.plotting import save_cloud_picture
 from spot_maniskill.priors import disabled_priors
-from spot_maniskill.scene import Scene, SceneError
+from spot_maniskill.scene import Scene
 
 VIDEO_SIZE = 256
 VIDEO_EVERY = 3
@@ -106,10 +106,7 @@ def _log(msg: str) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     """One episode; returns the summary dict (also written to ``summary.json``)."""
-    env_id = resolve_env_id(args.env)
-    scene = Scene.load(args.scene) if args.scene else None
-    if scene is not None and scene.env_id != env_id:
-        raise SceneError(f"{args.scene}: scene is for {scene.env_id!r}, not {env_id!r}")
+    env_id, scene = scene_for(args.env, args.scene)
     planner = planner_from_args(
         env_id,
         scene.goal if scene is not None else None,  # a sampled scene has the task's default goal
@@ -118,7 +115,6 @@ def run(args: argparse.Namespace) -> dict:
     )
     prepare_out(args.out, args.overwrite)
     summary: dict[str, Any] = {
-        "status": "running",
         "env_id": env_id,
         "seed": args.seed,
         "scene": str(args.scene) if args.scene else None,
@@ -127,15 +123,8 @@ def run(args: argparse.Namespace) -> dict:
         "disabled_priors": sorted(disabled_priors(args.no_prior, args.learned_only)),
         "closed_loop": not args.open_loop,
     }
-    write_json_atomic(args.out / SUMMARY, summary)
-    try:
+    with recorded_run(args.out, summary, success=False):
         summary.update(_episode(args, env_id, scene, planner))
-        summary["status"] = "done"
-    except BaseException as e:
-        summary.update(status="error", success=False, error=f"{type(e).__name__}: {e}")
-        raise
-    finally:
-        write_json_atomic(args.out / SUMMARY, summary)
     return summary
 
 
