@@ -77,6 +77,46 @@ def test_placement_output_moves_with_the_scene(make):
     assert T1.shape == (5, 4, 4) and p1.shape == (5,) and abs(p1.sum() - 1) < 1e-6
 
 
+def test_point_encoders_agree_with_their_edge_by_edge_definitions():
+    """The shortcuts of the inference path give the same numbers as the plain definitions: PointNet++
+    on one cloud broadcast over the batch (its centres found once) as on a materialised copy; the dense
+    head's wide-context max as max_j leaky(W_f f_j + W_x (x_j - x_i)); DGCNN as a max over the k axis
+    last."""
+    from spot_maniskill.learning.dgcnn import DGCNN
+    from spot_maniskill.learning.ops import gather, knn
+    from spot_maniskill.learning.pointnet2 import PointNet2
+
+    g = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    pn2 = PointNet2(small_pn2(3)).eval()
+    xyz = torch.rand(1, 200, 3, generator=g).expand(5, -1, -1)
+    feat = torch.rand(5, 200, 3, generator=g)
+    with torch.no_grad():
+        assert torch.allclose(pn2(xyz, feat), pn2(xyz.contiguous(), feat), atol=1e-6)
+
+    head = small_dense().eval()
+    f_all, scene = torch.rand(2, 160, 32, generator=g), torch.rand(2, 160, 3, generator=g)
+    b = scene[:, 32:]
+    _, idx = knn(b, scene, head.cfg.context_k)
+    with torch.no_grad():
+        edge = gather(head.context_f(f_all), idx) + head.context_x(gather(scene, idx) - b.unsqueeze(2))
+        plain = torch.nn.functional.leaky_relu(edge, 0.2).max(2).values
+        assert torch.allclose(head._wide_edge_max(f_all, scene, b, idx), plain, atol=1e-5)
+
+    dg = DGCNN(SMALL).eval()
+    x = torch.rand(2, 100, 4, generator=g)
+    with torch.no_grad():
+        _, nn_idx = knn(x[..., :3], x[..., :3], SMALL.k)
+        nb = gather(x, nn_idx)
+        e = torch.cat([nb - x.unsqueeze(2), x.unsqueeze(2).expand_as(nb)], -1).permute(0, 3, 1, 2)
+        pooled = []
+        for layer in dg.layers:
+            e = layer(e)
+            pooled.append(e.max(-1).values)
+        plain = dg.proj(torch.cat(pooled, 1)).transpose(1, 2)
+        assert torch.allclose(dg(x), plain, atol=1e-5)
+
+
 def test_rescoring_suppresses_nearby_points_even_with_negative_logits():
     # two clusters of points; all logits negative; cluster A slightly preferred
     pts = torch.cat([torch.zeros(20, 3) + torch.linspace(0, 0.01, 20)[:, None], torch.ones(20, 3)])[None]

@@ -29,6 +29,13 @@ def test_fps_matches_brute_force_and_is_seeded():
     assert len(set(idx[0].tolist())) == 32
 
 
+def test_fps_from_index_zero_matches_brute_force_in_float32():
+    x = torch.rand(4, 300, 3, generator=torch.Generator().manual_seed(1))
+    idx = ops.farthest_point_sample(x, 64, random_start=False)
+    for b in range(4):
+        assert idx[b].tolist() == _brute_fps(x[b].numpy(), 64, 0)
+
+
 def test_knn_matches_brute_force():
     g = torch.Generator().manual_seed(1)
     q, r = torch.rand(2, 50, 3, generator=g), torch.rand(2, 120, 3, generator=g)

@@ -172,6 +172,30 @@ def test_table_bussing_moves_heuristic_counts_objects_still_to_move():
         get_task("SpotTableBussing-v1").make_goal(heuristic_kind="nope")
 
 
+def test_table_bussing_moves_heuristic_counts_what_lies_on_a_reference_off_the_table():
+    """Bowl, plate, reference plate, cup, bottom to top: the cup leaves, the reference goes to the table,
+    then the plate, the bowl and the cup come onto it (5 moves)."""
+    task = get_task("SpotTableBussing-v1").make_goal()
+    tower = make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0, z0=0.08)),
+            ("plate", tableware("plate", 0.0, 0.0, z0=0.06)),
+            ("bowl", tableware("bowl", 0.0, 0.0)),
+            ("cup", tableware("cup", 0.0, 0.0, z0=0.1)),
+        ]
+    )
+    assert int(task.heuristic(tower)) == 5
+    cup_off = make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0, z0=0.08)),
+            ("plate", tableware("plate", 0.0, 0.0, z0=0.06)),
+            ("bowl", tableware("bowl", 0.0, 0.0)),
+            ("cup", tableware("cup", 0.3, 0.0)),
+        ]
+    )
+    assert int(task.heuristic(cup_off)) == 4
+
+
 def test_table_bussing_reference_plate_and_override():
     cloud = bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.05, 0.0))
     assert TableBussingGoal().goal(cloud)  # reference = plate #0, plate #1 is 5 cm off

@@ -98,13 +98,25 @@ class DenseHead(nn.Module):
         parts = [f, g.unsqueeze(1).expand(-1, f.shape[1], -1)]
         if self.cfg.context_k:
             _, idx = knn(b, scene, self.cfg.context_k)  # (B, Nb, K) over action + anchor points
-            rel = gather(scene, idx) - b.unsqueeze(2)
-            edge = gather(self.context_f(f_all), idx) + self.context_x(rel)
-            parts.append(self.context_out(torch.nn.functional.leaky_relu(edge, 0.2).max(2).values))
+            parts.append(self.context_out(self._wide_edge_max(f_all, scene, b, idx)))
         if self.cfg.object_pool:
             parts.append(_segment_max(self.pool(f), batch.anchor_ids))
         out = self.head(torch.cat(parts, -1))
         return out[..., 0], out[..., 1:4], out[..., 4:]
+
+    def _wide_edge_max(
+        self, f_all: torch.Tensor, scene: torch.Tensor, b: torch.Tensor, idx: torch.Tensor
+    ) -> torch.Tensor:
+        """max_j leaky(W_f f_j + W_x (x_j - x_i)) over the neighbours j = idx (B, Nb, K) of each anchor
+        point i, computed as leaky(max_j (W_f f_j + W_x x_j) - W_x x_i) (W_x has no bias and leaky is
+        increasing), a running max over the K neighbours, so no (B, Nb, K, C) edge tensor is built."""
+        h = self.context_f(f_all) + self.context_x(scene)  # (B, N, C)
+        C = h.shape[-1]
+        m = None
+        for j in range(idx.shape[2]):
+            g = torch.gather(h, 1, idx[:, :, j : j + 1].expand(-1, -1, C))
+            m = g if m is None else torch.maximum(m, g)
+        return torch.nn.functional.leaky_relu(m - self.context_x(b), 0.2)
 
     def _periods(self, order: torch.Tensor) -> torch.Tensor:
         return torch.tensor([yaw_period(int(o)) for o in order], dtype=torch.float32)

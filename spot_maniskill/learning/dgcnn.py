@@ -47,9 +47,11 @@ class DGCNN(nn.Module):
         _, idx = knn(x[..., :3], x[..., :3], self.cfg.k)  # (B, N, k)
         nb = gather(x, idx)  # (B, N, k, C)
         ctr = x.unsqueeze(2).expand_as(nb)
-        e = torch.cat([nb - ctr, ctr], -1).permute(0, 3, 1, 2)  # (B, 2C, N, k)
+        # (B, 2C, k, N): the max over neighbours then runs along contiguous rows of N points, several
+        # times faster than over the short k axis last; the 1x1 convolutions and the norm ignore layout
+        e = torch.cat([nb - ctr, ctr], -1).permute(0, 3, 2, 1).contiguous()
         pooled = []
         for layer in self.layers:
             e = layer(e)
-            pooled.append(e.max(-1).values)
+            pooled.append(e.amax(2))
         return self.proj(torch.cat(pooled, 1)).transpose(1, 2)

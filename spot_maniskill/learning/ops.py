@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 
@@ -26,21 +27,29 @@ def farthest_point_sample(
 
     The first index is drawn from ``generator`` when ``random_start`` (else 0). If n >= N the result
     still has n entries (after all points are taken the farthest is a duplicate at distance 0).
+    The loop runs in NumPy on one contiguous (B, N) array per coordinate, in place: per step it is a
+    few small array operations, where torch's dispatch overhead would cost several times as much.
     """
     B, N, _ = xyz.shape
-    idx = torch.zeros(B, n, dtype=torch.long, device=xyz.device)
     if random_start:
-        far = torch.randint(0, N, (B,), generator=generator, device=xyz.device)
+        far = torch.randint(0, N, (B,), generator=generator, device=xyz.device).cpu().numpy()
     else:
-        far = torch.zeros(B, dtype=torch.long, device=xyz.device)
-    dist = torch.full((B, N), float("inf"), device=xyz.device, dtype=xyz.dtype)
-    ar = torch.arange(B, device=xyz.device)
+        far = np.zeros(B, dtype=np.int64)
+    x = xyz.detach().cpu().numpy()
+    coords = [np.ascontiguousarray(x[..., c]) for c in range(3)]  # (B, N) each: contiguous rows
+    idx = np.empty((B, n), dtype=np.int64)
+    dist = np.full((B, N), np.inf, dtype=x.dtype)
+    d2, term = np.empty_like(dist), np.empty_like(dist)
+    ar = np.arange(B)
     for i in range(n):
         idx[:, i] = far
-        c = xyz[ar, far].unsqueeze(1)
-        dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))
+        centre = x[ar, far]  # (B, 3)
+        np.square(np.subtract(coords[0], centre[:, :1], out=d2), out=d2)
+        for c in (1, 2):
+            d2 += np.square(np.subtract(coords[c], centre[:, c : c + 1], out=term), out=term)
+        np.minimum(dist, d2, out=dist)
         far = dist.argmax(-1)
-    return idx
+    return torch.from_numpy(idx).to(xyz.device)
 
 
 def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -39,11 +39,18 @@ class SetAbstraction(nn.Module):
         self.mlp = _mlp([cin + 3, *mlp])
 
     def forward(self, xyz, feat, generator=None):
+        B = xyz.shape[0]
         n = max(1, int(round(self.ratio * xyz.shape[1])))
-        cidx = farthest_point_sample(xyz, n, generator=generator, random_start=generator is not None)
-        centres = gather(xyz, cidx)
-        nidx = ball_query(centres, xyz, self.radius, self.nsample)
-        rel = (gather(xyz, nidx) - centres.unsqueeze(2)) / self.radius
+        # one cloud broadcast over the batch (the MDE's actions, the object suggester's masks): its
+        # centres and neighbourhoods are the same for every element, so they are found once
+        shared = B > 1 and xyz.stride(0) == 0 and generator is None
+        geo = xyz[:1] if shared else xyz
+        cidx = farthest_point_sample(geo, n, generator=generator, random_start=generator is not None)
+        centres = gather(geo, cidx)
+        nidx = ball_query(centres, geo, self.radius, self.nsample)
+        rel = (gather(geo, nidx) - centres.unsqueeze(2)) / self.radius
+        if shared:
+            centres, nidx, rel = (t.expand(B, *t.shape[1:]) for t in (centres, nidx, rel))
         g = rel if feat is None else torch.cat([rel, gather(feat, nidx)], -1)
         return centres, self.mlp(g).max(2).values
 

@@ -23,8 +23,10 @@ class TableBussingGoal(GoalSpec):
     Reference = ``reference_id`` if given, else the lowest-id plate (else the lowest-id bowl).
     ``heuristic_kind="distance"`` (the paper): h = Σ xy distances of the other plates/bowls/cups to the
     reference centre (continuous, metres). ``"moves"`` (default): h counts moves, like the block-stacking
-    heuristic — objects not yet on the reference (outside tolerance or not above it), plus one if the
-    reference is not on the table, plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A move
+    heuristic — objects not yet on the reference (outside tolerance or not above it); if the reference
+    is not on the table, one for it and two for each object on it (each leaves before the reference can
+    move and comes back); plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A lower bound
+    on the moves left, exact for a single tower with the reference in it. A move
     costs about 1 in SPOT's g, while it shortens the distance sum by only 0.1-0.3 m, so the distance
     heuristic leaves A* close to uniform-cost search.
     Goal iff every plate and bowl is within ``stack_tol`` and every cup within ``cup_tol`` of it (with a
@@ -84,8 +86,10 @@ class TableBussingGoal(GoalSpec):
         if self.heuristic_kind == "distance":
             h = dist
         else:
-            off = ((d >= tols) | ~above_each).sum(axis=1) + ~ref_on_table
-            h = off + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
+            on = (d < tols) & above_each
+            # a reference off the table moves once, and whatever is on it leaves first and comes back
+            buried = ~ref_on_table * (1 + 2 * on.sum(axis=1))
+            h = (~on).sum(axis=1) + buried + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
         return GoalValues(h, goal, -dist)
 
 
