@@ -114,6 +114,7 @@ def build_planner(
             else ZeroDeviation()
         )
     overrides.setdefault("k", task.placements_per_object)
+    overrides.setdefault("max_expansions", task.max_expansions)
     overrides.setdefault("collision", CollisionConfig(**task.collision_fields(off)))
     return make_planner(
         planner,

@@ -47,6 +47,9 @@ class TaskDefinition:
     """Sub-folder of ``assets/scenes`` holding the task's shipped suites."""
     placements_per_object: int = 10
     """k, the placement suggestions per object per expansion."""
+    max_expansions: int = 200
+    """The search's node budget (`PlannerConfig.max_expansions`): a search that finds nothing within it
+    reports "no plan"."""
     collision: Mapping[str, Any] = field(default_factory=dict)
     """`CollisionConfig` fields of the task's voxel grid (its workspace size)."""
     uses_deviation: bool = True

@@ -20,6 +20,9 @@ TASK = TaskDefinition(
     make_goal=make_goal,
     scene_folder="table_bussing",
     placements_per_object=3,
+    # Fresh scenes that plan need at most ~120 expansions (both 200-scene suites); at ~0.12 s an expansion
+    # on one core, a search that finds nothing reports "no plan" in ~20 s instead of ~30.
+    max_expansions=150,
     collision={"size_xy": 0.8},
     # Rim pinches pre-shape the fingers to 0.9 x the rim radius (a cup 3 cm, a bowl 6.5 cm, a plate fully
     # open) and close from there over 8 control steps instead of closing 8 cm in one.
