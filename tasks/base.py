@@ -59,6 +59,18 @@ class SpotRearrangementEnv(BaseEnv):
     """Per-camera width and height of the sensor images (pixels)."""
 
     def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, **kwargs):
+        name = self.default_env_id or type(self).__name__
+        if robot_uids not in self.SUPPORTED_ROBOTS:
+            raise ValueError(
+                f"{name} supports robot_uids {', '.join(map(repr, self.SUPPORTED_ROBOTS))} only (got "
+                f"{robot_uids!r}): its cameras, grasps and motion planner are set up for the Panda"
+            )
+        reward_mode = kwargs.get("reward_mode")
+        if reward_mode is not None and reward_mode not in self.SUPPORTED_REWARD_MODES:
+            raise ValueError(
+                f"{name} supports reward_mode {', '.join(map(repr, self.SUPPORTED_REWARD_MODES))} "
+                f"(got {reward_mode!r})"
+            )
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.objects: list[Actor] = []
         self._geometry: tuple[SceneObject, ...] = ()
@@ -289,7 +301,23 @@ class SpotRearrangementEnv(BaseEnv):
         return torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
 
     def _get_obs_extra(self, info: dict):
-        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+        """The TCP pose always; with a state obs mode also every object's pose (M x 7, flattened in id
+        order), the TCP-to-object offsets (M x 3) and the task's goal (`_goal_obs`), as ManiSkill's own
+        tasks do. Point-cloud and image modes carry no object state: that is what the planner sees."""
+        obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+        if "state" in self.obs_mode:
+            poses = self.object_poses()  # (b, M, 7)
+            b = poses.shape[0]
+            obs.update(
+                object_pose=poses.reshape(b, -1),
+                tcp_to_object_pos=(poses[..., :3] - self.agent.tcp.pose.p[:, None]).reshape(b, -1),
+                **self._goal_obs(),
+            )
+        return obs
+
+    def _goal_obs(self) -> dict[str, torch.Tensor]:
+        """The episode's goal as (num_envs, n) float tensors, for state observations."""
+        return {}
 
     @property
     def env_id(self) -> str:

@@ -138,6 +138,10 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
             order = s.goal.get("order", list(self.cfg.stack_order))
             self._order_idx[i] = torch.tensor([ids[c] for c in order], device=self.device)
 
+    def _goal_obs(self) -> dict[str, torch.Tensor]:
+        """``goal_stack_order``: the object ids of the goal stack, top to bottom."""
+        return {"goal_stack_order": self._order_idx.float()}
+
     def evaluate(self):
         cfg = self.cfg
         pos = self.object_poses()[..., :3]  # (b, 3, 3)

@@ -211,6 +211,12 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
     def _support_segmentation(self) -> dict[int, int]:
         return {int(self.shelf.per_scene_id[0]): SHELF_ID}
 
+    def _goal_obs(self) -> dict[str, torch.Tensor]:
+        """``goal_board``: the free board every block goes onto, (x_min, y_min, x_max, y_max, top z)."""
+        s = self.shelf_cfg
+        board = torch.tensor([*s.board_min_xy, *s.board_max_xy, s.board_top], dtype=torch.float32)
+        return {"goal_board": board.to(self.device).expand(self.num_envs, -1)}
+
     def evaluate(self):
         cfg, shelf = self.cfg, self.shelf_cfg
         pose = self.object_poses()  # (b, M, 7)

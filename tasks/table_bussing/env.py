@@ -249,6 +249,11 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         refs = [s.goal.get("reference", [o.cls for o in s.objects].index("plate")) for s in scenes]
         self._ref_idx[env_idx.to(self.device)] = torch.tensor(refs, dtype=torch.long, device=self.device)
 
+    def _goal_obs(self) -> dict[str, torch.Tensor]:
+        """``goal_reference``: one-hot over the objects, the plate everything goes onto."""
+        one_hot = torch.nn.functional.one_hot(self._ref_idx, len(self.objects))
+        return {"goal_reference": one_hot.float()}
+
     # --- success ---------------------------------------------------------------------------------
     def evaluate(self):
         cfg = self.cfg

@@ -1,0 +1,67 @@
+"""The envs as a ManiSkill user meets them: state observations carry the objects and the goal, and
+unsupported robots or reward modes are refused by name."""
+
+import numpy as np
+import pytest
+import torch
+
+from spot_maniskill.envs import make_env, task_ids
+
+pytestmark = pytest.mark.sim
+
+GOAL_KEY = {
+    "SpotBlockStacking-v1": ("goal_stack_order", 3),
+    "SpotTableBussing-v1": ("goal_reference", None),  # one-hot over the M objects
+    "SpotConstrainedPacking-v1": ("goal_board", 5),
+}
+
+
+@pytest.mark.parametrize("env_id", task_ids())
+def test_state_observations_hold_object_poses_and_the_goal(env_id):
+    env = make_env(env_id, obs_mode="state_dict", render_backend="none")
+    obs, _ = env.reset(seed=3)
+    base = env.unwrapped
+    M = len(base.objects)
+    extra = obs["extra"]
+    poses = base.object_poses()
+    assert extra["object_pose"].shape == (1, 7 * M)
+    assert torch.allclose(extra["object_pose"].reshape(1, M, 7), poses)
+    tcp = base.agent.tcp.pose.p
+    assert torch.allclose(extra["tcp_to_object_pos"].reshape(1, M, 3), poses[..., :3] - tcp[:, None])
+    key, width = GOAL_KEY[env_id]
+    goal = extra[key]
+    assert goal.shape == (1, width or M) and goal.dtype == torch.float32
+    if env_id == "SpotBlockStacking-v1":
+        scene = base.episode_scene()
+        ids = {o.cls: o.id for o in scene.objects}
+        assert goal[0].long().tolist() == [ids[c] for c in scene.goal.get("order", base.cfg.stack_order)]
+    if env_id == "SpotTableBussing-v1":
+        assert int(goal[0].argmax()) == int(base.episode_scene().goal["reference"]) and goal.sum() == 1
+    # after a step the poses are the new ones, and the flat state holds everything
+    obs, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    assert torch.allclose(obs["extra"]["object_pose"].reshape(1, M, 7), base.object_poses())
+    n_robot = sum(v.shape[-1] for v in obs["agent"].values())  # joint positions and velocities
+    env.close()
+    flat = make_env(env_id, obs_mode="state", render_backend="none")
+    state, _ = flat.reset(seed=3)
+    assert state.shape == (1, n_robot + 7 + 7 * M + 3 * M + (width or M))
+    flat.close()
+
+
+def test_point_cloud_observations_carry_no_object_state():
+    env = make_env("SpotBlockStacking-v1", obs_mode="pointcloud")
+    obs, _ = env.reset(seed=0)
+    assert set(obs["extra"]) == {"tcp_pose"}
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"robot_uids": "fetch"}, "supports robot_uids 'panda' only \\(got 'fetch'\\)"),
+        ({"reward_mode": "dense"}, "supports reward_mode 'sparse', 'none' \\(got 'dense'\\)"),
+    ],
+)
+def test_unsupported_robot_or_reward_mode_is_refused_by_name(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_env("SpotBlockStacking-v1", render_backend="none", **kwargs)
