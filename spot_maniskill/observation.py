@@ -49,8 +49,10 @@ def cloud_from_observation(
     ``classes`` maps object ids to class names (all known objects, visible or not).
     """
     pc = obs["pointcloud"]
-    xyzw = _numpy(pc["xyzw"])[env_index]
-    seg = _numpy(pc["segmentation"])[env_index, :, 0].astype(np.int64)
+    xyzw, seg = _numpy(pc["xyzw"]), _numpy(pc["segmentation"])
+    if xyzw.ndim == 3:  # batched (ManiSkill's default); CPUGymWrapper unbatches a single env
+        xyzw, seg = xyzw[env_index], seg[env_index]
+    seg = seg[:, 0].astype(np.int64)
     valid = xyzw[:, 3] > 0
     xyz, seg = xyzw[valid, :3].astype(np.float32), seg[valid]
     lut_keys = np.array(sorted(segmentation), dtype=np.int64)

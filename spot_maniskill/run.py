@@ -45,6 +45,7 @@ from spot_maniskill.observation import require_visible
 from spot_maniskill.pipeline import write_plan_outputs
 from spot_maniskill.plotting import save_cloud_picture
 from spot_maniskill.priors import disabled_priors
+from spot_maniskill.recording import label_trajectory
 from spot_maniskill.scene import Scene
 
 VIDEO_SIZE = 256
@@ -144,8 +145,8 @@ def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner
         human_render_camera_configs=dict(width=VIDEO_SIZE, height=VIDEO_SIZE),
     )
     # The episode is recorded in ManiSkill's trajectory format (trajectory.h5 + .json, replayable with
-    # `python -m spot_maniskill.replay`) and, unless --no-video, as an mp4. Recorded observations must
-    # share one layout, so steps return cheap state_dict observations and clouds are rendered on demand.
+    # ManiSkill's replay tool, `recording.py`) and, unless --no-video, as an mp4. Recorded observations
+    # share one layout: steps return cheap state_dict observations and clouds are rendered on demand.
     env = RecordEpisode(
         env,
         output_dir=str(args.out / "video"),
@@ -217,6 +218,9 @@ def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner
             # RecordEpisode.close() consults the frame trigger before flushing, so it may skip the video.
             env.flush_video(name="episode")
         env.close()
+        trajectory = args.out / "video" / "trajectory.json"
+        if trajectory.exists():
+            label_trajectory(trajectory, stored_obs_mode="state_dict")
     return {
         "plan_found": plan.found,
         "plan": plan.describe().splitlines(),

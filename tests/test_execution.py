@@ -483,6 +483,53 @@ def test_policy_runs_spot_in_a_plain_loop(env):
 
 
 @pytest.mark.sim
+def test_policy_from_env_runs_spot_under_cpu_gym_wrapper_and_replans_on_reset():
+    """SPOT with the shipped models in a ten-line loop on unbatched numpy observations; the env
+    terminates on success before the arm retreats, and the result says so; a new episode gets a new plan
+    without `reset`."""
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    env = CPUGymWrapper(
+        make_env("SpotBlockStacking", control_mode="pd_joint_pos", sampler="plan_length", plan_length=1)
+    )
+    policy = SpotPolicy.from_env(env)
+    obs, _ = env.reset(seed=4)
+    assert isinstance(obs["pointcloud"]["xyzw"], np.ndarray) and obs["pointcloud"]["xyzw"].ndim == 2
+    with cheap_steps(env):
+        for _ in range(1500):
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            if terminated or truncated or policy.done:
+                break
+    assert policy.plan.found and len(policy.plan.steps) == 1
+    assert terminated and info["success"] and policy.result.success, policy.result.to_dict()
+    assert policy.result.reason in ("done", "stopped_early") and policy.result.env_steps == policy.n_actions
+    first = policy.plan
+    obs, _ = env.reset(seed=5)
+    policy(obs)
+    assert policy.plan is not first and policy.plan.found and policy.n_actions == 1
+    env.close()
+
+
+@pytest.mark.sim
+def test_policy_never_reads_the_object_poses_of_state_observations(env):
+    """Observations that also carry state (object poses, the goal) give the plan of the cloud alone:
+    poisoned poses change nothing."""
+    import torch
+
+    obs, _ = env.reset(seed=4)
+    poisoned = {**obs, "extra": {**obs["extra"], "object_pose": torch.full((1, 21), float("nan"))}}
+    plans = []
+    for o in (obs, poisoned):
+        policy = SpotPolicy.from_env(env)
+        policy(o)
+        plans.append(policy.plan)
+    assert plans[0].found
+    assert [(s.object_id, s.transform.tolist()) for s in plans[0].steps] == [
+        (s.object_id, s.transform.tolist()) for s in plans[1].steps
+    ]
+
+
+@pytest.mark.sim
 def test_rim_pick_and_place_of_a_bowl_on_the_bussing_table():
     import dataclasses
 

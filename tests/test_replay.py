@@ -1,6 +1,8 @@
-"""A recorded `spot_maniskill.run` episode replays with `spot_maniskill.replay` (ManiSkill's replay tool):
-by actions the replay reproduces the recorded env states exactly and so their success flags, and by env
-states (``--use-env-states``) it ends with the recorded success too."""
+"""A recorded `spot_maniskill.run` episode replays with ManiSkill's own replay tool: by actions the replay
+reproduces the recorded env states exactly and so their success flags, and by env states
+(``--use-env-states``) it ends with the recorded success too; the stock command, in a fresh process that
+never imported this package, finds the env from the trajectory's metadata, which names the obs mode that
+was stored."""
 
 import json
 
@@ -31,7 +33,7 @@ def recording(tmp_path_factory):
 
 
 def _replay(traj, capsys, *flags) -> str:
-    """`python -m spot_maniskill.replay` (state observations: they do not change the physics)."""
+    """ManiSkill's replay tool in this process (state observations: they do not change the physics)."""
     capsys.readouterr()
     replay_trajectory.main(
         replay_trajectory.parse_args(["--traj-path", str(traj), "-o", "state_dict", *flags])
@@ -55,6 +57,31 @@ def test_trajectory_stores_a_reproducible_reset(recording):
         Scene.load(SCENE).to_dict()
     )
     assert episode["success"] is True
+
+
+def test_metadata_names_the_stored_observations_and_an_importable_env_id(recording):
+    info = json.loads(recording.with_suffix(".json").read_text())["env_info"]
+    assert info["env_id"] == "spot_maniskill:SpotBlockStacking-v1"
+    assert info["env_kwargs"]["obs_mode"] == "state_dict"
+    with h5py.File(recording) as f:
+        obs = f["traj_0"]["obs"]
+        assert set(obs) == {"agent", "extra"}  # state_dict: no sensor data, no point cloud
+        assert obs["extra"]["object_pose"].shape[1:] == (21,)
+
+
+def test_the_stock_replay_command_replays_by_env_states(recording, tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    for suffix in (".h5", ".json"):  # a copy: the replay writes next to the file
+        shutil.copy(recording.with_suffix(suffix), tmp_path / f"t{suffix}")
+    done = subprocess.run(
+        [sys.executable, "-m", "mani_skill.trajectory.replay_trajectory", "--traj-path", str(tmp_path / "t.h5"),
+         "--use-env-states"],
+        capture_output=True, text=True, timeout=600, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0 and "Replayed 1 episodes, 1/1" in done.stdout, done.stderr[-2000:]
 
 
 def test_replay_by_actions_reproduces_states_and_success(recording, capsys):

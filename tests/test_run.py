@@ -31,7 +31,7 @@ def test_run_plans_and_executes_with_shipped_models(tmp_path):
     video = out / "video" / "episode.mp4"
     assert video.is_file() and video.stat().st_size > 10_000
     trajectory = json.loads((out / "video" / "trajectory.json").read_text())  # ManiSkill's format
-    assert trajectory["env_info"]["env_id"] == "SpotBlockStacking-v1"
+    assert trajectory["env_info"]["env_id"] == "spot_maniskill:SpotBlockStacking-v1"  # gym.make imports it
     assert (
         len(trajectory["episodes"]) == 1
         and trajectory["episodes"][0]["elapsed_steps"] == summary["env_steps"]

@@ -149,12 +149,14 @@ def plan_actions(
     deviation_threshold: float = DEFAULT_DEVIATION_THRESHOLD,
     after_step: AfterStep | None = None,
     max_seconds: float | None = None,
+    out: ExecutionResult | None = None,
 ) -> Generator[np.ndarray, None, ExecutionResult]:
     """The actions of a whole plan execution; returns the `ExecutionResult` (without ``success``). With
-    ``max_seconds``, no replan starts once the episode has run that long (reason "episode_budget")."""
+    ``max_seconds``, no replan starts once the episode has run that long (reason "episode_budget").
+    ``out``: the result to fill step by step (so a caller stopped early still holds the steps so far)."""
     t0 = time.perf_counter()
     env = executor.env
-    out = ExecutionResult(False, "", closed_loop)
+    out = out if out is not None else ExecutionResult(False, "", closed_loop)
     executor.failed_grasps.clear()  # a new episode: grasps that failed in an earlier one say nothing
     t_replan = 0.0
     if plan is None or not plan.found:
