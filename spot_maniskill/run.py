@@ -45,10 +45,10 @@ from spot_maniskill.observation import require_visible
 from spot_maniskill.pipeline import write_plan_outputs
 from spot_maniskill.plotting import save_cloud_picture
 from spot_maniskill.priors import disabled_priors
-from spot_maniskill.recording import label_trajectory
+from spot_maniskill.recording import CaptionedRecordEpisode, label_trajectory, step_caption
 from spot_maniskill.scene import Scene
 
-VIDEO_SIZE = 256
+VIDEO_SIZE = 512
 VIDEO_EVERY = 3
 """Record every third control step (20 Hz control -> ~6.7 frames per simulated second, played at 10 fps)."""
 PLAN_BUDGET_S = 120.0
@@ -130,8 +130,6 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner) -> dict[str, Any]:
-    from mani_skill.utils.wrappers.record import RecordEpisode
-
     from spot_maniskill.execution.closed_loop import ExecutionResult, execute_plan
     from spot_maniskill.execution.observe import cheap_steps, render_cloud
 
@@ -147,7 +145,7 @@ def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner
     # The episode is recorded in ManiSkill's trajectory format (trajectory.h5 + .json, replayable with
     # ManiSkill's replay tool, `recording.py`) and, unless --no-video, as an mp4. Recorded observations
     # share one layout: steps return cheap state_dict observations and clouds are rendered on demand.
-    env = RecordEpisode(
+    env = CaptionedRecordEpisode(
         env,
         output_dir=str(args.out / "video"),
         save_trajectory=True,
@@ -184,13 +182,20 @@ def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner
         for line in plan.describe().splitlines():
             _log(f"  {line}")
 
+        replans = 0
+
         def replan(new_cloud):
+            nonlocal replans
+            replans += 1
             _log("replanning from the new observation")
             t1 = time.perf_counter()
             new = planner.plan(new_cloud, rng)
             what = f"{len(new.steps)} steps" if new.found else f"no plan ({new.stats.reason})"
             _log(f"  replan: {what} in {time.perf_counter() - t1:.1f} s, {new.stats.expanded} expanded nodes")
             return new
+
+        def before_step(plan, k: int, index: int) -> None:
+            env.caption = step_caption(plan, k, index, replans)
 
         def after_step(_env, step) -> None:
             state = "ok" if step.ok else f"FAILED ({step.reason})"
@@ -206,6 +211,7 @@ def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner
                 max_replans=args.max_replans,
                 cloud=cloud,
                 after_step=after_step,
+                before_step=before_step,
                 max_seconds=args.episode_budget or None,
             )
         else:  # nothing to execute: report the search statistics, don't plan the same cloud again

@@ -88,8 +88,9 @@ class SpotRearrangementEnv(BaseEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([0.7, 0.55, 0.6], [0.0, 0.0, 0.1])
-        return CameraConfig("render_camera", pose, 384, 384, 1.0, 0.01, 100)
+        # the whole arm (base at x = -0.615) and the objects' spawn area, from the front-left corner
+        pose = sapien_utils.look_at([0.55, 0.85, 0.95], [-0.25, -0.05, 0.2])
+        return CameraConfig("render_camera", pose, 512, 512, 0.95, 0.01, 100)
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose(p=list(PANDA_BASE)))

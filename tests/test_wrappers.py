@@ -38,3 +38,21 @@ def test_cpu_gym_wrapper_unbatches(env_id):
     assert isinstance(reward, float) and isinstance(terminated, bool)
     assert "success" in info and isinstance(info["success"], bool)
     env.close()
+
+
+def test_captioned_recording_writes_the_step_on_the_frames(tmp_path):
+    from spot_maniskill.recording import CaptionedRecordEpisode
+
+    env = CaptionedRecordEpisode(
+        make_env("SpotBlockStacking", render_mode="rgb_array"),
+        output_dir=str(tmp_path),
+        save_trajectory=False,
+    )
+    env.reset(seed=0)
+    plain = env.capture_image()
+    assert plain.shape == (512, 512, 3)  # the default render camera frames the arm and the table
+    env.caption = ["step 1: move red_block #0 (plan step 1/3)"]
+    captioned = env.capture_image()
+    changed = np.any(captioned != plain, axis=-1)
+    assert changed[:40, :300].mean() > 0.01 and not changed[100:].any()  # text at the top left only
+    env.close()

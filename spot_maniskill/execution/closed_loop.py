@@ -36,6 +36,8 @@ step leaves a partial-view deviation must not run out of them."""
 
 PlannerFn = Callable[[SegmentedCloud], "Plan | None"]
 AfterStep = Callable[[Any, StepResult], None]
+BeforeStep = Callable[[Plan, int, int], None]
+"""``before_step(plan, k, index)``: step ``k`` of ``plan`` is about to run, the episode's ``index``-th."""
 
 DEFAULT_DEVIATION_THRESHOLD = 0.01
 """Per-object deviation (m, `object_deviations`) that triggers a replan; a good pick-and-place of a 5 cm
@@ -150,6 +152,7 @@ def plan_actions(
     after_step: AfterStep | None = None,
     max_seconds: float | None = None,
     out: ExecutionResult | None = None,
+    before_step: BeforeStep | None = None,
 ) -> Generator[np.ndarray, None, ExecutionResult]:
     """The actions of a whole plan execution; returns the `ExecutionResult` (without ``success``). With
     ``max_seconds``, no replan starts once the episode has run that long (reason "episode_budget").
@@ -168,6 +171,8 @@ def plan_actions(
     k, index = 0, 0
     while k < len(plan.steps):
         step = plan.steps[k]
+        if before_step is not None:
+            before_step(plan, k, index)
         result = yield from executor.step_actions(cloud, step.object_id, step.transform, index)
         out.steps.append(result)
         out.env_steps += result.env_steps
@@ -254,12 +259,14 @@ def execute_plan(
     config: ExecutorConfig | None = None,
     after_step: AfterStep | None = None,
     max_seconds: float | None = None,
+    before_step: BeforeStep | None = None,
 ) -> ExecutionResult:
     """Blocking execution of ``plan`` from the env's current state (``cloud``: the observation it was
     planned from; default the plan's initial cloud, else a fresh render). ``plan=None`` with a
     ``planner_fn`` plans from a fresh observation first. ``after_step(env, step_result)`` runs after each
-    step, before the re-observation (tests use it to disturb the scene). ``max_seconds``: the episode's
-    budget for execution and replanning (`plan_actions`)."""
+    step, before the re-observation (tests use it to disturb the scene), ``before_step(plan, k, index)``
+    before each (the recorder captions the video with it). ``max_seconds``: the episode's budget for
+    execution and replanning (`plan_actions`)."""
     t0 = time.perf_counter()
     executor = executor or StepExecutor(env, config)
     t_plan = 0.0
@@ -278,6 +285,7 @@ def execute_plan(
         deviation_threshold,
         after_step,
         max_seconds,
+        before_step=before_step,
     )
     result, n, t_env = drive(env, gen)
     result.env_steps = n
