@@ -56,3 +56,45 @@ def test_captioned_recording_writes_the_step_on_the_frames(tmp_path):
     changed = np.any(captioned != plain, axis=-1)
     assert changed[:40, :300].mean() > 0.01 and not changed[100:].any()  # text at the top left only
     env.close()
+
+
+def test_convert_stores_a_fixed_size_segmented_cloud_per_step(tmp_path):
+    import json
+
+    import h5py
+
+    from spot_maniskill.convert import main as convert_main
+
+    env = RecordEpisode(
+        make_env("SpotTableBussing", obs_mode="state_dict", control_mode="pd_joint_pos"),
+        output_dir=str(tmp_path),
+        save_trajectory=True,
+        trajectory_name="t",
+        save_video=False,
+    )
+    env.reset(seed=2)
+    base = env.unwrapped
+    M = len(base.objects)
+    hold = base.agent.robot.get_qpos()[0, :8].numpy()
+    for _ in range(3):
+        env.step(hold)
+    env.close()
+    assert (
+        convert_main(
+            ["--traj-path", str(tmp_path / "t.h5"), "--obs-mode", "pointcloud", "--num-points", "512"]
+        )
+        == 0
+    )
+    with h5py.File(tmp_path / "t.pointcloud.h5") as f:
+        xyz, seg = f["traj_0/obs/pointcloud/xyz"][:], f["traj_0/obs/pointcloud/segment"][:]
+        assert xyz.shape == (4, 512, 3) and seg.shape == (4, 512)  # the reset and three steps
+        assert set(np.unique(seg)) == set(range(M)) | {-1}  # every object and the table, no robot
+        assert len(np.unique(xyz[0], axis=0)) == 512
+        assert f["traj_0/actions"].shape == (3, 8) and "agent" in f["traj_0/obs"]
+    info = json.loads((tmp_path / "t.pointcloud.json").read_text())["env_info"]
+    assert info["env_kwargs"]["obs_mode"] == "pointcloud" and info["num_points"] == 512
+    assert convert_main(["--traj-path", str(tmp_path / "t.h5"), "--obs-mode", "rgb"]) == 0
+    with h5py.File(tmp_path / "t.rgb.h5") as f:
+        cams = f["traj_0/obs/sensor_data"]
+        assert len(cams) == len(base.cameras) and all(cams[c]["rgb"].shape == (4, 256, 256, 3) for c in cams)
+    assert convert_main(["--traj-path", str(tmp_path / "missing.h5"), "--obs-mode", "rgb"]) == 2
