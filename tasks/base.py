@@ -48,11 +48,26 @@ DEFAULT_CAMERAS = (
 )
 
 
+MOVE_REWARD = 5.0
+"""Dense reward per move done; within a move reaching, grasping and carrying give at most 3."""
+
+
+@dataclass
+class NextMove:
+    """What the dense reward leads to next, per env: the object's index ``obj`` (b,), where its centre
+    should go, ``target`` (b, 3), how many of the task's ``total`` moves are done, ``done`` (b,)."""
+
+    obj: torch.Tensor
+    target: torch.Tensor
+    done: torch.Tensor
+    total: int
+
+
 class SpotRearrangementEnv(BaseEnv):
     """Base class; subclasses implement `_build_objects`, `sample_scene`, `validate_scene` and `evaluate`."""
 
     SUPPORTED_ROBOTS = ["panda"]
-    SUPPORTED_REWARD_MODES = ("sparse", "none")
+    SUPPORTED_REWARD_MODES = ("sparse", "dense", "normalized_dense", "none")
     agent: Panda
     cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS
     camera_resolution: int = 256
@@ -175,6 +190,33 @@ class SpotRearrangementEnv(BaseEnv):
         if "fail" in info:
             reward = reward - info["fail"].float()
         return reward
+
+    def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        """Staged, in the style of ManiSkill's tasks, over the task's next move (`_next_move`, read from
+        the simulator): ``MOVE_REWARD`` for every move already done, then within the next one reaching the
+        object (1 − tanh 5d, up to 1), grasping it (2) and carrying its centre to the target (up to 1 more);
+        success gives the maximum, ``MOVE_REWARD`` × moves + 4. Objects standing on the next object are not
+        accounted for: the shaping ignores what must be cleared first."""
+        move = self._next_move(info)
+        b = torch.arange(self.num_envs, device=self.device)
+        pos = self.object_poses()[b, move.obj, :3]
+        reach = 1 - torch.tanh(5 * torch.linalg.norm(self.agent.tcp.pose.p - pos, dim=1))
+        grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1)[b, move.obj]
+        place = 1 - torch.tanh(5 * torch.linalg.norm(pos - move.target, dim=1))
+        reward = MOVE_REWARD * move.done.float() + torch.where(grasped, 2 + place, reach)
+        return torch.where(info["success"], torch.full_like(reward, self._max_dense_reward(move)), reward)
+
+    def compute_normalized_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        """The dense reward over its maximum, in [0, 1]."""
+        return self.compute_dense_reward(obs, action, info) / self._max_dense_reward(self._next_move(info))
+
+    @staticmethod
+    def _max_dense_reward(move: NextMove) -> float:
+        return MOVE_REWARD * move.total + 4.0
+
+    def _next_move(self, info: dict) -> NextMove:
+        """The move the dense reward leads to, from the simulator state and ``info`` (`evaluate`)."""
+        raise NotImplementedError
 
     # --- task interface --------------------------------------------------------------------------
     object_classes: tuple[str, ...] = ()

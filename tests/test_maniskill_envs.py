@@ -59,9 +59,45 @@ def test_point_cloud_observations_carry_no_object_state():
     "kwargs, message",
     [
         ({"robot_uids": "fetch"}, "supports robot_uids 'panda' only \\(got 'fetch'\\)"),
-        ({"reward_mode": "dense"}, "supports reward_mode 'sparse', 'none' \\(got 'dense'\\)"),
+        ({"reward_mode": "shaped"}, "supports reward_mode 'sparse', 'dense', 'normalized_dense', 'none' "),
     ],
 )
 def test_unsupported_robot_or_reward_mode_is_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         make_env("SpotBlockStacking-v1", render_backend="none", **kwargs)
+
+
+@pytest.mark.parametrize("env_id", task_ids())
+def test_every_reward_mode_steps_and_normalized_dense_lies_in_0_1(env_id):
+    rewards = {}
+    for mode in ("sparse", "dense", "normalized_dense", "none"):
+        env = make_env(env_id, obs_mode="state", reward_mode=mode, control_mode="pd_joint_delta_pos",
+                       render_backend="none")  # fmt: skip
+        env.reset(seed=1)
+        out = [float(env.step(env.action_space.sample() * 0.2)[1][0]) for _ in range(3)]
+        assert all(np.isfinite(out)), (mode, out)
+        rewards[mode] = out
+        env.close()
+    assert all(0.0 <= r <= 1.0 for r in rewards["normalized_dense"])
+    assert rewards["none"] == [0.0] * 3 and set(rewards["sparse"]) <= {-1.0, 0.0, 1.0}
+
+
+def test_dense_reward_rises_with_progress_and_peaks_at_success():
+    """Block stacking, plan length 1 (red alone, green on blue): two of three moves done; red lifted
+    onto green and settled is success, the maximum."""
+    import sapien
+
+    env = make_env("SpotBlockStacking", obs_mode="state", reward_mode="normalized_dense",
+                   control_mode="pd_joint_pos", sampler="plan_length", plan_length=1, render_backend="none")  # fmt: skip
+    env.reset(seed=0)
+    base = env.unwrapped
+    hold = base.agent.robot.get_qpos()[0, :8].numpy()
+    start = float(env.step(hold)[1][0])
+    assert 10 / 19 <= start < 14 / 19  # 2 moves of 3 done, the arm away from red
+    red, green = base.objects[0], base.objects[1]
+    g = green.pose.sp
+    red.set_pose(sapien.Pose(g.p + np.array([0.0, 0.0, base.cfg.block_size + 0.002]), g.q))
+    for _ in range(30):
+        _, reward, terminated, _, info = env.step(hold)
+    assert bool(info["success"][0]) and float(reward[0]) == pytest.approx(1.0)
+    env.close()

@@ -7,7 +7,7 @@ from mani_skill.utils.structs.actor import Actor
 
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.base import SpotRearrangementEnv, check_resting_boxes
+from spot_maniskill.tasks.base import NextMove, SpotRearrangementEnv, check_resting_boxes
 from spot_maniskill.tasks.block_stacking import samplers as block_samplers
 from spot_maniskill.tasks.block_stacking.config import BLOCK_COLORS, ENV_ID, GOAL_TYPE, BlockStackingConfig
 
@@ -141,6 +141,24 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
     def _goal_obs(self) -> dict[str, torch.Tensor]:
         """``goal_stack_order``: the object ids of the goal stack, top to bottom."""
         return {"goal_stack_order": self._order_idx.float()}
+
+    def _next_move(self, info: dict) -> NextMove:
+        """The lowest block of the goal stack not yet in place: onto the table where it stands (the
+        bottom), else onto the block below it in the goal."""
+        s = self.cfg.block_size
+        placed = info["blocks_placed"].long()  # bottom, then middle, then top
+        b = torch.arange(self.num_envs, device=self.device)
+        k = (2 - placed).clamp(min=0)  # index into the order, top first
+        obj = self._order_idx[b, k]
+        pos = self.object_poses()[..., :3]
+        below = pos[b, self._order_idx[b, (k + 1).clamp(max=2)]] + torch.tensor(
+            [0.0, 0.0, s], device=self.device
+        )
+        own = pos[b, obj] * torch.tensor([1.0, 1.0, 0.0], device=self.device) + torch.tensor(
+            [0.0, 0.0, s / 2], device=self.device
+        )
+        target = torch.where((k == 2)[:, None], own, below)
+        return NextMove(obj, target, placed.clamp(max=3), 3)
 
     def evaluate(self):
         cfg = self.cfg

@@ -19,7 +19,7 @@ from mani_skill.utils.structs.actor import Actor
 from spot_maniskill import se3
 from spot_maniskill.cloud import SHELF_ID
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.base import SpotRearrangementEnv, boxes_overlap, check_resting_boxes
+from spot_maniskill.tasks.base import NextMove, SpotRearrangementEnv, boxes_overlap, check_resting_boxes
 from spot_maniskill.tasks.constrained_packing.config import (
     BLOCK_CLASS,
     ENV_ID,
@@ -216,6 +216,19 @@ class SpotConstrainedPackingEnv(SpotRearrangementEnv):
         s = self.shelf_cfg
         board = torch.tensor([*s.board_min_xy, *s.board_max_xy, s.board_top], dtype=torch.float32)
         return {"goal_board": board.to(self.device).expand(self.num_envs, -1)}
+
+    def _next_move(self, info: dict) -> NextMove:
+        """The lowest-id block not on the board: its centre over the board's centre, resting on it."""
+        s = self.shelf_cfg
+        on = info["on_shelf"]
+        obj = (~on).int().argmax(1)  # 0 when every block is on the board (then done = total)
+        half = torch.tensor([o.size[2] / 2 for o in self._geometry], device=self.device)[obj]
+        centre = torch.tensor(
+            [(s.board_min_xy[0] + s.board_max_xy[0]) / 2, (s.board_min_xy[1] + s.board_max_xy[1]) / 2],
+            device=self.device,
+        )
+        target = torch.cat([centre.expand(self.num_envs, 2), (s.board_top + half)[:, None]], 1)
+        return NextMove(obj, target, info["n_on_shelf"], len(self.objects))
 
     def evaluate(self):
         cfg, shelf = self.cfg, self.shelf_cfg

@@ -12,7 +12,13 @@ from mani_skill.utils.structs.actor import Actor
 
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
-from spot_maniskill.tasks.base import DEFAULT_CAMERAS, CameraSpec, SpotRearrangementEnv, boxes_overlap
+from spot_maniskill.tasks.base import (
+    DEFAULT_CAMERAS,
+    CameraSpec,
+    NextMove,
+    SpotRearrangementEnv,
+    boxes_overlap,
+)
 from spot_maniskill.tasks.table_bussing import samplers as bussing_samplers
 from spot_maniskill.tasks.table_bussing.config import (
     ENV_ID,
@@ -254,6 +260,23 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         one_hot = torch.nn.functional.one_hot(self._ref_idx, len(self.objects))
         return {"goal_reference": one_hot.float()}
 
+    def _next_move(self, info: dict) -> NextMove:
+        """The reference plate down onto the table if it is not there, else the lowest-id dish not on it,
+        onto the floor of the top dish of the reference's tower."""
+        pos = self.object_poses()[..., :3]
+        b = torch.arange(self.num_envs, device=self.device)
+        ref, on_ref = self._ref_idx, info["on_reference"]
+        feet = pos[..., 2] - self._half_height[None]
+        tower = on_ref | (torch.arange(len(self.objects), device=self.device)[None] == ref[:, None])
+        top = feet.masked_fill(~tower, -torch.inf).argmax(1)  # the tower's highest dish
+        dish = (~tower).int().argmax(1)
+        obj = torch.where(info["reference_on_table"], dish, ref)
+        z_onto = feet[b, top] + self._floor_top[top] + self._half_height[obj]
+        z = torch.where(info["reference_on_table"], z_onto, self._half_height[ref])
+        target = torch.cat([pos[b, ref, :2], z[:, None]], 1)
+        done = info["objects_on_reference"] + info["reference_on_table"].long()
+        return NextMove(obj, target, done, len(self.objects))
+
     # --- success ---------------------------------------------------------------------------------
     def evaluate(self):
         cfg = self.cfg
@@ -274,6 +297,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         success = ref_on_table & (n_on_ref == m - 1) & static & ~grasped
         return {
             "success": success,
+            "on_reference": on_ref,
             "objects_on_reference": n_on_ref,
             "reference_on_table": ref_on_table,
             "is_static": static,
