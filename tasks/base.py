@@ -148,6 +148,9 @@ class SpotRearrangementEnv(BaseEnv):
                 self._scenes = [scenes[0]] * self.num_envs
             for i, s in zip(env_idx.tolist(), scenes):
                 self._scenes[i] = s
+            if not hasattr(self, "_start_z") or len(self._start_z) != self.num_envs:
+                self._start_z = torch.zeros((self.num_envs, len(self.objects)), device=self.device)
+            self._start_z[env_idx] = poses[..., 2].to(self.device)  # the dense reward's "lifted"
             self._on_episode_scenes(env_idx, scenes)
 
     def reset(self, seed=None, options=None):
@@ -196,13 +199,22 @@ class SpotRearrangementEnv(BaseEnv):
         the simulator): ``MOVE_REWARD`` for every move already done, then within the next one reaching the
         object (1 − tanh 5d, up to 1), grasping it (2) and carrying its centre to the target (up to 1 more);
         success gives the maximum, ``MOVE_REWARD`` × moves + 4. Objects standing on the next object are not
-        accounted for: the shaping ignores what must be cleared first."""
+        accounted for: the shaping ignores what must be cleared first. Leaves this step's stages of the
+        next move in ``reward_stages`` (reached: TCP within 2.5 cm; grasped; lifted 2 cm above where it
+        started; placed: centre within 2 cm of the target), per env, for training logs."""
         move = self._next_move(info)
         b = torch.arange(self.num_envs, device=self.device)
         pos = self.object_poses()[b, move.obj, :3]
-        reach = 1 - torch.tanh(5 * torch.linalg.norm(self.agent.tcp.pose.p - pos, dim=1))
+        to_object = torch.linalg.norm(self.agent.tcp.pose.p - pos, dim=1)
+        to_target = torch.linalg.norm(pos - move.target, dim=1)
         grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1)[b, move.obj]
-        place = 1 - torch.tanh(5 * torch.linalg.norm(pos - move.target, dim=1))
+        self.reward_stages = {
+            "reached": to_object < 0.025,
+            "grasped": grasped,
+            "lifted": grasped & (pos[:, 2] > self._start_z[b, move.obj] + 0.02),
+            "placed": to_target < 0.02,
+        }
+        reach, place = 1 - torch.tanh(5 * to_object), 1 - torch.tanh(5 * to_target)
         reward = MOVE_REWARD * move.done.float() + torch.where(grasped, 2 + place, reach)
         return torch.where(info["success"], torch.full_like(reward, self._max_dense_reward(move)), reward)
 

@@ -101,3 +101,20 @@ def test_dense_reward_rises_with_progress_and_peaks_at_success():
         _, reward, terminated, _, info = env.step(hold)
     assert bool(info["success"][0]) and float(reward[0]) == pytest.approx(1.0)
     env.close()
+
+
+def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path):
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    import ppo_state
+
+    ppo_state.main(["--total-steps", "200", "--num-envs", "2", "--rollout", "50", "--episode-steps", "40",
+                    "--out", str(tmp_path)])  # fmt: skip
+    rows = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [100, 200]
+    assert all(0.0 <= r[s] <= 1.0 for r in rows for s in ppo_state.STAGES)
+    assert rows[-1]["episodes"] == 2 and rows[-1]["success_once"] is not None
+    assert json.loads((tmp_path / "results.json").read_text())["last"] == rows[-1]

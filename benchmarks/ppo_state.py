@@ -1,0 +1,203 @@
+"""PPO from state observations on a SPOT task, CleanRL-style, on the CPU: how the dense reward's stages
+(reach, grasp, lift, place the next object) and ``success_once`` move against env steps.
+
+    .venv/bin/python benchmarks/ppo_state.py --env SpotBlockStacking --kwarg sampler=plan_length \\
+        --kwarg plan_length=1 --total-steps 150000 --out benchmarks/results/ppo_state_blocks_len1
+
+A shaping check of `compute_dense_reward`, not a solution of the task: the tasks need several
+pick-and-place moves, far more than a short CPU run learns. ``--num-envs`` CPU envs run in one process
+(gymnasium's `SyncVectorEnv` over `CPUGymWrapper`), episodes of ``--episode-steps`` control steps in
+``pd_ee_delta_pose``, ``normalized_dense`` reward. Writes ``log.jsonl`` (one row per rollout: env steps,
+the fraction of steps at each stage, success_once of the episodes that ended, losses) and ``results.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+STAGES = ("reached", "grasped", "lifted", "placed")
+
+
+def make_envs(env_id: str, n: int, episode_steps: int, seed: int, kwargs: dict) -> gym.vector.SyncVectorEnv:
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    from spot_maniskill.envs import make_env
+
+    def one():
+        env = make_env(
+            env_id,
+            obs_mode="state",
+            reward_mode="normalized_dense",
+            control_mode="pd_ee_delta_pose",
+            render_backend="none",
+            max_episode_steps=episode_steps,
+            **kwargs,
+        )
+        return CPUGymWrapper(env, ignore_terminations=True, record_metrics=True)
+
+    # same-step autoreset: an episode's last step returns the next episode's first observation and its own
+    # info under "final_info", as the GAE below assumes
+    envs = gym.vector.SyncVectorEnv(
+        [one for _ in range(n)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    envs.reset(seed=seed)
+    return envs
+
+
+class Agent(nn.Module):
+    def __init__(self, n_obs: int, n_act: int, width: int = 256):
+        super().__init__()
+
+        def mlp(out: int, std: float) -> nn.Sequential:
+            layers = [
+                nn.Linear(n_obs, width),
+                nn.Tanh(),
+                nn.Linear(width, width),
+                nn.Tanh(),
+                nn.Linear(width, out),
+            ]
+            for layer in layers[::2]:
+                nn.init.orthogonal_(layer.weight, np.sqrt(2))
+                nn.init.zeros_(layer.bias)
+            nn.init.orthogonal_(layers[-1].weight, std)
+            return nn.Sequential(*layers)
+
+        self.critic, self.actor = mlp(1, 1.0), mlp(n_act, 0.01)
+        self.log_std = nn.Parameter(torch.full((n_act,), -0.5))
+
+    def value(self, x: torch.Tensor) -> torch.Tensor:
+        return self.critic(x).squeeze(-1)
+
+    def act(self, x: torch.Tensor, action: torch.Tensor | None = None):
+        dist = torch.distributions.Normal(self.actor(x), self.log_std.exp())
+        if action is None:
+            action = dist.sample()
+        return action, dist.log_prob(action).sum(-1), dist.entropy().sum(-1), self.value(x)
+
+
+def stages_of(envs) -> np.ndarray:
+    """(num_envs, 4) this step's reward stages of each env."""
+    return np.array([[bool(e.unwrapped.reward_stages[s][0]) for s in STAGES] for e in envs.envs])
+
+
+def train(args: argparse.Namespace) -> dict:
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(1)
+    kwargs = dict(kv.split("=", 1) for kv in args.kwarg)
+    kwargs = {k: int(v) if v.isdigit() else v for k, v in kwargs.items()}
+    envs = make_envs(args.env, args.num_envs, args.episode_steps, args.seed, kwargs)
+    n_obs, n_act = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
+    low, high = envs.single_action_space.low, envs.single_action_space.high
+    agent = Agent(n_obs, n_act)
+    opt = torch.optim.Adam(agent.parameters(), lr=args.lr, eps=1e-5)
+    T, N = args.rollout, args.num_envs
+    obs_buf = torch.zeros(T, N, n_obs)
+    act_buf, logp_buf = torch.zeros(T, N, n_act), torch.zeros(T, N)
+    rew_buf, done_buf, val_buf = torch.zeros(T, N), torch.zeros(T, N), torch.zeros(T, N)
+    obs, _ = envs.reset(seed=args.seed)
+    obs = torch.as_tensor(obs, dtype=torch.float32)
+    done = torch.zeros(N)
+    steps, t0, log = 0, time.perf_counter(), []
+    args.out.mkdir(parents=True, exist_ok=True)
+    with (args.out / "log.jsonl").open("w") as fh:
+        while steps < args.total_steps:
+            stage_counts, successes = np.zeros(len(STAGES)), []
+            for t in range(T):
+                obs_buf[t], done_buf[t] = obs, done
+                with torch.no_grad():
+                    action, logp, _, value = agent.act(obs)
+                act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
+                nxt, reward, terminated, truncated, info = envs.step(np.clip(action.numpy(), low, high))
+                stage_counts += stages_of(envs).sum(0)
+                ended = np.logical_or(terminated, truncated)
+                if ended.any() and "final_info" in info:
+                    for i in np.flatnonzero(ended):
+                        successes.append(bool(info["final_info"]["episode"]["success_once"][i]))
+                rew_buf[t] = torch.as_tensor(reward, dtype=torch.float32)
+                obs = torch.as_tensor(nxt, dtype=torch.float32)
+                done = torch.as_tensor(ended, dtype=torch.float32)
+            steps += T * N
+            with torch.no_grad():  # GAE
+                next_value = agent.value(obs)
+                adv, last = torch.zeros(T, N), torch.zeros(N)
+                for t in reversed(range(T)):
+                    nv = next_value if t == T - 1 else val_buf[t + 1]
+                    nd = 1.0 - (done if t == T - 1 else done_buf[t + 1])
+                    delta = rew_buf[t] + args.gamma * nv * nd - val_buf[t]
+                    last = delta + args.gamma * args.gae_lambda * nd * last
+                    adv[t] = last
+                ret = adv + val_buf
+            b_obs, b_act = obs_buf.reshape(-1, n_obs), act_buf.reshape(-1, n_act)
+            b_logp, b_adv, b_ret = logp_buf.reshape(-1), adv.reshape(-1), ret.reshape(-1)
+            for _ in range(args.epochs):
+                for idx in torch.randperm(T * N).chunk(args.minibatches):
+                    _, logp, ent, v = agent.act(b_obs[idx], b_act[idx])
+                    ratio = (logp - b_logp[idx]).exp()
+                    a = (b_adv[idx] - b_adv[idx].mean()) / (b_adv[idx].std() + 1e-8)
+                    pg = torch.max(-a * ratio, -a * ratio.clamp(1 - args.clip, 1 + args.clip)).mean()
+                    v_loss = 0.5 * ((v - b_ret[idx]) ** 2).mean()
+                    loss = pg + 0.5 * v_loss - args.ent_coef * ent.mean()
+                    opt.zero_grad()
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+                    opt.step()
+            row = {
+                "env_steps": steps,
+                "seconds": round(time.perf_counter() - t0, 1),
+                **{s: float(c / (T * N)) for s, c in zip(STAGES, stage_counts, strict=True)},
+                "episodes": len(successes),
+                "success_once": float(np.mean(successes)) if successes else None,
+                "mean_reward": float(rew_buf.mean()),
+                "policy_loss": pg.item(),
+                "value_loss": v_loss.item(),
+            }
+            log.append(row)
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            print(json.dumps(row), flush=True)
+    envs.close()
+    result = {
+        "info": {
+            **{k: str(v) for k, v in vars(args).items()},
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
+        },
+        "first": log[0],
+        "last": log[-1],
+    }
+    (args.out / "results.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="SpotBlockStacking")
+    p.add_argument("--total-steps", type=int, default=200_000)
+    p.add_argument("--num-envs", type=int, default=4)
+    p.add_argument("--episode-steps", type=int, default=100)
+    p.add_argument("--rollout", type=int, default=100, help="steps per env per update")
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--gamma", type=float, default=0.8)
+    p.add_argument("--gae-lambda", type=float, default=0.9)
+    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--minibatches", type=int, default=4)
+    p.add_argument("--clip", type=float, default=0.2)
+    p.add_argument("--ent-coef", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--kwarg", action="append", default=[], help="env keyword KEY=VALUE (repeatable)")
+    p.add_argument("--out", type=Path, required=True)
+    train(p.parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
