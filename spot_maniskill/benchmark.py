@@ -160,6 +160,7 @@ def run_one(job: dict) -> dict:
                     if isinstance(value, bool):
                         row[f"exec_{mode}_{name}"] = result.success and value
             row[f"exec_{mode}_reason"] = result.reason
+            row[f"exec_{mode}_evaluation"] = result.evaluation  # the env's flags: why a finished plan failed
             row[f"exec_{mode}_replans"] = result.n_replans
             row[f"exec_{mode}_step_failures"] = [
                 f"{st.object_class}#{st.object_id}:{st.reason}" for st in result.steps if not st.ok
