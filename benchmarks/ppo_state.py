@@ -165,12 +165,16 @@ def train(args: argparse.Namespace) -> dict:
             fh.write(json.dumps(row) + "\n")
             fh.flush()
             print(json.dumps(row), flush=True)
+            result = write_results(args, log, completed=steps >= args.total_steps)
     envs.close()
+    return result
+
+
+def write_results(args: argparse.Namespace, log: list[dict], completed: bool) -> dict:
+    """results.json after every rollout, so a stopped run says how far it got."""
+    machine = f"{platform.machine()}, {os.cpu_count()} CPU cores"
     result = {
-        "info": {
-            **{k: str(v) for k, v in vars(args).items()},
-            "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
-        },
+        "info": {**{k: str(v) for k, v in vars(args).items()}, "machine": machine, "completed": completed},
         "first": log[0],
         "last": log[-1],
     }

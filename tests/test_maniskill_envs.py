@@ -117,4 +117,5 @@ def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path):
     assert [r["env_steps"] for r in rows] == [100, 200]
     assert all(0.0 <= r[s] <= 1.0 for r in rows for s in ppo_state.STAGES)
     assert rows[-1]["episodes"] == 2 and rows[-1]["success_once"] is not None
-    assert json.loads((tmp_path / "results.json").read_text())["last"] == rows[-1]
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["last"] == rows[-1] and results["info"]["completed"] is True
