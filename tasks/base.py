@@ -202,6 +202,15 @@ class SpotRearrangementEnv(BaseEnv):
         accounted for: the shaping ignores what must be cleared first. Leaves this step's stages of the
         next move in ``reward_stages`` (reached: TCP within 2.5 cm; grasped; lifted 2 cm above where it
         started; placed: centre within 2 cm of the target), per env, for training logs."""
+        return self._dense_reward(info)[0]
+
+    def compute_normalized_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        """The dense reward over its maximum, in [0, 1]."""
+        reward, maximum = self._dense_reward(info)
+        return reward / maximum
+
+    def _dense_reward(self, info: dict) -> tuple[torch.Tensor, float]:
+        """(the dense reward (num_envs,), its maximum) of `compute_dense_reward`."""
         move = self._next_move(info)
         b = torch.arange(self.num_envs, device=self.device)
         pos = self.object_poses()[b, move.obj, :3]
@@ -216,15 +225,8 @@ class SpotRearrangementEnv(BaseEnv):
         }
         reach, place = 1 - torch.tanh(5 * to_object), 1 - torch.tanh(5 * to_target)
         reward = MOVE_REWARD * move.done.float() + torch.where(grasped, 2 + place, reach)
-        return torch.where(info["success"], torch.full_like(reward, self._max_dense_reward(move)), reward)
-
-    def compute_normalized_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
-        """The dense reward over its maximum, in [0, 1]."""
-        return self.compute_dense_reward(obs, action, info) / self._max_dense_reward(self._next_move(info))
-
-    @staticmethod
-    def _max_dense_reward(move: NextMove) -> float:
-        return MOVE_REWARD * move.total + 4.0
+        maximum = MOVE_REWARD * move.total + 4.0
+        return torch.where(info["success"], torch.full_like(reward, maximum), reward), maximum
 
     def _next_move(self, info: dict) -> NextMove:
         """The move the dense reward leads to, from the simulator state and ``info`` (`evaluate`)."""

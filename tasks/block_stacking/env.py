@@ -151,13 +151,11 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         k = (2 - placed).clamp(min=0)  # index into the order, top first
         obj = self._order_idx[b, k]
         pos = self.object_poses()[..., :3]
-        below = pos[b, self._order_idx[b, (k + 1).clamp(max=2)]] + torch.tensor(
-            [0.0, 0.0, s], device=self.device
-        )
-        own = pos[b, obj] * torch.tensor([1.0, 1.0, 0.0], device=self.device) + torch.tensor(
-            [0.0, 0.0, s / 2], device=self.device
-        )
-        target = torch.where((k == 2)[:, None], own, below)
+        onto = pos[b, self._order_idx[b, (k + 1).clamp(max=2)]].clone()  # the goal block below
+        onto[:, 2] += s
+        on_table = pos[b, obj].clone()
+        on_table[:, 2] = s / 2
+        target = torch.where((k == 2)[:, None], on_table, onto)
         return NextMove(obj, target, placed.clamp(max=3), 3)
 
     def evaluate(self):
