@@ -7,7 +7,7 @@
 A shaping check of `compute_dense_reward`, not a solution of the task: the tasks need several
 pick-and-place moves, far more than a short CPU run learns. ``--num-envs`` CPU envs run in one process
 (gymnasium's `SyncVectorEnv` over `CPUGymWrapper`), episodes of ``--episode-steps`` control steps in
-``pd_ee_delta_pose``, ``normalized_dense`` reward. Writes ``log.jsonl`` (one row per rollout: env steps,
+``--control-mode`` (end-effector translation and gripper by default), ``normalized_dense`` reward. Writes ``log.jsonl`` (one row per rollout: env steps,
 the fraction of steps at each stage, success_once of the episodes that ended, losses) and ``results.json``.
 """
 
@@ -28,7 +28,9 @@ from torch import nn
 STAGES = ("reached", "grasped", "lifted", "placed")
 
 
-def make_envs(env_id: str, n: int, episode_steps: int, seed: int, kwargs: dict) -> gym.vector.SyncVectorEnv:
+def make_envs(
+    env_id: str, n: int, episode_steps: int, control_mode: str, seed: int, kwargs: dict
+) -> gym.vector.SyncVectorEnv:
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
     from spot_maniskill.envs import make_env
@@ -38,7 +40,7 @@ def make_envs(env_id: str, n: int, episode_steps: int, seed: int, kwargs: dict) 
             env_id,
             obs_mode="state",
             reward_mode="normalized_dense",
-            control_mode="pd_ee_delta_pose",
+            control_mode=control_mode,
             render_backend="none",
             max_episode_steps=episode_steps,
             **kwargs,
@@ -90,12 +92,22 @@ def stages_of(envs) -> np.ndarray:
     return np.array([[bool(e.unwrapped.reward_stages[s][0]) for s in STAGES] for e in envs.envs])
 
 
+def reach_distance(envs) -> float:
+    """Mean distance (m) from the TCP to the object the dense reward leads to, over the envs."""
+    d = []
+    for e in envs.envs:
+        base = e.unwrapped
+        move = base._next_move(base.get_info())
+        d.append(float((base.object_poses()[0, move.obj[0], :3] - base.agent.tcp.pose.p[0]).norm()))
+    return float(np.mean(d))
+
+
 def train(args: argparse.Namespace) -> dict:
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     kwargs = dict(kv.split("=", 1) for kv in args.kwarg)
     kwargs = {k: int(v) if v.isdigit() else v for k, v in kwargs.items()}
-    envs = make_envs(args.env, args.num_envs, args.episode_steps, args.seed, kwargs)
+    envs = make_envs(args.env, args.num_envs, args.episode_steps, args.control_mode, args.seed, kwargs)
     n_obs, n_act = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     low, high = envs.single_action_space.low, envs.single_action_space.high
     agent = Agent(n_obs, n_act)
@@ -111,7 +123,7 @@ def train(args: argparse.Namespace) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     with (args.out / "log.jsonl").open("w") as fh:
         while steps < args.total_steps:
-            stage_counts, successes = np.zeros(len(STAGES)), []
+            stage_counts, successes, distance = np.zeros(len(STAGES)), [], 0.0
             for t in range(T):
                 obs_buf[t], done_buf[t] = obs, done
                 with torch.no_grad():
@@ -119,6 +131,7 @@ def train(args: argparse.Namespace) -> dict:
                 act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
                 nxt, reward, terminated, truncated, info = envs.step(np.clip(action.numpy(), low, high))
                 stage_counts += stages_of(envs).sum(0)
+                distance += reach_distance(envs) / T
                 ended = np.logical_or(terminated, truncated)
                 if ended.any() and "final_info" in info:
                     for i in np.flatnonzero(ended):
@@ -155,6 +168,7 @@ def train(args: argparse.Namespace) -> dict:
                 "env_steps": steps,
                 "seconds": round(time.perf_counter() - t0, 1),
                 **{s: float(c / (T * N)) for s, c in zip(STAGES, stage_counts, strict=True)},
+                "reach_distance": distance,
                 "episodes": len(successes),
                 "success_once": float(np.mean(successes)) if successes else None,
                 "mean_reward": float(rew_buf.mean()),
@@ -188,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--total-steps", type=int, default=200_000)
     p.add_argument("--num-envs", type=int, default=4)
     p.add_argument("--episode-steps", type=int, default=100)
+    p.add_argument("--control-mode", default="pd_ee_delta_pos", help="the Panda's controller")
     p.add_argument("--rollout", type=int, default=100, help="steps per env per update")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--gamma", type=float, default=0.8)

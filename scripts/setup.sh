@@ -50,8 +50,8 @@ if [[ ! -f $stamp || $(cat "$stamp") != "$want" ]]; then
   log "installing torch==2.13.0 (CPU) first"
   "$VPY" -m pip install -q --upgrade pip >/dev/null || true
   "$VPY" -m pip install -q torch==2.13.0 || die "pip install torch==2.13.0 failed"
-  log "installing spot-maniskill and its pinned dependencies"
-  "$VPY" -m pip install -q -e ".[dev]" || die "pip install -e .[dev] failed"
+  log "installing spot-maniskill, its pinned dependencies and the test and cluster extras"
+  "$VPY" -m pip install -q -e ".[dev,cluster]" || die "pip install -e .[dev,cluster] failed"
   echo "$want" > "$stamp"
 fi
 

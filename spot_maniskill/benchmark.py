@@ -4,9 +4,11 @@
         --suite block_stacking/len2 block_stacking/len3 block_stacking/len4 \
         --planners spot beam --seeds 0 1 2 3 4 --execute closed --workers 2 --out benchmarks/results/blocks
 
-Every (scene, planner, seed) runs in a worker process (one env per process): reset to the scene, render
-the segmented cloud, plan, and optionally execute the plan with the Panda (``--execute open``, ``closed``
-or ``both``: open and closed loop from the same initial state).
+Every (scene, planner, seed) runs in a worker (one env per worker process; ``--backend ray``: one Ray
+actor per worker, on a cluster, see `spot_maniskill.parallel`): reset to the scene in a freshly built
+simulator scene (no row depends on what its worker ran before), render the segmented cloud, plan, and
+optionally execute the plan with the Panda (``--execute open``, ``closed`` or ``both``: open and closed
+loop from the same initial state).
 
 Each finished row is appended to ``<out>/rows.jsonl`` as it completes (one JSON object a line, flushed), the
 one source of rows: ``results.json`` (aggregates), ``results.md`` and ``success_by_length.png`` are derived
@@ -28,7 +30,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import multiprocessing as mp
 import os
 import platform
 import signal
@@ -47,6 +48,7 @@ from spot_maniskill.cli import (
     run_cli,
 )
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
+from spot_maniskill.parallel import add_parallel_arguments, config_from_args, progress_bar, run_parallel
 from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
 from spot_maniskill.suites import SCENES_DIR
 
@@ -61,7 +63,6 @@ SETTINGS = (
     "max_replans",
 )
 """The run settings every row stores (``row["settings"]``): rows of one folder must agree on them."""
-_ENV_CACHE: dict = {}
 
 
 class SetupError(ValueError):
@@ -77,14 +78,6 @@ def scene_key(path: str | Path) -> str:
 def row_key(row: dict) -> tuple:
     """What a row (or job) is for: (scene, planner, seed); with the folder's settings, its resume key."""
     return (row["scene"], row["planner"], row["seed"])
-
-
-def _env(env_id: str):
-    if env_id not in _ENV_CACHE:
-        from spot_maniskill.envs import make_env
-
-        _ENV_CACHE[env_id] = make_env(env_id, control_mode="pd_joint_pos")
-    return _ENV_CACHE[env_id]
 
 
 def plan_fields(plan, seconds: float) -> dict:
@@ -106,6 +99,7 @@ def run_one(job: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
+    from spot_maniskill.envs import worker_env
     from spot_maniskill.execution.closed_loop import execute_plan
     from spot_maniskill.observation import observe, require_visible
     from spot_maniskill.pipeline import build_planner
@@ -114,11 +108,15 @@ def run_one(job: dict) -> dict:
 
     row = {"scene": job["scene_key"], **{k: job[k] for k in ("planner", "seed", "placement")}}
     try:
-        scene = Scene.load(job["scene"])
+        scene = Scene.from_dict(job["scene_data"], source=job["scene_key"])  # no path: any node runs it
         row["plan_length_optimal"] = scene.meta.get("plan_length")
         task = get_task(job["env_id"])
-        env = _env(job["env_id"])
-        obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
+        env = worker_env(job["env_id"], control_mode="pd_joint_pos")
+        # a freshly built simulator scene for every reset: a row must not depend on what the worker ran
+        # before it (contact caches of an old scene change a grasp's outcome), so that rows are the same
+        # for any worker count or backend
+        reset = dict(seed=job["seed"], options={"scene": scene, "reconfigure": True})
+        obs, _ = env.reset(**reset)
         cloud = observe(env, obs)
         require_visible(env, cloud)
         planner = build_planner(
@@ -142,7 +140,7 @@ def run_one(job: dict) -> dict:
             if not plan.found:
                 row[f"exec_{mode}"] = False
                 continue
-            obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
+            obs, _ = env.reset(**reset)
             t0 = time.perf_counter()
             result = execute_plan(
                 env,
@@ -170,6 +168,17 @@ def run_one(job: dict) -> dict:
         row["error"] = f"{type(e).__name__}: {e}"
         row.setdefault("found", False)
     return row
+
+
+def error_row(job: dict, message: str) -> dict:
+    """The row of a job that produced none (its worker crashed, was lost or timed out): an error row,
+    retried when the run is resumed."""
+    return {
+        "scene": job["scene_key"],
+        **{k: job[k] for k in ("planner", "seed", "placement")},
+        "found": False,
+        "error": message,
+    }
 
 
 def result_metrics(execute: str, rule_names: list[str] = ()) -> list[str]:
@@ -465,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--max-replans", type=nonnegative_int, default=DEFAULT_MAX_REPLANS, help="closed loop, per episode"
     )
-    p.add_argument("--workers", type=int, default=2)
+    add_parallel_arguments(p)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     return run_cli(lambda: _benchmark(p, args), args.out)
@@ -496,6 +505,7 @@ def _benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
 def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     apply_verify_argument(args)
+    parallel = config_from_args(p, args)
 
     from spot_maniskill.pipeline import UnknownPlannerError, check_choices
     from spot_maniskill.task import UnknownEnvError, get_task
@@ -550,8 +560,9 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     except SetupError as e:
         p.error(str(e))
 
+    scene_data = {key: json.loads(f.read_text()) for key, f in scenes.items()}
     jobs = [
-        dict(scene=str(f), scene_key=key, planner=pl, seed=seed, **settings)
+        dict(scene=str(f), scene_key=key, scene_data=scene_data[key], planner=pl, seed=seed, **settings)
         for pl in planners
         for seed in seeds
         for key, f in scenes.items()
@@ -597,6 +608,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             "max_replans": args.max_replans,
             "machine": machine,
             "workers": args.workers,
+            "backend": args.backend,
             "wall_s": wall,
             "n_jobs": len(jobs),
             "n_rows": len(covered),
@@ -607,7 +619,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         header = (
             f"## {env_id}: {', '.join(args.suite)}\n\nplacement={args.placement}, object suggester="
             f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
-            f"seeds {seeds}; {machine}; {args.workers} workers; wall {wall / 60:.1f} min"
+            f"seeds {seeds}; {machine}; {args.workers} workers ({args.backend}); wall {wall / 60:.1f} min"
             + (f" (this invocation; {skipped} rows from earlier runs into this folder)" if skipped else "")
             + f"\n\n{len(covered)} of {len(jobs)} jobs have rows ({n_err} error rows): "
             + ("run complete" if done else "**run incomplete**: re-run the same command to finish it")
@@ -617,25 +629,27 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     summarize(final=False)  # a killed run's results.json says so, never an older run's
     try:
         if todo:
-            with (
-                open(rows_path, "a") as f,
-                mp.get_context("spawn").Pool(min(args.workers, len(todo))) as pool,
-            ):
-                for i, row in enumerate(pool.imap_unordered(run_one, todo), 1):
+            with open(rows_path, "a") as f, progress_bar(len(todo), env_id) as bar:
+                n_failed = n_errors = 0
+                for i, r in enumerate(run_parallel(run_one, todo, parallel), 1):
+                    row = r.value if r.error is None else error_row(todo[r.index], r.error)
                     row["settings"] = settings
                     append_row(f, row)
                     rows.append(row)
+                    n_errors += "error" in row
+                    n_failed += not all(row.get(m, False) for m in metrics)
                     status = (
                         f"error: {row['error']}"
                         if "error" in row
                         else ("found" if row["found"] else "no plan")
                     )
-                    print(
+                    bar.write(
                         f"[{i}/{len(todo)}] {row['planner']} seed {row['seed']} {Path(row['scene']).parent.name}/"
                         f"{Path(row['scene']).name}: {status}"
-                        + "".join(f", {k}={row[k]}" for k in ("exec_open", "exec_closed") if k in row),
-                        flush=True,
+                        + "".join(f", {k}={row[k]}" for k in ("exec_open", "exec_closed") if k in row)
                     )
+                    bar.set_postfix(failed=n_failed, errors=n_errors, refresh=False)
+                    bar.update()
                     summarize(final=False)
     except KeyboardInterrupt:
         summarize(final=True)

@@ -359,16 +359,23 @@ class SpotRearrangementEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         """The TCP pose always; with a state obs mode also every object's pose (M x 7, flattened in id
-        order), the TCP-to-object offsets (M x 3) and the task's goal (`_goal_obs`), as ManiSkill's own
-        tasks do. Point-cloud and image modes carry no object state: that is what the planner sees."""
+        order), the TCP-to-object offsets (M x 3), the task's goal (`_goal_obs`) and the move the dense
+        reward leads to (`_next_move`): the object as a one-hot, the TCP-to-it and it-to-target offsets,
+        as ManiSkill's own tasks give ``tcp_to_obj_pos`` and ``obj_to_goal_pos``. Point-cloud and image
+        modes carry no object state: that is what the planner sees."""
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if "state" in self.obs_mode:
             poses = self.object_poses()  # (b, M, 7)
-            b = poses.shape[0]
+            b = torch.arange(poses.shape[0], device=self.device)
+            move = self._next_move(info)
+            next_pos = poses[b, move.obj, :3]
             obs.update(
-                object_pose=poses.reshape(b, -1),
-                tcp_to_object_pos=(poses[..., :3] - self.agent.tcp.pose.p[:, None]).reshape(b, -1),
+                object_pose=poses.reshape(len(b), -1),
+                tcp_to_object_pos=(poses[..., :3] - self.agent.tcp.pose.p[:, None]).reshape(len(b), -1),
                 **self._goal_obs(),
+                next_object=torch.nn.functional.one_hot(move.obj, poses.shape[1]).float(),
+                tcp_to_next_object_pos=next_pos - self.agent.tcp.pose.p,
+                next_object_to_target_pos=move.target - next_pos,
             )
         return obs
 

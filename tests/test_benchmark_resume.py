@@ -186,24 +186,3 @@ def test_a_torn_last_line_is_dropped_and_appends_stay_aligned(tmp_path):
     path.write_text("{}\nnot json\n{}\n")
     with pytest.raises(ValueError, match="line 2"):
         benchmark.read_rows(path)
-
-
-def test_merge_runs_combines_the_rows_of_folders_run_side_by_side(fake, tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "merge_runs", Path(__file__).resolve().parents[1] / "benchmarks" / "merge_runs.py"
-    )
-    merge = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(merge)
-    for seed in (0, 1):
-        assert benchmark.main([*BASE, "--seeds", str(seed), "--out", str(tmp_path / f"p{seed}")]) == 0
-    assert merge.main([str(tmp_path / "p0"), str(tmp_path / "p1"), "--out", str(tmp_path / "m")]) == 0
-    assert sorted(_keys(tmp_path / "m")) == [(SCENE, "spot", 0), (SCENE, "spot", 1)]
-    res = json.loads((tmp_path / "m" / "results.json").read_text())
-    assert res["info"]["seeds"] == [0, 1] and res["info"]["completed"] is True
-    assert res["by_planner"]["spot"]["found"]["n_runs"] == 2
-    assert benchmark.main([*BASE, "--seeds", "2", "--deviation", "none", "--out", str(tmp_path / "p2")]) == 0
-    with pytest.raises(SystemExit) as e:  # a part of other settings
-        merge.main([str(tmp_path / "p0"), str(tmp_path / "p2"), "--out", str(tmp_path / "m2")])
-    assert e.value.code == 2

@@ -28,6 +28,11 @@ def test_state_observations_hold_object_poses_and_the_goal(env_id):
     assert torch.allclose(extra["object_pose"].reshape(1, M, 7), poses)
     tcp = base.agent.tcp.pose.p
     assert torch.allclose(extra["tcp_to_object_pos"].reshape(1, M, 3), poses[..., :3] - tcp[:, None])
+    move = base._next_move(base.get_info())
+    assert extra["next_object"].shape == (1, M) and int(extra["next_object"][0].argmax()) == int(move.obj[0])
+    next_pos = poses[0, move.obj[0], :3]
+    assert torch.allclose(extra["tcp_to_next_object_pos"][0], next_pos - tcp[0])
+    assert torch.allclose(extra["next_object_to_target_pos"][0], move.target[0] - next_pos)
     key, width = GOAL_KEY[env_id]
     goal = extra[key]
     assert goal.shape == (1, width or M) and goal.dtype == torch.float32
@@ -44,7 +49,7 @@ def test_state_observations_hold_object_poses_and_the_goal(env_id):
     env.close()
     flat = make_env(env_id, obs_mode="state", render_backend="none")
     state, _ = flat.reset(seed=3)
-    assert state.shape == (1, n_robot + 7 + 7 * M + 3 * M + (width or M))
+    assert state.shape == (1, n_robot + 7 + 7 * M + 3 * M + (width or M) + M + 3 + 3)
     flat.close()
 
 

@@ -5,26 +5,35 @@ feasible move (`sample_demo_move`: a free object onto the table, onto/into anoth
 shelf), the object is placed there, physics settles with the arm held still, and the rendered
 segmented clouds before and after are recorded with the applied world-frame transform (from the
 simulator poses: labels only). Not goal-directed. Output: one npz per episode (`data.py` schema).
+Episodes run on ``--workers`` processes (``--backend ray``: on a Ray cluster); each episode starts from a
+freshly built simulator scene, so the files are the same for any worker count.
 
     python -m spot_maniskill.learning.demos --env SpotBlockStacking --episodes 100 --moves 4 \
-        --seed 0 --out data/demos/SpotBlockStacking-v1
+        --seed 0 --workers 2 --out data/demos/SpotBlockStacking-v1
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 from mani_skill.utils.structs.pose import Pose
-from tqdm import tqdm
 
 from spot_maniskill import se3
-from spot_maniskill.envs import make_env, resolve_env_id
+from spot_maniskill.envs import resolve_env_id, worker_env
 from spot_maniskill.learning.data import Transition, episode_path, write_episode
 from spot_maniskill.observation import observe
+from spot_maniskill.parallel import (
+    GenerationError,
+    ParallelConfig,
+    add_parallel_arguments,
+    config_from_args,
+    run_episodes,
+)
 from spot_maniskill.suites import parse_kwarg
 
 GENERATOR = "spot-maniskill teleport-and-settle v3 (free-object labels, packed shelf moves)"
@@ -52,7 +61,7 @@ def teleport(env, object_id: int, pose7: np.ndarray) -> None:
 
 
 def generate_episode(env, seed: int, moves: int, rng: np.random.Generator) -> list[Transition]:
-    env.reset(seed=seed)
+    env.reset(seed=seed, options={"reconfigure": True})  # a fresh simulator scene: no history
     base = env.unwrapped
     env_id = base.spec.id
     before = observe(env)
@@ -72,23 +81,35 @@ def generate_episode(env, seed: int, moves: int, rng: np.random.Generator) -> li
     return out
 
 
+def episode_seed(seed: int, e: int) -> int:
+    """The env and rng seed of a run's ``e``-th episode: the runs of different base seeds never overlap."""
+    return seed * 100_000 + e
+
+
+def _write_one(env_id: str, env_kwargs: dict, out: Path, moves: int, seed: int, e: int) -> Path:
+    env = worker_env(env_id, **env_kwargs)
+    ep_seed = episode_seed(seed, e)
+    transitions = generate_episode(env, ep_seed, moves, np.random.default_rng(ep_seed))
+    meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed, "env_kwargs": env_kwargs}
+    return write_episode(episode_path(out, env_id, ep_seed), transitions, meta)
+
+
 def generate(
-    env_name: str, out: Path, episodes: int, moves: int, seed: int, progress: bool = True, **env_kwargs
+    env_name: str,
+    out: Path,
+    episodes: int,
+    moves: int,
+    seed: int,
+    progress: bool = True,
+    parallel: ParallelConfig | None = None,
+    **env_kwargs,
 ) -> list[Path]:
-    """Write ``episodes`` episode files of ``moves`` transitions each; deterministic by ``seed``."""
+    """Write ``episodes`` episode files of ``moves`` transitions each, on ``parallel``'s workers; the files
+    depend on ``seed`` only (not on the worker count or backend). Raises `GenerationError` naming the
+    episodes that failed, after the others are written."""
     env_id = resolve_env_id(env_name)
-    env = make_env(env_id, **env_kwargs)
-    paths = []
-    try:
-        for e in tqdm(range(episodes), desc=f"demos {env_id}", disable=not progress):
-            ep_seed = seed * 100_000 + e
-            rng = np.random.default_rng(ep_seed)
-            transitions = generate_episode(env, ep_seed, moves, rng)
-            meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed, "env_kwargs": env_kwargs}
-            paths.append(write_episode(episode_path(out, env_id, ep_seed), transitions, meta))
-    finally:
-        env.close()
-    return paths
+    fn = partial(_write_one, env_id, env_kwargs, Path(out), moves, seed)
+    return run_episodes(fn, episodes, parallel or ParallelConfig(workers=1), f"demos {env_id}", progress)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -101,9 +122,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
+    add_parallel_arguments(p, workers=1)
     args = p.parse_args(argv)
     env_kwargs = dict(map(parse_kwarg, args.kwarg))
-    paths = generate(args.env, args.out, args.episodes, args.moves, args.seed, **env_kwargs)
+    parallel = config_from_args(p, args)
+    try:
+        paths = generate(
+            args.env, args.out, args.episodes, args.moves, args.seed, parallel=parallel, **env_kwargs
+        )
+    except GenerationError as e:
+        raise SystemExit(f"{p.prog}: {e}") from None
     n = args.episodes * args.moves
     print(json.dumps({"episodes": len(paths), "transitions": n, "out": str(args.out)}))
 

@@ -13,7 +13,10 @@ hides). The raw label is
 `mde.deviation_label(predicted, executed, start, eps)` with the task's ε (`TaskDefinition.mde_labels`).
 
     python -m spot_maniskill.learning.mde_demos --env SpotBlockStacking --episodes 100 --actions 5 \
-        --seed 0 --out data/mde/SpotBlockStacking-v1
+        --seed 0 --workers 2 --out data/mde/SpotBlockStacking-v1
+
+Episodes run on ``--workers`` processes (``--backend ray``: on a Ray cluster); each starts from a freshly
+built simulator scene, so the files are the same for any worker count.
 
 With ``--proposals learned`` the actions are instead the trained placement suggester's own proposals
 (SPOT's labelling): per episode, for every visible object, the k (default 5) transforms the shipped
@@ -28,14 +31,23 @@ from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from spot_maniskill import se3
 from spot_maniskill.learning.data import DeviationSample, episode_path, write_mde_episode
+from spot_maniskill.learning.demos import episode_seed
 from spot_maniskill.learning.mde import deviation_label, mde_labels_for
+from spot_maniskill.parallel import (
+    GenerationError,
+    ParallelConfig,
+    add_parallel_arguments,
+    config_from_args,
+    run_episodes,
+)
 
 GENERATOR = "spot-maniskill mde teleport-and-settle v1"
 
@@ -56,8 +68,8 @@ def generate_episode(
 
     base = env.unwrapped
     out = []
-    for _ in range(actions):
-        env.reset(seed=seed)
+    for a in range(actions):
+        env.reset(seed=seed, options={"reconfigure": a == 0})  # the episode starts from a fresh scene
         start = observe(env)
         # with probability p_any the moved object may carry others (a plate with a cup on it); the
         # prediction moves the plate only, so a load that rides along (carry) deviates by the whole move
@@ -112,7 +124,7 @@ def generate_proposal_episode(
     from spot_maniskill.observation import observe
 
     base = env.unwrapped
-    env.reset(seed=seed)
+    env.reset(seed=seed, options={"reconfigure": True})  # the episode starts from a fresh scene
     start = observe(env)
     out = []
     for oid in start.movable_ids:
@@ -128,48 +140,66 @@ def generate_proposal_episode(
     return out
 
 
+_PROPOSERS: dict[str, Any] = {}
+
+
+def _proposer(env_id: str):
+    """The shipped placement suggester, loaded once per worker process."""
+    if env_id not in _PROPOSERS:
+        from spot_maniskill.pipeline import placement_suggester
+
+        _PROPOSERS[env_id] = placement_suggester(env_id)
+    return _PROPOSERS[env_id]
+
+
+def _write_one(env_id: str, out: Path, settings: dict, seed: int, e: int) -> Path:
+    from spot_maniskill.envs import worker_env
+
+    s = settings
+    env = worker_env(env_id)
+    eps = mde_labels_for(env_id).eps
+    ep_seed = episode_seed(seed, e)
+    rng = np.random.default_rng(ep_seed)
+    if s["proposals"] == "random":
+        samples = generate_episode(
+            env, ep_seed, s["actions"], rng, s["p_perturb"], s["max_offset"], eps, s["p_any"], s["carry"],
+            s["p_loaded"],
+        )  # fmt: skip
+    else:
+        samples = generate_proposal_episode(env, ep_seed, s["k"], rng, _proposer(env_id), eps, s["carry"])
+    random_moves = s["proposals"] == "random"
+    meta = {
+        "generator": GENERATOR,
+        "proposals": s["proposals"],
+        "actions": s["actions"] if random_moves else None,
+        "k": None if random_moves else s["k"],
+        "p_perturb": s["p_perturb"],
+        "max_offset": s["max_offset"],
+        "p_any": s["p_any"] if random_moves else None,
+        "p_loaded": s["p_loaded"] if random_moves else None,
+        "carry": s["carry"],
+    }
+    return write_mde_episode(episode_path(out, env_id, ep_seed, "mde"), samples, meta)
+
+
 def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p_perturb: float = 0.5,
              max_offset: float = 0.04, progress: bool = True, proposals: str = "random",
              k: int = 5, p_any: float = 0.3, carry: bool = False,
-             p_loaded: float = 0.0) -> list[Path]:  # fmt: skip
-    from spot_maniskill.envs import make_env, resolve_env_id
+             p_loaded: float = 0.0, parallel: ParallelConfig | None = None) -> list[Path]:  # fmt: skip
+    """Write ``episodes`` sample files on ``parallel``'s workers (default: this process); the files depend
+    on the arguments only, not on the worker count or backend."""
+    from spot_maniskill.envs import resolve_env_id
 
     env_id = resolve_env_id(env_name)
-    eps = mde_labels_for(env_id).eps
-    proposer = None
-    if proposals == "learned":
-        from spot_maniskill.pipeline import placement_suggester
-
-        proposer = placement_suggester(env_id)
-    elif proposals != "random":
+    if proposals not in ("random", "learned"):
         raise ValueError(f"proposals must be 'random' or 'learned', got {proposals!r}")
-    env = make_env(env_id)
-    paths = []
-    try:
-        for e in tqdm(range(episodes), desc=f"mde samples {env_id}", disable=not progress):
-            ep_seed = seed * 100_000 + e
-            rng = np.random.default_rng(ep_seed)
-            if proposer is None:
-                samples = generate_episode(
-                    env, ep_seed, actions, rng, p_perturb, max_offset, eps, p_any, carry, p_loaded
-                )
-            else:
-                samples = generate_proposal_episode(env, ep_seed, k, rng, proposer, eps, carry)
-            meta = {
-                "generator": GENERATOR,
-                "proposals": proposals,
-                "actions": actions if proposer is None else None,
-                "k": k if proposer is not None else None,
-                "p_perturb": p_perturb,
-                "max_offset": max_offset,
-                "p_any": p_any if proposer is None else None,
-                "p_loaded": p_loaded if proposer is None else None,
-                "carry": carry,
-            }
-            paths.append(write_mde_episode(episode_path(out, env_id, ep_seed, "mde"), samples, meta))
-    finally:
-        env.close()
-    return paths
+    settings = dict(
+        proposals=proposals, actions=actions, k=k, p_perturb=p_perturb, max_offset=max_offset, p_any=p_any,
+        carry=carry, p_loaded=p_loaded,
+    )  # fmt: skip
+    fn = partial(_write_one, env_id, Path(out), settings, seed)
+    config = parallel or ParallelConfig(workers=1)
+    return run_episodes(fn, episodes, config, f"mde samples {env_id}", progress)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -193,10 +223,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--p-loaded", type=float, default=0.0,
                    help="random moves: probability of moving an object that carries others, when there is one")  # fmt: skip
     p.add_argument("--out", type=Path, required=True)
+    add_parallel_arguments(p, workers=1)
     a = p.parse_args(argv)
-    paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset,
-                     proposals=a.proposals, k=a.k, p_any=a.p_any, carry=a.carry_load,
-                     p_loaded=a.p_loaded)  # fmt: skip
+    parallel = config_from_args(p, a)
+    try:
+        paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset,
+                         proposals=a.proposals, k=a.k, p_any=a.p_any, carry=a.carry_load,
+                         p_loaded=a.p_loaded, parallel=parallel)  # fmt: skip
+    except GenerationError as e:
+        raise SystemExit(f"{p.prog}: {e}") from None
     print(json.dumps({"episodes": len(paths), "out": str(a.out)}))
 
 
