@@ -8,7 +8,8 @@ A shaping check of `compute_dense_reward`, not a solution of the task: the tasks
 pick-and-place moves, far more than a short CPU run learns. ``--num-envs`` CPU envs run in one process
 (gymnasium's `SyncVectorEnv` over `CPUGymWrapper`), episodes of ``--episode-steps`` control steps in
 ``--control-mode`` (end-effector translation and gripper by default), ``normalized_dense`` reward. Writes ``log.jsonl`` (one row per rollout: env steps,
-the fraction of steps at each stage, success_once of the episodes that ended, losses) and ``results.json``.
+the fraction of steps at each stage, the mean TCP-to-next-object distance, success_once of the episodes
+that ended, losses), ``results.json`` and ``curves.png``.
 """
 
 from __future__ import annotations
@@ -184,8 +185,37 @@ def train(args: argparse.Namespace) -> dict:
     return result
 
 
+def plot_curves(log: list[dict], path: Path) -> None:
+    """Stage rates, success_once and the reach distance against env steps (``curves.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([r["env_steps"] for r in log])
+
+    def smooth(v: list[float], w: int = 10) -> np.ndarray:
+        v = np.asarray(v, dtype=float)
+        return np.convolve(v, np.ones(w) / w, mode="valid") if len(v) >= w else v
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for s in (*STAGES, "success_once"):
+        v = smooth([r[s] if r[s] is not None else 0.0 for r in log])
+        a.plot(steps[len(steps) - len(v) :], v, label=s)
+    a.set(
+        xlabel="env steps", ylabel="fraction of steps (success: of episodes)", title="stages, 10-rollout mean"
+    )
+    a.legend(fontsize=8)
+    v = smooth([r["reach_distance"] for r in log])
+    b.plot(steps[len(steps) - len(v) :], v)
+    b.set(xlabel="env steps", ylabel="m", title="TCP to the next object, 10-rollout mean")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def write_results(args: argparse.Namespace, log: list[dict], completed: bool) -> dict:
-    """results.json after every rollout, so a stopped run says how far it got."""
+    """results.json after every rollout, so a stopped run says how far it got; curves.png every tenth."""
     machine = f"{platform.machine()}, {os.cpu_count()} CPU cores"
     result = {
         "info": {**{k: str(v) for k, v in vars(args).items()}, "machine": machine, "completed": completed},
@@ -193,6 +223,8 @@ def write_results(args: argparse.Namespace, log: list[dict], completed: bool) ->
         "last": log[-1],
     }
     (args.out / "results.json").write_text(json.dumps(result, indent=1))
+    if completed or len(log) % 10 == 0:
+        plot_curves(log, args.out / "curves.png")
     return result
 
 

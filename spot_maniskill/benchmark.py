@@ -107,6 +107,7 @@ def run_one(job: dict) -> dict:
     from spot_maniskill.task import get_task
 
     row = {"scene": job["scene_key"], **{k: job[k] for k in ("planner", "seed", "placement")}}
+    t_job = time.perf_counter()
     try:
         scene = Scene.from_dict(job["scene_data"], source=job["scene_key"])  # no path: any node runs it
         row["plan_length_optimal"] = scene.meta.get("plan_length")
@@ -167,6 +168,7 @@ def run_one(job: dict) -> dict:
     except Exception as e:  # a benchmark records failures instead of dying on one scene
         row["error"] = f"{type(e).__name__}: {e}"
         row.setdefault("found", False)
+    row["wall_s"] = time.perf_counter() - t_job  # the whole job, a worker's first also making its env
     return row
 
 

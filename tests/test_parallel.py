@@ -16,7 +16,7 @@ from spot_maniskill.parallel import ParallelConfig, connect_ray, run_parallel
 
 ray = pytest.importorskip("ray")
 
-TIMING = ("planning_s", "timing")
+TIMING = ("planning_s", "timing", "wall_s")
 """Row fields that measure wall time: the only ones allowed to differ between runs."""
 
 
