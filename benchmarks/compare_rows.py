@@ -20,7 +20,9 @@ TIMING = ("planning_s", "timing", "wall_s", "exec_open_s", "exec_closed_s")
 
 def load(run: Path) -> dict[tuple, dict]:
     rows = [json.loads(line) for line in (run / "rows.jsonl").read_text().splitlines() if line.strip()]
-    return {(r["scene"], r["planner"], r["seed"]): {k: v for k, v in r.items() if k not in TIMING} for r in rows}
+    return {
+        (r["scene"], r["planner"], r["seed"]): {k: v for k, v in r.items() if k not in TIMING} for r in rows
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +36,9 @@ def main(argv: list[str] | None = None) -> int:
         if key not in a or key not in b:
             differ.append((key, ["missing in " + (str(args.a) if key not in a else str(args.b))]))
         elif a[key] != b[key]:
-            differ.append((key, sorted(k for k in set(a[key]) | set(b[key]) if a[key].get(k) != b[key].get(k))))
+            differ.append(
+                (key, sorted(k for k in set(a[key]) | set(b[key]) if a[key].get(k) != b[key].get(k)))
+            )
     walls = [json.loads((r / "results.json").read_text())["info"]["wall_s"] for r in (args.a, args.b)]
     print(f"{len(set(a) | set(b))} rows, {len(differ)} differ (timing fields aside)")
     for key, fields in differ[:10]:

@@ -2,7 +2,7 @@
 (reach, grasp, lift, place the next object) and ``success_once`` move against env steps.
 
     .venv/bin/python benchmarks/ppo_state.py --env SpotBlockStacking --kwarg sampler=plan_length \\
-        --kwarg plan_length=1 --total-steps 150000 --out benchmarks/results/ppo_state_blocks_len1
+        --kwarg plan_length=3 --total-steps 300000 --out benchmarks/results/ppo_state_blocks_len3
 
 A shaping check of `compute_dense_reward`, not a solution of the task: the tasks need several
 pick-and-place moves, far more than a short CPU run learns. ``--num-envs`` CPU envs run in one process
@@ -232,10 +232,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="SpotBlockStacking")
     p.add_argument("--total-steps", type=int, default=200_000)
-    p.add_argument("--num-envs", type=int, default=4)
-    p.add_argument("--episode-steps", type=int, default=100)
+    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--episode-steps", type=int, default=50)
     p.add_argument("--control-mode", default="pd_ee_delta_pos", help="the Panda's controller")
-    p.add_argument("--rollout", type=int, default=100, help="steps per env per update")
+    p.add_argument("--rollout", type=int, default=50, help="steps per env per update")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--gamma", type=float, default=0.8)
     p.add_argument("--gae-lambda", type=float, default=0.9)
