@@ -23,6 +23,8 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import signal
+import threading
 import time
 import traceback
 from collections import deque
@@ -197,15 +199,23 @@ def connect_ray(address: str = "auto", num_cpus: int | None = None) -> None:
     if ray.is_initialized():
         return
     quiet = dict(log_to_driver=False, logging_level="ERROR", include_dashboard=False)
-    if address == "local":
-        ray.init(num_cpus=num_cpus, **quiet)
-        return
+    # ray.init installs its own SIGTERM handler (exit 15): the caller's (a benchmark's "stop, write the
+    # aggregates, exit 130") must stay in charge
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        ray.init(address=address, **quiet)
-    except ConnectionError as e:
-        if address != "auto":
-            raise BackendUnavailable(f"no Ray cluster at {address!r}: {e}") from e
-        ray.init(num_cpus=num_cpus, **quiet)
+        if address == "local":
+            ray.init(num_cpus=num_cpus, **quiet)
+            return
+        try:
+            ray.init(address=address, **quiet)
+        except ConnectionError as e:
+            if address != "auto":
+                raise BackendUnavailable(f"no Ray cluster at {address!r}: {e}") from e
+            ray.init(num_cpus=num_cpus, **quiet)
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            for s, handler in handlers.items():
+                signal.signal(s, handler)
 
 
 def _run_ray(fn, items: list, config: ParallelConfig) -> Iterator[ItemResult]:

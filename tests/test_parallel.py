@@ -10,11 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import ray  # the test setup installs the cluster extra: its absence is a failure, not a skip
 
 from spot_maniskill import benchmark
 from spot_maniskill.parallel import ParallelConfig, connect_ray, run_parallel
-
-ray = pytest.importorskip("ray")
 
 TIMING = ("planning_s", "timing", "wall_s")
 """Row fields that measure wall time: the only ones allowed to differ between runs."""
@@ -148,3 +147,15 @@ def test_demonstrations_are_the_same_files_on_one_worker_and_on_two(tmp_path):
             assert sorted(x.files) == sorted(y.files)
             for k in x.files:
                 np.testing.assert_array_equal(x[k], y[k], err_msg=f"{a.name}: {k}")
+
+
+def test_the_default_path_does_not_import_ray():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import spot_maniskill.benchmark, spot_maniskill.learning.demos, "
+        "spot_maniskill.learning.mde_demos, spot_maniskill.parallel; print('ray' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
