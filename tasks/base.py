@@ -81,10 +81,12 @@ class SpotRearrangementEnv(BaseEnv):
                 f"{robot_uids!r}): its cameras, grasps and motion planner are set up for the Panda"
             )
         reward_mode = kwargs.get("reward_mode")
-        if reward_mode is not None and reward_mode not in self.SUPPORTED_REWARD_MODES:
+        supported = self.SUPPORTED_REWARD_MODES
+        if not self.has_dense_reward:  # a task without `_next_move` has no dense reward
+            supported = tuple(m for m in supported if "dense" not in m)
+        if reward_mode is not None and reward_mode not in supported:
             raise ValueError(
-                f"{name} supports reward_mode {', '.join(map(repr, self.SUPPORTED_REWARD_MODES))} "
-                f"(got {reward_mode!r})"
+                f"{name} supports reward_mode {', '.join(map(repr, supported))} (got {reward_mode!r})"
             )
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.objects: list[Actor] = []
@@ -359,25 +361,33 @@ class SpotRearrangementEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         """The TCP pose always; with a state obs mode also every object's pose (M x 7, flattened in id
-        order), the TCP-to-object offsets (M x 3), the task's goal (`_goal_obs`) and the move the dense
-        reward leads to (`_next_move`): the object as a one-hot, the TCP-to-it and it-to-target offsets,
+        order), the TCP-to-object offsets (M x 3), the task's goal (`_goal_obs`) and, for a task with a
+        dense reward, the move it leads to (`_next_move`): the object as a one-hot, the TCP-to-it and it-to-target offsets,
         as ManiSkill's own tasks give ``tcp_to_obj_pos`` and ``obj_to_goal_pos``. Point-cloud and image
         modes carry no object state: that is what the planner sees."""
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if "state" in self.obs_mode:
             poses = self.object_poses()  # (b, M, 7)
             b = torch.arange(poses.shape[0], device=self.device)
-            move = self._next_move(info)
-            next_pos = poses[b, move.obj, :3]
             obs.update(
                 object_pose=poses.reshape(len(b), -1),
                 tcp_to_object_pos=(poses[..., :3] - self.agent.tcp.pose.p[:, None]).reshape(len(b), -1),
                 **self._goal_obs(),
-                next_object=torch.nn.functional.one_hot(move.obj, poses.shape[1]).float(),
-                tcp_to_next_object_pos=next_pos - self.agent.tcp.pose.p,
-                next_object_to_target_pos=move.target - next_pos,
             )
+            if self.has_dense_reward:
+                move = self._next_move(info)
+                next_pos = poses[b, move.obj, :3]
+                obs.update(
+                    next_object=torch.nn.functional.one_hot(move.obj, poses.shape[1]).float(),
+                    tcp_to_next_object_pos=next_pos - self.agent.tcp.pose.p,
+                    next_object_to_target_pos=move.target - next_pos,
+                )
         return obs
+
+    @property
+    def has_dense_reward(self) -> bool:
+        """Whether the task defines `_next_move` (its dense reward and next-move observations)."""
+        return type(self)._next_move is not SpotRearrangementEnv._next_move
 
     def _goal_obs(self) -> dict[str, torch.Tensor]:
         """The episode's goal as (num_envs, n) float tensors, for state observations."""

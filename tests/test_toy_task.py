@@ -207,3 +207,8 @@ def test_a_toy_task_defined_in_one_file_plans_and_executes(toy_task):
         assert goal.goal(result.steps[-1].cloud)  # the goal on clouds agrees with the env
     finally:
         env.close()
+
+
+def test_a_task_without_a_next_move_refuses_dense_rewards_by_name(toy_task):
+    with pytest.raises(ValueError, match=r"supports reward_mode 'sparse', 'none' \(got 'dense'\)"):
+        make_env(TOY_ID, reward_mode="dense")
