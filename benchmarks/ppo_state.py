@@ -88,6 +88,25 @@ class Agent(nn.Module):
         return action, dist.log_prob(action).sum(-1), dist.entropy().sum(-1), self.value(x)
 
 
+class RunningNorm:
+    """Observations scaled by a running mean and variance (CleanRL's `NormalizeObservation`), clipped to
+    +-10: the state vector mixes joint angles (~1) with centimetre offsets, which would barely move an
+    unnormalized network's first layer."""
+
+    def __init__(self, n: int, clip: float = 10.0):
+        self.mean, self.var, self.count, self.clip = torch.zeros(n), torch.ones(n), 1e-4, clip
+
+    def __call__(self, x: torch.Tensor, update: bool = True) -> torch.Tensor:
+        if update:
+            m, v, k = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+            total = self.count + k
+            delta = m - self.mean
+            self.mean = self.mean + delta * k / total
+            self.var = (self.var * self.count + v * k + delta**2 * self.count * k / total) / total
+            self.count = total
+        return ((x - self.mean) / torch.sqrt(self.var + 1e-8)).clamp(-self.clip, self.clip)
+
+
 def stages_of(envs) -> np.ndarray:
     """(num_envs, 4) this step's reward stages of each env."""
     return np.array([[bool(e.unwrapped.reward_stages[s][0]) for s in STAGES] for e in envs.envs])
@@ -118,7 +137,8 @@ def train(args: argparse.Namespace) -> dict:
     act_buf, logp_buf = torch.zeros(T, N, n_act), torch.zeros(T, N)
     rew_buf, done_buf, val_buf = torch.zeros(T, N), torch.zeros(T, N), torch.zeros(T, N)
     obs, _ = envs.reset(seed=args.seed)
-    obs = torch.as_tensor(obs, dtype=torch.float32)
+    norm = RunningNorm(n_obs) if args.normalize_obs else (lambda x, update=True: x)
+    obs = norm(torch.as_tensor(obs, dtype=torch.float32))
     done = torch.zeros(N)
     steps, t0, log = 0, time.perf_counter(), []
     args.out.mkdir(parents=True, exist_ok=True)
@@ -138,7 +158,7 @@ def train(args: argparse.Namespace) -> dict:
                     for i in np.flatnonzero(ended):
                         successes.append(bool(info["final_info"]["episode"]["success_once"][i]))
                 rew_buf[t] = torch.as_tensor(reward, dtype=torch.float32)
-                obs = torch.as_tensor(nxt, dtype=torch.float32)
+                obs = norm(torch.as_tensor(nxt, dtype=torch.float32))
                 done = torch.as_tensor(ended, dtype=torch.float32)
             steps += T * N
             with torch.no_grad():  # GAE
@@ -242,6 +262,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=4)
     p.add_argument("--minibatches", type=int, default=4)
     p.add_argument("--clip", type=float, default=0.2)
+    p.add_argument(
+        "--normalize-obs",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="scale observations by their running mean and std (default off)",
+    )
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--kwarg", action="append", default=[], help="env keyword KEY=VALUE (repeatable)")
