@@ -108,7 +108,7 @@ def generate(
     depend on ``seed`` only (not on the worker count or backend). Raises `GenerationError` naming the
     episodes that failed, after the others are written."""
     env_id = resolve_env_id(env_name)
-    fn = partial(_write_one, env_id, env_kwargs, Path(out), moves, seed)
+    fn = partial(_write_one, env_id, env_kwargs, Path(out).resolve(), moves, seed)
     return run_episodes(fn, episodes, parallel or ParallelConfig(workers=1), f"demos {env_id}", progress)
 
 

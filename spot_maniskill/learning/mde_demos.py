@@ -197,7 +197,7 @@ def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p
         proposals=proposals, actions=actions, k=k, p_perturb=p_perturb, max_offset=max_offset, p_any=p_any,
         carry=carry, p_loaded=p_loaded,
     )  # fmt: skip
-    fn = partial(_write_one, env_id, Path(out), settings, seed)
+    fn = partial(_write_one, env_id, Path(out).resolve(), settings, seed)
     config = parallel or ParallelConfig(workers=1)
     return run_episodes(fn, episodes, config, f"mde samples {env_id}", progress)
 
