@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import statistics
@@ -40,11 +39,11 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill.benchmark import plan_fields
+from spot_maniskill.parallel import add_parallel_arguments, config_from_args, run_parallel
 from spot_maniskill.planners.collision import disc_host
 from spot_maniskill.suites import SCENES_DIR
 from spot_maniskill.tasks.table_bussing.samplers import plan_lengths, successors
 
-_ENV = {}
 MAX_DROP_COLLISION = 0.1
 """A child whose moved points collide more than this (drop ratio) is not read as stacked: its boxes
 overlap a neighbour's without resting on it."""
@@ -195,22 +194,20 @@ def run_one(job: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from spot_maniskill.envs import make_env
+    from spot_maniskill.envs import worker_env
     from spot_maniskill.observation import observe
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.scene import Scene
 
-    scene = Scene.load(job["scene"])
-    if "env" not in _ENV:
-        _ENV["env"] = make_env(scene.env_id)
-    env = _ENV["env"]
+    scene = Scene.from_dict(job["scene_data"], source=job["key"])
+    env = worker_env(scene.env_id)
     row = {
         "scene": job["key"],
         "variant": scene.meta.get("variant"),
         "plan_length_optimal": scene.meta.get("plan_length"),
     }
     try:
-        obs, _ = env.reset(seed=job["seed"], options={"scene": scene})
+        obs, _ = env.reset(seed=job["seed"], options={"scene": scene, "reconfigure": True})
         cloud = observe(env, obs)
         planner = build_planner(scene.env_id, scene.goal)
         search = planner.search(cloud, np.random.default_rng(job["seed"]))
@@ -312,18 +309,25 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--suite", nargs="+", required=True, help="scene folders (searched recursively) or files")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
+    add_parallel_arguments(p)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
+    parallel = config_from_args(p, args)
     files = scene_files(args.suite)
     if not files:
         p.error("no scene files found")
     args.out.mkdir(parents=True, exist_ok=True)
-    jobs = [{"key": k, "scene": str(f), "seed": args.seed} for k, f in files]
+    jobs = [{"key": k, "scene_data": json.loads(f.read_text()), "seed": args.seed} for k, f in files]
     t0 = time.perf_counter()
     rows = []
-    with (args.out / "rows.jsonl").open("w") as fh, mp.get_context("spawn").Pool(args.workers) as pool:
-        for i, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
+    with (args.out / "rows.jsonl").open("w") as fh:
+        for i, r in enumerate(run_parallel(run_one, jobs, parallel), 1):
+            job = jobs[r.index]
+            meta = job["scene_data"].get("meta", {})
+            row = r.value
+            if r.error is not None:  # its worker crashed: a row all the same
+                row = {"scene": job["key"], "variant": meta.get("variant"), "error": r.error}
+                row["plan_length_optimal"] = meta.get("plan_length")
             rows.append(row)
             fh.write(json.dumps(row) + "\n")
             fh.flush()
@@ -333,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
         "suites": args.suite,
         "seed": args.seed,
         "workers": args.workers,
+        "backend": args.backend,
         "wall_s": time.perf_counter() - t0,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, no GPU",
     }
