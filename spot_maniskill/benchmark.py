@@ -564,10 +564,10 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     scene_data = {key: json.loads(f.read_text()) for key, f in scenes.items()}
     jobs = [
-        dict(scene=str(f), scene_key=key, scene_data=scene_data[key], planner=pl, seed=seed, **settings)
+        dict(scene_key=key, scene_data=scene_data[key], planner=pl, seed=seed, **settings)
         for pl in planners
         for seed in seeds
-        for key, f in scenes.items()
+        for key in scenes
     ]
     keys = [(j["scene_key"], j["planner"], j["seed"]) for j in jobs]  # row_key of their rows
     have = {row_key(r): "error" in r for r in latest_rows(rows, keys)}  # key -> only an error row so far

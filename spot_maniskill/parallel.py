@@ -230,7 +230,7 @@ def _run_ray(fn, items: list, config: ParallelConfig) -> Iterator[ItemResult]:
     starting: dict = {}  # the ping ObjectRef of an actor not yet up -> its item's ObjectRef
 
     def submit(actor, new: bool = False) -> None:
-        if not pending:
+        if not pending:  # nothing left for this actor
             ray.kill(actor)
             return
         i = pending.popleft()
@@ -246,7 +246,8 @@ def _run_ray(fn, items: list, config: ParallelConfig) -> Iterator[ItemResult]:
         retry = attempts[i] <= config.retries
         if retry:
             pending.appendleft(i)
-        submit(worker_cls.remote(), new=True)
+        if pending:
+            submit(worker_cls.remote(), new=True)
         return None if retry else ItemResult(i, error=why, attempts=attempts[i])
 
     try:
