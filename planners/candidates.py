@@ -10,7 +10,7 @@ implementation:
     g_step = action_cost + w_c (pick + drop) + w_d deviation + w_p (1 - p_obj p_T)
 
 Top-down feasibility (`Feasibility`, from `CollisionConfig`) drops placements instead of costing them:
-lowered into or under another object (``max_overhang``), resting on a host whose class does not carry
+lowered into, under or over another object (``max_overhang``), resting on a host whose class does not carry
 them (``accepts``), or resting off their host's footprint or axis (``support_tolerance``). With any of
 these on, the placement suggester is asked for 2k placements per object and the first k feasible ones are
 kept, their probabilities renormalised; the pruned counts in `SearchStats` cover the first k proposals.
@@ -28,6 +28,7 @@ from spot_maniskill.planners.collision import (
     CollisionConfig,
     VoxelCollision,
     disc_host,
+    lowered_over,
     lowered_under,
     off_centre,
     rests_on,
@@ -167,14 +168,17 @@ class Feasibility:
     def verdicts(self, boxes: np.ndarray, j: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The host column (B,) that object ``j`` rests on in each arrangement ``boxes`` (B, M, 2, 3) (-1:
         none) and, per active check ("overhang", "class", "centred"), whether each placement passes it."""
-        passes = {}
-        if self.max_overhang is not None:
-            passes["overhang"] = ~lowered_under(boxes, j, self.max_overhang, self.overhang_gap)
         # with centred support, objects are round and the host is read from footprint discs
         if self.support_tolerance is None:
             host = rests_on(boxes, j)
         else:
             host = disc_host(boxes, self.radius, j)
+        passes = {}
+        if self.max_overhang is not None:
+            passes["overhang"] = ~(
+                lowered_under(boxes, j, self.max_overhang, self.overhang_gap)
+                | lowered_over(boxes, j, self.overhang_gap, host)
+            )
         if self.accepted is not None:
             passes["class"] = (host < 0) | self.accepted[np.maximum(host, 0), j]
         if self.support_tolerance is not None:

@@ -56,7 +56,9 @@ class CollisionConfig:
     """Top-down placement feasibility (m): a placement is dropped, not just costed, when its box reaches more
     than this far, in both x and y, under the box of another object whose bottom is ``overhang_gap`` above
     its own, i.e. it would be lowered into or under that object (a plate slid under the rim of a plate
-    lying on a bowl tips it over). Boxes, not voxels: a lifted dish shows few points on its underside.
+    lying on a bowl tips it over), or when it would come down over an object standing on its level
+    (`lowered_over`: a bowl seen only from outside, its inside hidden under a lid, shows no points a cup
+    inside it would hit). Boxes, not voxels: a lifted dish shows few points on its underside.
     None: off (SPOT's original implementation has only the soft ratio)."""
     overhang_gap: float = 0.01
     """Objects whose bottom is less than this above the placed object's bottom stand beside it, not over it."""
@@ -192,6 +194,27 @@ def lowered_under(boxes: np.ndarray, j: int, depth: float, gap: float) -> np.nda
     above = boxes[:, :, 0, 2] > placed[:, :, 0, 2] + gap  # (B, M)
     hit = (overlap > depth).all(-1) & above
     hit[:, j] = False
+    return hit.any(-1)
+
+
+def lowered_over(boxes: np.ndarray, j: int, gap: float, host: np.ndarray) -> np.ndarray:
+    """(B,) whether object ``j``'s box in each candidate arrangement (B, M, 2, 3), resting on column
+    ``host[b]`` (-1: the table), comes down over another object: one standing on that host (its bottom
+    above the host's) or on the table, at ``j``'s level (its bottom less than ``gap`` above ``j``'s), with
+    its xy centre inside ``j``'s footprint box and its top more than ``gap`` above ``j``'s bottom, so that
+    it would end up inside ``j`` (a bowl lowered around a cup). The dishes a nested object goes into lie
+    at or below its host's bottom and do not count."""
+    placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
+    rows = np.arange(len(boxes))
+    c = 0.5 * (boxes[:, :, 0, :2] + boxes[:, :, 1, :2])  # (B, M, 2)
+    inside = ((c > placed[:, :, 0, :2]) & (c < placed[:, :, 1, :2])).all(-1)
+    bottom, other_bottom = placed[:, :, 0, 2], boxes[:, :, 0, 2]
+    base = np.where(host >= 0, boxes[rows, np.maximum(host, 0), 0, 2], -np.inf)[:, None]
+    level = (other_bottom > base) & (other_bottom < bottom + gap) & (boxes[:, :, 1, 2] > bottom + gap)
+    hit = inside & level
+    hit[:, j] = False
+    on = host >= 0
+    hit[rows[on], host[on]] = False
     return hit.any(-1)
 
 

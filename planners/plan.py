@@ -49,7 +49,7 @@ class SearchStats:
     objects_pruned: int = 0
     """Objects skipped at an expansion because the object suggester gave them too little probability."""
     overhang_pruned: int = 0
-    """Placements dropped as lowered into or under another object (`CollisionConfig.max_overhang`)."""
+    """Placements dropped as lowered into, under or over another object (`CollisionConfig.max_overhang`)."""
     host_pruned: int = 0
     """Placements dropped as resting on an object whose class does not accept them (`CollisionConfig.accepts`)."""
     off_centre_pruned: int = 0

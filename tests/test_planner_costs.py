@@ -291,6 +291,39 @@ def test_packing_footprint_must_lie_on_the_board():
     assert ConstrainedPackingGoal().goal(packing_scene({0: (0.22, 0.0)}, {}))
 
 
+def test_lowered_over_flags_a_bowl_lowered_around_a_cup_but_not_nesting_or_its_host():
+    from spot_maniskill.planners.collision import lowered_over
+
+    plate = np.array([[-0.11, -0.11, 0.0], [0.11, 0.11, 0.025]])
+    cup = np.array([[-0.04, -0.04, 0.005], [0.04, 0.04, 0.085]])  # standing on the plate's floor
+    bowl_on_plate = np.array([[-0.07, -0.07, 0.005], [0.07, 0.07, 0.065]])
+    candidates = {  # column 0 is placed; columns 1, 2 stay; host is where column 0 rests
+        "bowl around the cup": ((bowl_on_plate, plate, cup), 1),
+        "bowl on the plate, cup beside it": ((bowl_on_plate, plate, cup + [0.2, 0.0, 0.0]), 1),
+        "cup into a bowl on the plate": ((cup + [0, 0, 0.004], plate, bowl_on_plate), 2),
+        "plate nested on a plate": ((plate + [0, 0, 0.005], plate, cup + [0.3, 0.0, 0.0]), 1),
+        "bowl on the table around a cup": (
+            (bowl_on_plate - [0, 0, 0.005], cup - [0, 0, 0.005], plate + [0.3, 0, 0]),
+            -1,
+        ),
+        "cup into a bowl on a raised plate": (
+            (cup + [0, 0, 0.009], plate + [0, 0, 0.005], bowl_on_plate + [0, 0, 0.005]),
+            2,
+        ),
+    }
+    boxes = np.stack([np.stack(b) for b, _ in candidates.values()])  # (6, 3, 2, 3)
+    host = np.array([h for _, h in candidates.values()])
+    hit = lowered_over(boxes, 0, gap=0.01, host=host)
+    assert dict(zip(candidates, hit.tolist(), strict=True)) == {
+        "bowl around the cup": True,
+        "bowl on the plate, cup beside it": False,
+        "cup into a bowl on the plate": False,
+        "plate nested on a plate": False,
+        "bowl on the table around a cup": True,
+        "cup into a bowl on a raised plate": False,
+    }
+
+
 def test_lowered_under_flags_placements_into_or_under_a_raised_object():
     from spot_maniskill.planners.collision import lowered_under
 
