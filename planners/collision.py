@@ -199,15 +199,16 @@ def lowered_under(boxes: np.ndarray, j: int, depth: float, gap: float) -> np.nda
 
 def lowered_over(boxes: np.ndarray, j: int, gap: float, host: np.ndarray) -> np.ndarray:
     """(B,) whether object ``j``'s box in each candidate arrangement (B, M, 2, 3), resting on column
-    ``host[b]`` (-1: the table), comes down over another object: one standing on that host (its bottom
-    above the host's) or on the table, at ``j``'s level (its bottom less than ``gap`` above ``j``'s), with
-    its xy centre inside ``j``'s footprint box and its top more than ``gap`` above ``j``'s bottom, so that
-    it would end up inside ``j`` (a bowl lowered around a cup). The dishes a nested object goes into lie
-    at or below its host's bottom and do not count."""
+    ``host[b]`` (-1: the table), comes down over another object: a smaller one, its footprint box inside
+    ``j``'s (within ``gap``), standing on that host (its bottom above the host's) or on the table, at
+    ``j``'s level (its bottom less than ``gap`` above ``j``'s) and with its top more than ``gap`` above
+    ``j``'s bottom, so that it would end up inside ``j`` (a bowl lowered around a cup). What a nested
+    object goes into is wider than it, or lies at or below its host's bottom."""
     placed = boxes[:, j : j + 1]  # (B, 1, 2, 3)
     rows = np.arange(len(boxes))
-    c = 0.5 * (boxes[:, :, 0, :2] + boxes[:, :, 1, :2])  # (B, M, 2)
-    inside = ((c > placed[:, :, 0, :2]) & (c < placed[:, :, 1, :2])).all(-1)
+    inside = (
+        (boxes[:, :, 0, :2] > placed[:, :, 0, :2] - gap) & (boxes[:, :, 1, :2] < placed[:, :, 1, :2] + gap)
+    ).all(-1)
     bottom, other_bottom = placed[:, :, 0, 2], boxes[:, :, 0, 2]
     base = np.where(host >= 0, boxes[rows, np.maximum(host, 0), 0, 2], -np.inf)[:, None]
     level = (other_bottom > base) & (other_bottom < bottom + gap) & (boxes[:, :, 1, 2] > bottom + gap)

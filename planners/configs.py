@@ -37,7 +37,7 @@ class PlannerConfig:
     beam_key: str = "h"
     """Beam ranking: "h" (paper) or "f" (GreedyRollout in SPOT's original code)."""
     k: int = 10
-    """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 3 bussing)."""
+    """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 4 bussing)."""
     max_expansions: int = 200
     max_seconds: float | None = None
     """Wall-time budget of one planning call (None: expansions only). A search out of time stops with

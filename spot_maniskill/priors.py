@@ -27,7 +27,7 @@ PRIORS: dict[str, str] = {
     "class_rules": "a placement resting on a dish whose class does not accept it is dropped (a cup carries "
     "nothing)",
     "centred_support": "a placement resting on a dish off the dish's axis is dropped",
-    "top_down": "a placement lowered into or under an object standing higher, or down over one standing on its level, is dropped",
+    "top_down": "a placement lowered into or under an object standing higher, or down over a smaller one standing on its host (a bowl around a cup), is dropped",
 }
 """Prior name -> what it does."""
 

@@ -118,6 +118,10 @@ def test_a_dish_snapped_onto_a_tower_rests_in_its_top_dish_even_where_its_points
         "table_bussing/diagnose/two_plates/len4/002.json",  # was pruned:centred: a plate onto the reference
         # was never_proposed: bowl, plate, reference, cup; h now counts the cup's two moves (78 expansions)
         "table_bussing/diagnose/two_plates/len5/002.json",
+        # with 3 placements per object: never_proposed, a bowl into the bowl on the reference; and
+        # pruned:centred, the plate and the bowl proposed onto the reference only half on it
+        "table_bussing/holdout/two_bowls/len5/009.json",
+        "table_bussing/holdout/two_plates/len5/005.json",
     ],
 )
 def test_start_states_of_the_failing_kinds_plan_within_the_budget(scene, bussing_env):
@@ -138,3 +142,29 @@ def bussing_env():
     env = make_env(BUSSING)
     yield env
     env.close()
+
+
+@pytest.mark.sim
+def test_a_bowl_seen_under_a_lid_is_not_lowered_around_the_cup(bussing_env):
+    """A bowl under a plate lying on it like a lid shows only its outside, so a plan could put the cup on
+    the plate first and then lower the bowl around it without any point colliding (the bowl then sat on
+    the cup and the episode failed). The top-down prior's `lowered_over` drops such placements: no step
+    of the plan comes down over an object standing on its host."""
+    from spot_maniskill.observation import observe
+    from spot_maniskill.planners.collision import disc_host, lowered_over
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.shapes import object_boxes
+    from spot_maniskill.suites import SCENES_DIR
+
+    s = Scene.load(SCENES_DIR / "table_bussing/holdout/two_plates/len3/001.json")
+    assert s.meta["towers"] == [[3], [2, 1], [0]]  # cup; bowl under plate 1; the reference
+    obs, _ = bussing_env.reset(seed=0, options={"scene": s})
+    plan = build_planner(BUSSING, s.goal).plan(observe(bussing_env, obs), np.random.default_rng(0))
+    assert plan.found
+    ids = plan.initial.known_movable_ids
+    first = object_boxes(plan.initial, ids)
+    radius = 0.25 * (first[:, 1, :2] - first[:, 0, :2]).sum(-1)  # as the search reads footprints
+    for i, step in enumerate(plan.steps, 1):
+        boxes = object_boxes(plan.cloud_after(i), ids)[None]
+        j = ids.index(step.object_id)
+        assert not lowered_over(boxes, j, 0.01, disc_host(boxes, radius, j))[0], plan.describe()

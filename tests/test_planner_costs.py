@@ -306,12 +306,14 @@ def test_lowered_over_flags_a_bowl_lowered_around_a_cup_but_not_nesting_or_its_h
             (bowl_on_plate - [0, 0, 0.005], cup - [0, 0, 0.005], plate + [0.3, 0, 0]),
             -1,
         ),
+        # a plate lying on a bowl's rim, seen from above: its lowest visible point is above the cup's bottom
+        "cup onto a lid plate": ((cup + [0, 0, 0.064], bowl_on_plate, plate + [0, 0, 0.0695]), 1),
         "cup into a bowl on a raised plate": (
             (cup + [0, 0, 0.009], plate + [0, 0, 0.005], bowl_on_plate + [0, 0, 0.005]),
             2,
         ),
     }
-    boxes = np.stack([np.stack(b) for b, _ in candidates.values()])  # (6, 3, 2, 3)
+    boxes = np.stack([np.stack(b) for b, _ in candidates.values()])  # (7, 3, 2, 3)
     host = np.array([h for _, h in candidates.values()])
     hit = lowered_over(boxes, 0, gap=0.01, host=host)
     assert dict(zip(candidates, hit.tolist(), strict=True)) == {
@@ -319,6 +321,7 @@ def test_lowered_over_flags_a_bowl_lowered_around_a_cup_but_not_nesting_or_its_h
         "bowl on the plate, cup beside it": False,
         "cup into a bowl on the plate": False,
         "plate nested on a plate": False,
+        "cup onto a lid plate": False,
         "bowl on the table around a cup": True,
         "cup into a bowl on a raised plate": False,
     }
