@@ -19,8 +19,8 @@ TASK = TaskDefinition(
     env_class=SpotTableBussingEnv,
     make_goal=make_goal,
     scene_folder="table_bussing",
-    # With 3 placements per object the needed one (a bowl into the bowl on the reference, a plate or bowl
-    # onto the reference from the table) was missing in 4 of the 5 failed searches of 200 fresh scenes.
+    # With 4 placements per object instead of 3, 4 of the 5 failed searches of 200 fresh scenes plan (a bowl
+    # into the bowl on the reference, a plate or bowl onto the reference from the table).
     placements_per_object=4,
     # Fresh scenes that plan need at most ~120 expansions (both 200-scene suites); at ~0.12 s an expansion
     # on one core, a search that finds nothing reports "no plan" in ~20 s instead of ~30.
