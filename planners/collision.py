@@ -56,7 +56,7 @@ class CollisionConfig:
     """Top-down placement feasibility (m): a placement is dropped, not just costed, when its box reaches more
     than this far, in both x and y, under the box of another object whose bottom is ``overhang_gap`` above
     its own, i.e. it would be lowered into or under that object (a plate slid under the rim of a plate
-    lying on a bowl tips it over), or when it would come down over an object standing on its level
+    lying on a bowl tips it over), or when it would come down over a smaller object standing on its host
     (`lowered_over`: a bowl seen only from outside, its inside hidden under a lid, shows no points a cup
     inside it would hit). Boxes, not voxels: a lifted dish shows few points on its underside.
     None: off (SPOT's original implementation has only the soft ratio)."""
