@@ -209,12 +209,12 @@ def lowered_over(boxes: np.ndarray, j: int, gap: float, host: np.ndarray) -> np.
     inside = (
         (boxes[:, :, 0, :2] > placed[:, :, 0, :2] - gap) & (boxes[:, :, 1, :2] < placed[:, :, 1, :2] + gap)
     ).all(-1)
+    on = host >= 0
     bottom, other_bottom = placed[:, :, 0, 2], boxes[:, :, 0, 2]
-    base = np.where(host >= 0, boxes[rows, np.maximum(host, 0), 0, 2], -np.inf)[:, None]
+    base = np.where(on, boxes[rows, np.maximum(host, 0), 0, 2], -np.inf)[:, None]
     level = (other_bottom > base) & (other_bottom < bottom + gap) & (boxes[:, :, 1, 2] > bottom + gap)
     hit = inside & level
     hit[:, j] = False
-    on = host >= 0
     hit[rows[on], host[on]] = False
     return hit.any(-1)
 

@@ -213,7 +213,7 @@ class SpotRearrangementEnv(BaseEnv):
 
     def _dense_reward(self, info: dict) -> tuple[torch.Tensor, float]:
         """(the dense reward (num_envs,), its maximum) of `compute_dense_reward`."""
-        move = self._next_move(info)
+        move = self._step_next_move(info)
         b = torch.arange(self.num_envs, device=self.device)
         pos = self.object_poses()[b, move.obj, :3]
         to_object = torch.linalg.norm(self.agent.tcp.pose.p - pos, dim=1)
@@ -233,6 +233,14 @@ class SpotRearrangementEnv(BaseEnv):
     def _next_move(self, info: dict) -> NextMove:
         """The move the dense reward leads to, from the simulator state and ``info`` (`evaluate`)."""
         raise NotImplementedError
+
+    def _step_next_move(self, info: dict) -> NextMove:
+        """`_next_move` once per step: ManiSkill's ``step`` hands the same ``info`` to the observation and
+        to the reward, so the second asks for the move the first computed."""
+        cached = getattr(self, "_next_move_of_info", None)
+        if cached is None or cached[0] is not info:
+            self._next_move_of_info = cached = (info, self._next_move(info))
+        return cached[1]
 
     # --- task interface --------------------------------------------------------------------------
     object_classes: tuple[str, ...] = ()
@@ -375,7 +383,7 @@ class SpotRearrangementEnv(BaseEnv):
                 **self._goal_obs(),
             )
             if self.has_dense_reward:
-                move = self._next_move(info)
+                move = self._step_next_move(info)
                 next_pos = poses[b, move.obj, :3]
                 obs.update(
                     next_object=torch.nn.functional.one_hot(move.obj, poses.shape[1]).float(),
