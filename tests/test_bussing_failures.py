@@ -116,17 +116,17 @@ def test_a_dish_snapped_onto_a_tower_rests_in_its_top_dish_even_where_its_points
         "table_bussing/diagnose/two_bowls/len4/004.json",  # was wrong_height: a cup onto plate-bowl-bowl
         "table_bussing/diagnose/two_plates/len4/022.json",  # was wrong_height: a cup onto plate-bowl-plate
         "table_bussing/diagnose/two_plates/len4/002.json",  # was pruned:centred: a plate onto the reference
-        # was never_proposed: bowl, plate, reference, cup; h now counts the cup's two moves. It plans with
-        # 3 placements per object (69 expansions) but not with 4, the default: the search then spends its
-        # budget elsewhere (BENCHMARKS.md, suite D). Strict: the day it plans again this test says so.
-        pytest.param(
-            "table_bussing/diagnose/two_plates/len5/002.json",
-            marks=pytest.mark.xfail(strict=True, reason="no plan with 4 placements per object"),
-        ),
+        # was never_proposed: bowl, plate, reference, cup; h now counts the cup's two moves
+        "table_bussing/diagnose/two_plates/len5/002.json",
         # with 3 placements per object: never_proposed, a bowl into the bowl on the reference; and
         # pruned:centred, the plate and the bowl proposed onto the reference only half on it
         "table_bussing/holdout/two_bowls/len5/009.json",
         "table_bussing/holdout/two_plates/len5/005.json",
+        # with a 5 % mode floor: never_proposed, the cup into the bowl topping reference-plate-bowl, and a
+        # bowl into the bowl on the reference; pruned:centred, plate 1 onto the bowl on the reference
+        "table_bussing/report/two_plates/len5/007.json",
+        "table_bussing/two_bowls/len5/004.json",
+        "table_bussing/report/two_plates/len5/011.json",
     ],
 )
 def test_start_states_of_the_failing_kinds_plan_within_the_budget(scene, bussing_env):

@@ -207,6 +207,49 @@ def test_grasps_near_a_failed_one_are_tried_last():
     assert all(np.linalg.norm(g.tcp[:3, 3] - failed) < 1e-9 for g in last_two)
 
 
+def test_pinches_whose_outer_finger_comes_down_on_a_neighbour_are_tried_last(packing):
+    """A cup standing 1.8 cm from a bowl's lip on the far side from the robot: the far-side pinch's
+    outer finger, pre-shaped to 0.9 x the rim radius, would come down inside the cup (what the voxelised
+    obstacle points let through) and drag its wall along as it closes, so a pinch round the lip whose
+    fingers clear the cup comes first."""
+    import dataclasses
+
+    from spot_maniskill.execution.executor import ExecutorConfig
+    from spot_maniskill.execution.grasps import fingers_blocked
+
+    def dish(centre, radius, height, n=600):
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        ring = np.column_stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)])
+        return np.concatenate([np.column_stack([ring, np.full(n, z)]) for z in np.linspace(0, height, 8)])
+
+    bowl_centre = np.array([-0.114, -0.2])
+    away = (bowl_centre - [-0.615, 0.0]) / np.linalg.norm(bowl_centre - [-0.615, 0.0])
+    cup_centre = bowl_centre + (0.075 + 0.018 + 0.038) * away
+    bowl, cup = dish(bowl_centre, 0.075, 0.065), dish(cup_centre, 0.038, 0.085)
+    cands = grasp_candidates("bowl", bowl)
+    ex = StepExecutor(packing, ExecutorConfig(rim_opening=0.9, finger_clearance=0.005))
+    opening = ex.pregrasp_opening(cands[0])
+    assert opening == pytest.approx(0.9 * cands[0].info["rim_radius"])
+    assert fingers_blocked(cands[0], opening, cup, 0.06, 0.005)  # the far-side pinch lands in the cup
+    assert not fingers_blocked(cands[0], opening, cup[:0], 0.06, 0.005)
+    # coming down, the finger is inside the cup's hollow; its close sweeps the cup's near wall
+    assert not fingers_blocked(dataclasses.replace(cands[0], width=opening), opening, cup, 0.0, 0.005)
+    far = bowl_centre - 0.3 * away  # the same cup far away blocks nothing
+    assert not any(fingers_blocked(g, opening, cup - [*(cup_centre - far), 0], 0.06, 0.005) for g in cands)
+    clear = [g for g in cands if not fingers_blocked(g, opening, cup, 0.06, 0.005)]
+    assert 0 < len(clear) < len(cands)
+    for g in clear:  # what clears it is round the lip, away from the cup
+        assert np.linalg.norm(g.tcp[:2, 3] - cup_centre) > 0.038 + 0.5 * opening
+    # the executor's ordering: the clear pinches first, each group in the family's order
+    ordered = ex.clear_fingers_first(cands, cup)
+    assert ordered[: len(clear)] == clear
+    assert ordered[len(clear) :] == [g for g in cands if not any(g is c for c in clear)]
+    off = StepExecutor(packing, dataclasses.replace(ex.config, finger_clearance=None))
+    assert off.clear_fingers_first(cands, cup) == cands
+    open_fingers = StepExecutor(packing, dataclasses.replace(ex.config, rim_opening=None))
+    assert open_fingers.pregrasp_opening(cands[0]) == pytest.approx(0.08)  # no pre-shape: fully open
+
+
 # --- Chamfer distance -----------------------------------------------------------------------------------
 def _reference_unsquared_chamfer(a, b, reduce="mean"):
     """The closed loop's deviation (``reduce="min"``) and a step's ``StepResult.chamfer`` (``"mean"``):

@@ -41,6 +41,7 @@ from spot_maniskill.execution.grasps import (
     Grasp,
     GraspConfig,
     GraspError,
+    fingers_blocked,
     grasp_candidates,
     order_after_failures,
     upright_frame,
@@ -88,6 +89,10 @@ class ExecutorConfig:
     it 6 cm sideways). Relative to the radius because the rim estimate of a large, partly seen plate is
     less exact: a fixed 3 cm lets plate pinches miss the lip. None: fully open, one-step close."""
     soft_close_steps: int = 8
+    finger_clearance: float | None = None
+    """Grasps whose fingers, at their pre-grasp opening, would descend within this (m) of another
+    object's points (`grasps.fingers_blocked`) are tried after those that clear them, order otherwise
+    kept. None: off (candidates in the grasp family's order)."""
     settle_steps: int = 3
     """Extra steps holding a segment's last waypoint so the PD controller catches up."""
     min_grasp_width: float = 0.004
@@ -393,6 +398,7 @@ class StepExecutor:
         # every other object and the raised supports (a shelf) are obstacles; the table is not: mplib would
         # refuse grasps near it, and the arm never goes below its top
         others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
+        candidates = self.clear_fingers_first(candidates, others.points)
         placed = se3.apply(T, pts.astype(np.float64))
         has_obstacles = self.motion.set_obstacles(others.points)
 
@@ -472,6 +478,33 @@ class StepExecutor:
         result.phase = "done"
         return finish(True, "ok")
 
+    def preshape_opening(self, g: Grasp) -> float | None:
+        """Finger opening (m) a rim pinch pre-shapes to at the pre-grasp (`ExecutorConfig.rim_opening`);
+        None where the fingers stay as they are."""
+        cfg = self.config
+        if g.kind != "rim" or cfg.rim_opening is None or "rim_radius" not in g.info:
+            return None
+        return min(GRIPPER_MAX_OPENING, cfg.rim_opening * g.info["rim_radius"])
+
+    def pregrasp_opening(self, g: Grasp) -> float:
+        """Finger opening (m) on the descent to ``g``: the pre-shape, else fully open (an overestimate after
+        a partial release, `release_margin`)."""
+        opening = self.preshape_opening(g)
+        return GRIPPER_MAX_OPENING if opening is None else opening
+
+    def clear_fingers_first(self, candidates: list[Grasp], obstacles: np.ndarray) -> list[Grasp]:
+        """``candidates`` with those whose fingers would descend onto ``obstacles`` (world points of the
+        other objects; `ExecutorConfig.finger_clearance`) moved to the end, order otherwise kept."""
+        cfg = self.config
+        if cfg.finger_clearance is None:
+            return list(candidates)
+        return sorted(
+            candidates,
+            key=lambda g: fingers_blocked(
+                g, self.pregrasp_opening(g), obstacles, cfg.pregrasp_height, cfg.finger_clearance
+            ),
+        )
+
     def _segments(self, g: Grasp, T: np.ndarray, pts: np.ndarray, placed: np.ndarray, others: np.ndarray):
         cfg = self.config
         place = T @ g.tcp
@@ -487,8 +520,7 @@ class StepExecutor:
         lift_z = max(g.tcp[2, 3] + cfg.min_lift, clear_z)
         transit_z = max(place[2, 3] + cfg.pregrasp_height, lift_z)
         checked = not cfg.unchecked_descents
-        soft = g.kind == "rim" and cfg.rim_opening is not None and "rim_radius" in g.info
-        opening = min(GRIPPER_MAX_OPENING, cfg.rim_opening * g.info["rim_radius"]) if soft else None
+        opening = self.preshape_opening(g)
         segs = [
             _Segment(
                 "pregrasp",

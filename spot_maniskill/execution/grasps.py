@@ -37,6 +37,13 @@ from spot_maniskill.shapes import RIM_BAND, fit_circle, rim_points
 GRIPPER_MAX_OPENING = 0.08
 """Panda finger opening (m) when fully open."""
 
+FINGER_WIDTH = 0.022
+"""Panda finger extent (m) along the TCP's ortho axis (its collision boxes in ManiSkill's ``panda_v2``)."""
+FINGER_DEPTH = 0.026
+"""How far (m) a Panda finger's collision boxes reach outwards along the closing axis from its pad."""
+FINGER_SPAN = (-0.045, 0.0095)
+"""Extent (m) of a Panda finger along the TCP's approach axis (positive: beyond the TCP), tip included."""
+
 
 class GraspError(ValueError):
     """No grasp can be computed from these points (too few, too wide, unknown class)."""
@@ -346,6 +353,35 @@ def grasp_candidates(
     ref = closing_yaw(current_tcp) if current_tcp is not None else 0.0
     out = [t for g in base for t in (g, g.flipped())]
     return sorted(out, key=lambda t: (t.info.get("rank", 0), abs(float(se3.wrap_angle(t.closing_yaw - ref)))))
+
+
+def fingers_blocked(
+    grasp: Grasp, opening: float, points: np.ndarray, descent: float, margin: float, steps: int = 7
+) -> bool:
+    """Whether any of ``points`` (world, other objects) lies within ``margin`` of the volume the fingers
+    sweep: opened to ``opening`` (m) on the straight vertical descent from ``descent`` above ``grasp``, then
+    closing to the grasp's width. That is what the motion planner's voxelised, inflated obstacle points
+    let through: the outer finger of a bowl's pinch coming down inside a cup that stands 2 cm from the
+    lip, then dragging the cup's wall along as it closes."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return False
+    outer = 0.5 * opening + FINGER_DEPTH + margin
+    for dz in np.linspace(0.0, descent, steps):
+        tcp = np.array(grasp.tcp, dtype=np.float64, copy=True)
+        tcp[2, 3] += dz
+        inner = (0.5 * grasp.width if dz == 0.0 else 0.5 * opening) - margin
+        x, y, z = se3.apply(se3.invert(tcp), points).T
+        inside = (
+            (np.abs(x) <= 0.5 * FINGER_WIDTH + margin)
+            & (np.abs(y) >= inner)
+            & (np.abs(y) <= outer)
+            & (z >= FINGER_SPAN[0] - margin)
+            & (z <= FINGER_SPAN[1] + margin)
+        )
+        if inside.any():
+            return True
+    return False
 
 
 def order_after_failures(

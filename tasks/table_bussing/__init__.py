@@ -27,13 +27,17 @@ TASK = TaskDefinition(
     max_expansions=150,
     collision={"size_xy": 0.8},
     # Rim pinches pre-shape the fingers to 0.9 x the rim radius (a cup 3 cm, a bowl 6.5 cm, a plate fully
-    # open) and close from there over 8 control steps instead of closing 8 cm in one.
-    executor={"rim_opening": 0.9},
+    # open) and close from there over 8 control steps instead of closing 8 cm in one. Pinches whose outer
+    # finger would come down within 5 mm of a neighbour (a cup standing 2 cm from a bowl's lip) are tried
+    # last.
+    executor={"rim_opening": 0.9, "finger_clearance": 0.005},
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
     # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment
     # lose all k picks to the table or the fully visible plate, and without a radius a plate's table
-    # picks bunch within 3 cm of each other.
-    mode_sampling=ModeSampling(min_segment_mass=0.05, radius_scale=1.0),
+    # picks bunch within 3 cm of each other. With a 5 % floor, the last moves of 5-step scenes onto the
+    # top of a two- or three-dish tower (a cup into the bowl topping it, a bowl onto it) were never
+    # proposed; with 2 % they are.
+    mode_sampling=ModeSampling(min_segment_mass=0.02, radius_scale=1.0),
     # 4 objects: 3 is a clean move. With carried loads the raw labels reach 70, and scaled over that range
     # a dish that falls off its host (raw 4-5) would score only ~0.03.
     mde_labels=MDELabels(eps=0.01, clip_max=8.0),
