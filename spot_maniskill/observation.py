@@ -60,8 +60,16 @@ def cloud_from_observation(
     pos = np.searchsorted(lut_keys, seg)
     pos = np.clip(pos, 0, len(lut_keys) - 1)
     known = lut_keys[pos] == seg
-    xyz, ids = xyz[known], lut_vals[pos[known]]
+    return segmented_cloud(xyz[known], lut_vals[pos[known]], classes, config)
 
+
+def segmented_cloud(
+    xyz: np.ndarray, ids: np.ndarray, classes: dict[int, str], config: CloudConfig = CloudConfig()
+) -> SegmentedCloud:
+    """The planner's cloud from world points ``xyz`` (N, 3) labelled with object ids ``ids`` (N,; negative:
+    supports): supports cropped to the workspace and voxel subsampled, objects kept (or subsampled with
+    ``config.object_voxel``)."""
+    xyz, ids = np.asarray(xyz, dtype=np.float32), np.asarray(ids, dtype=np.int64)
     keep = []
     lo, hi = np.array(config.workspace_min), np.array(config.workspace_max)
     for oid in np.unique(ids):

@@ -1,0 +1,181 @@
+"""Demonstrations from RGB-D video: record task-agnostic moves carried out by the Panda, and extract the
+moves from the video files alone into the transition dataset the trainers read.
+
+    python -m spot_maniskill.learning.video_demos record --env SpotTableBussing --episodes 10 --moves 4 \\
+        --seed 0 --workers 2 --out data/video/SpotTableBussing-v1
+    python -m spot_maniskill.learning.video_demos extract --video data/video/SpotTableBussing-v1 \\
+        --out data/video_demos/SpotTableBussing-v1
+
+``record`` writes one folder per episode (``<env_id>__seed<seed>/``: per camera an mp4, 16-bit depth in
+millimetres and segmentation ids; calibration, segment labels, and the simulator's ground truth for
+evaluation; `spot_maniskill.video.rig`). The segmentation stream stands in for an open-vocabulary
+segmenter (Grounded-SAM in SPOT's pipeline). ``extract`` writes one demonstration file per episode
+(`spot_maniskill.learning.data` schema) and ``extraction.json``: every detected move with its quality, and
+what was dropped and why (`spot_maniskill.video.extract`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from functools import partial
+from pathlib import Path
+
+from spot_maniskill.envs import resolve_env_id, worker_env
+from spot_maniskill.parallel import (
+    GenerationError,
+    ParallelConfig,
+    add_parallel_arguments,
+    config_from_args,
+    progress_bar,
+    run_episodes,
+)
+from spot_maniskill.suites import parse_kwarg
+
+EXTRACTOR = "spot-maniskill video extraction v1 (LK tracks, RANSAC + SVD, point-to-plane ICP)"
+
+
+def episode_folder(out: Path, env_id: str, seed: int) -> Path:
+    return Path(out) / f"{env_id}__seed{seed}"
+
+
+def _record_one(env_id: str, env_kwargs: dict, out: Path, moves: int, seed: int, frame_every: int, e: int):
+    from spot_maniskill.learning.demos import episode_seed
+    from spot_maniskill.video.recorder import VIDEO_OBS_MODE, RecordConfig, record_episode
+
+    env = worker_env(env_id, control_mode="pd_joint_pos", obs_mode=VIDEO_OBS_MODE, **env_kwargs)
+    ep_seed = episode_seed(seed, e)
+    return record_episode(
+        env, episode_folder(out, env_id, ep_seed), ep_seed, moves, RecordConfig(frame_every=frame_every)
+    )
+
+
+def record(
+    env_name: str,
+    out: Path,
+    episodes: int,
+    moves: int,
+    seed: int,
+    frame_every: int = 2,
+    parallel: ParallelConfig | None = None,
+    progress: bool = True,
+    **env_kwargs,
+) -> list[Path]:
+    """Record ``episodes`` episodes of ``moves`` demonstrator moves; the folders depend on ``seed`` only."""
+    env_id = resolve_env_id(env_name)
+    fn = partial(_record_one, env_id, env_kwargs, Path(out).resolve(), moves, seed, frame_every)
+    return run_episodes(fn, episodes, parallel or ParallelConfig(workers=1), f"record {env_id}", progress)
+
+
+def episode_folders(video: Path) -> list[Path]:
+    """The recorded episode folders under ``video`` (itself, if it is one)."""
+    video = Path(video)
+    if (video / "calibration.json").is_file():
+        return [video]
+    return sorted(p for p in video.iterdir() if p.is_dir() and (p / "calibration.json").is_file())
+
+
+def extract(video: Path, out: Path, progress: bool = True) -> dict:
+    """Extract every episode under ``video`` into ``out``; the extraction report (also ``out/extraction.json``)."""
+    from spot_maniskill.learning.data import episode_path, write_episode
+    from spot_maniskill.video.extract import (
+        ExtractConfig,
+        config_json,
+        extract_moves,
+        load_episode,
+        transitions,
+    )
+
+    folders = episode_folders(video)
+    if not folders:
+        raise FileNotFoundError(f"{video}: no recorded episodes (folders with a calibration.json)")
+    config = ExtractConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"extractor": EXTRACTOR, "config": config_json(config), "episodes": []}
+    with progress_bar(len(folders), f"extract {Path(video).name}", disable=not progress) as bar:
+        for folder in folders:
+            ep = load_episode(folder)
+            moves = extract_moves(ep, config)
+            kept = transitions(ep, moves, config)
+            entry = {"folder": str(folder), "moves": [m.to_json() for m in moves], "file": None}
+            if kept:
+                meta = {"generator": EXTRACTOR, "video": str(folder)}
+                path = episode_path(out, kept[0].env_id, kept[0].seed)
+                entry["file"] = str(write_episode(path, kept, meta))
+            report["episodes"].append(entry)
+            bar.update(1)
+    moves = [m for e in report["episodes"] for m in e["moves"]]
+    dropped: dict[str, int] = {}
+    for m in moves:
+        if m["dropped"]:
+            dropped[m["dropped"]] = dropped.get(m["dropped"], 0) + 1
+    report["summary"] = {
+        "episodes": len(folders),
+        "moves": len(moves),
+        "kept": len(moves) - sum(dropped.values()),
+        "dropped": dropped,
+    }
+    (out / "extraction.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(
+        prog="python -m spot_maniskill.learning.video_demos", description=__doc__.splitlines()[0]
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("record", help="record demonstrator moves as RGB-D video")
+    r.add_argument("--env", required=True)
+    r.add_argument("--episodes", type=int, default=10)
+    r.add_argument("--moves", type=int, default=4)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument(
+        "--frame-every",
+        type=int,
+        default=2,
+        help="control steps per frame (20 Hz control; default 2: 10 fps)",
+    )
+    r.add_argument("--out", type=Path, required=True)
+    r.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
+    add_parallel_arguments(r, workers=1)
+    x = sub.add_parser("extract", help="extract the moves of recorded episodes into a demonstration dataset")
+    x.add_argument("--video", type=Path, required=True, help="a recorded episode folder, or a folder of them")
+    x.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+    if args.command == "record":
+        if args.episodes < 1 or args.moves < 1 or args.frame_every < 1:
+            p.error("--episodes, --moves and --frame-every must be positive")
+        env_kwargs = dict(map(parse_kwarg, args.kwarg))
+        parallel = config_from_args(p, args)
+        try:
+            paths = record(
+                args.env,
+                args.out,
+                args.episodes,
+                args.moves,
+                args.seed,
+                args.frame_every,
+                parallel,
+                **env_kwargs,
+            )
+        except GenerationError as e:
+            raise SystemExit(f"{p.prog}: {e}") from None
+        print(json.dumps({"episodes": len(paths), "out": str(args.out)}))
+        return
+    from spot_maniskill.video.rig import RigError
+
+    if not args.video.exists():
+        print(f"{p.prog}: --video {args.video}: no such folder", file=sys.stderr)
+        raise SystemExit(2)
+    try:
+        report = extract(args.video, args.out)
+    except (RigError, FileNotFoundError) as e:
+        print(f"{p.prog}: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print(json.dumps(report["summary"]))
+
+
+if __name__ == "__main__":
+    main()

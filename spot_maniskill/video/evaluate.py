@@ -1,0 +1,170 @@
+"""Extracted moves against the simulator's ground truth (``ground_truth.npz``, read only here, after the
+extraction).
+
+A true move is an object whose pose changed over one of the demonstrator's moves (its frames, from its
+start to the end of the rest after it) by at least ``MIN_TRUE_SHIFT`` or ``MIN_TRUE_TURN_DEG`` of visible
+rotation (tilt only for dishes): the commanded object, or one it knocked along. An extracted move matches
+an unmatched true move of the same object whose frames overlap its own; false moves match none. The error
+of a matched move is its transform against the true one between the same two frames
+(`rigid.transform_error`: distance of the object's centre, rotation angle modulo the class's symmetry).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from spot_maniskill import se3
+from spot_maniskill.video.extract import ExtractConfig, extract_moves, load_episode, visible_rotation_deg
+from spot_maniskill.video.rigid import transform_error
+
+MIN_TRUE_SHIFT = 0.01
+MIN_TRUE_TURN_DEG = 10.0
+
+
+def true_moves(folder: Path, classes: dict[int, str]) -> list[dict]:
+    """Every object that moved over each of the demonstrator's moves, from the ground truth."""
+    gt = np.load(Path(folder) / "ground_truth.npz")
+    poses, log = gt["poses"], json.loads(str(gt["moves"]))
+    out = []
+    for step in log:
+        f0, f1 = step["frames"]
+        for oid, cls in classes.items():
+            P0, P1 = se3.pose_to_matrix(poses[f0, oid]), se3.pose_to_matrix(poses[f1, oid])
+            T = P1 @ se3.invert(P0)
+            shift = float(np.linalg.norm(P1[:3, 3] - P0[:3, 3]))
+            if shift >= MIN_TRUE_SHIFT or visible_rotation_deg(T, cls) >= MIN_TRUE_TURN_DEG:
+                out.append(
+                    {
+                        "object": oid,
+                        "class": cls,
+                        "frames": [f0, f1],
+                        "commanded": oid == step["object"],
+                        "shift": shift,
+                    }
+                )
+    return out
+
+
+def evaluate_episode(folder: Path, config: ExtractConfig | None = None) -> list[dict]:
+    """Extract one episode, then judge it: a row per extracted move (matched or not, with its error) and
+    per true move it missed."""
+    t0 = time.perf_counter()
+    ep = load_episode(folder)
+    moves = extract_moves(ep, config or ExtractConfig())
+    seconds = time.perf_counter() - t0
+    poses = np.load(Path(folder) / "ground_truth.npz")["poses"]
+    truth = true_moves(folder, ep.objects)
+    matched_truth: set[int] = set()
+    rows = []
+    for m in moves:
+        a, b = m.movement.before, m.movement.after
+        match = next(
+            (
+                i
+                for i, t in enumerate(truth)
+                if i not in matched_truth
+                and t["object"] == m.object_id
+                and a <= t["frames"][1]
+                and t["frames"][0] <= b
+            ),
+            None,
+        )
+        row = {
+            "episode": Path(folder).name,
+            "object": m.object_id,
+            "class": m.object_class,
+            "before": a,
+            "after": b,
+            "dropped": m.dropped,
+            "quality": m.quality,
+            "matched": match is not None,
+        }
+        if match is not None:
+            matched_truth.add(match)
+            P0 = se3.pose_to_matrix(poses[a, m.object_id])
+            T_true = se3.pose_to_matrix(poses[b, m.object_id]) @ se3.invert(P0)
+            dt, dr = transform_error(m.transform, T_true, P0, m.object_class)
+            row.update(translation_error=dt, rotation_error_deg=dr, commanded=truth[match]["commanded"])
+        rows.append(row)
+    for i, t in enumerate(truth):
+        if i not in matched_truth:
+            rows.append(
+                {
+                    "episode": Path(folder).name,
+                    "object": t["object"],
+                    "class": t["class"],
+                    "missed": True,
+                    "frames": t["frames"],
+                    "commanded": t["commanded"],
+                    "shift": t["shift"],
+                }
+            )
+    for r in rows:
+        r["extract_s"] = seconds
+    return rows
+
+
+def _pct(values, q):
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+def summarize(rows: list[dict], info: dict) -> tuple[dict, str]:
+    """Recall, false moves, drops and error percentiles of `evaluate_episode` rows; (results, markdown)."""
+    extracted = [r for r in rows if not r.get("missed")]
+    matched = [r for r in extracted if r["matched"]]
+    missed = [r for r in rows if r.get("missed")]
+    n_true = len(matched) + len(missed)
+    kept = [r for r in matched if r["dropped"] is None]
+    dropped: dict[str, int] = {}
+    for r in extracted:
+        if r["dropped"]:
+            dropped[r["dropped"]] = dropped.get(r["dropped"], 0) + 1
+
+    def errors(rs):
+        t = [1000 * r["translation_error"] for r in rs]
+        a = [r["rotation_error_deg"] for r in rs]
+        return {
+            "n": len(rs),
+            "translation_mm_median": _pct(t, 50),
+            "translation_mm_p95": _pct(t, 95),
+            "rotation_deg_median": _pct(a, 50),
+            "rotation_deg_p95": _pct(a, 95),
+        }
+
+    agg = {
+        "info": info,
+        "true_moves": n_true,
+        "extracted": len(extracted),
+        "recall": len(matched) / n_true if n_true else float("nan"),
+        "false_moves": len(extracted) - len(matched),
+        "missed": [{k: r[k] for k in ("episode", "object", "class", "frames", "commanded")} for r in missed],
+        "dropped": dropped,
+        "errors_all_matched": errors(matched),
+        "errors_kept": errors(kept),
+        "init": {
+            k: sum(1 for r in matched if r["quality"].get("init") == k)
+            for k in ("tracks", "centroid", "none")
+        },
+    }
+    e, k = agg["errors_all_matched"], agg["errors_kept"]
+    md = [
+        f"## Video extraction against ground truth: {info['video']}",
+        "",
+        f"{info['episodes']} episodes; {info['machine']}; wall {info['wall_s'] / 60:.1f} min",
+        "",
+        f"**recall {len(matched)} / {n_true}** ({100 * agg['recall']:.1f} %), false moves {agg['false_moves']}, "
+        f"dropped {sum(dropped.values())} {dropped or ''}",
+        "",
+        "| moves | n | translation median / p95 (mm) | rotation median / p95 (deg) |",
+        "|---|---|---|---|",
+        f"| all matched | {e['n']} | {e['translation_mm_median']:.1f} / {e['translation_mm_p95']:.1f} | {e['rotation_deg_median']:.2f} / {e['rotation_deg_p95']:.2f} |",
+        f"| kept in the dataset | {k['n']} | {k['translation_mm_median']:.1f} / {k['translation_mm_p95']:.1f} | {k['rotation_deg_median']:.2f} / {k['rotation_deg_p95']:.2f} |",
+        "",
+        f"transforms started from tracks: {agg['init']['tracks']}, from the centroid shift: {agg['init']['centroid']}",
+        "",
+    ]
+    return agg, "\n".join(md)

@@ -1,0 +1,355 @@
+"""Single-object moves from a recorded RGB-D episode, read from its files alone (never ``ground_truth.npz``).
+
+1. Object masks per frame from the segmentation stream and its labels (the stand-in for an open-vocabulary
+   segmenter); robot pixels carry robot labels, so they are in no object's mask.
+2. Lucas-Kanade tracks per object and camera (`tracking`).
+3. Each object's speed per frame: the median 3D displacement of its tracks between consecutive frames
+   (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`); a
+   movement whose net displacement is below ``min_displacement`` (and rotation below ``min_rotation_deg``) is
+   a jitter, not a move.
+4. The transform of each movement: the tracks that span it give 3D correspondences between its last
+   stationary frame and the first one after it, fitted by RANSAC + SVD; with too few, the centroid shift of
+   the object's fused cloud starts it. ICP on the object's segmented clouds refines it. Solids of revolution
+   (dishes) have no visible yaw, so theirs comes from the tracks where they span the move and is otherwise
+   left at zero; errors are measured modulo that symmetry (`rigid.transform_error`).
+5. A transition per movement (cloud before, cloud after, moved object, transform) with its quality; those
+   below the bar (ICP fitness, residual) or overlapping another object's movement are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from spot_maniskill import se3
+from spot_maniskill.cloud import SegmentedCloud
+from spot_maniskill.learning.data import Transition
+from spot_maniskill.observation import CloudConfig, segmented_cloud
+from spot_maniskill.symmetry import symmetry_order, yaw_period
+from spot_maniskill.video.periods import Movement, PeriodConfig, movements
+from spot_maniskill.video.rig import Rig, RigError, lift_depth_image, lift_pixels, sample_depth
+from spot_maniskill.video.rigid import icp_refine, kabsch, ransac_rigid
+from spot_maniskill.video.tracking import TrackConfig, Tracks, track_object
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    tracks: TrackConfig = field(default_factory=TrackConfig)
+    periods: PeriodConfig = field(default_factory=PeriodConfig)
+    min_displacement: float = 0.01
+    """m: a movement that shifts the object's centroid less than this (and turns it less than
+    ``min_rotation_deg``) is not a move."""
+    min_rotation_deg: float = 10.0
+    ransac_threshold: float = 0.006
+    min_correspondences: int = 6
+    yaw_step_deg: float = 15.0
+    """Without track correspondences, ICP starts from the centroid shift at yaws this far apart."""
+    icp_distances: tuple[float, ...] = (0.02, 0.01, 0.005)
+    icp_voxel: float = 0.004
+    min_fitness: float = 0.5
+    """Quality bar: fraction of the object's points before the move that land within the finest ICP
+    distance of its points after it."""
+    max_rmse: float = 0.004
+    cloud: CloudConfig = field(default_factory=CloudConfig)
+    seed: int = 0
+
+
+@dataclass
+class Episode:
+    """The files of one recorded episode, loaded."""
+
+    folder: Path
+    rig: Rig
+    gray: dict[str, list[np.ndarray]]
+    depth: dict[str, np.ndarray]
+    segmentation: dict[str, np.ndarray]
+    objects: dict[int, str]
+    """Object id -> class, from the labels."""
+    segment_to_id: dict[int, int]
+    """Segment id -> object id (>= 0) or support id (< 0)."""
+    meta: dict
+
+    @property
+    def n_frames(self) -> int:
+        return len(next(iter(self.gray.values())))
+
+    def mask(self, uid: str, frame: int, object_id: int) -> np.ndarray:
+        seg = self.segmentation[uid][frame]
+        ids = [s for s, o in self.segment_to_id.items() if o == object_id]
+        return np.isin(seg, ids)
+
+    def object_points(self, frame: int, object_id: int) -> np.ndarray:
+        """The object's points at ``frame``, fused over the cameras (world, m)."""
+        pts = [
+            lift_depth_image(self.depth[c.uid][frame], c, self.mask(c.uid, frame, object_id))[0]
+            for c in self.rig.cameras
+        ]
+        return np.concatenate(pts) if pts else np.zeros((0, 3))
+
+    def cloud(self, frame: int, config: CloudConfig | None = None) -> SegmentedCloud:
+        """The planner's segmented cloud of ``frame`` (objects and supports, fused over the cameras)."""
+        config = config or CloudConfig()
+        xyz, ids = [], []
+        for c in self.rig.cameras:
+            seg = self.segmentation[c.uid][frame].astype(np.int64)
+            known = np.isin(seg, list(self.segment_to_id))
+            pts, uv = lift_depth_image(self.depth[c.uid][frame], c, known)
+            xyz.append(pts)
+            lut = np.vectorize(self.segment_to_id.get)(seg[uv[:, 1].astype(int), uv[:, 0].astype(int)])
+            ids.append(np.asarray(lut, np.int64).reshape(-1))
+        return segmented_cloud(np.concatenate(xyz), np.concatenate(ids), dict(self.objects), config)
+
+
+def _read_video(path: Path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY))
+    cap.release()
+    return frames
+
+
+def _load_array(path: Path, key: str) -> np.ndarray:
+    if not path.is_file():
+        raise RigError(f"{path}: missing")
+    try:
+        with np.load(path) as f:
+            return f[key]
+    except (KeyError, ValueError, OSError) as e:
+        raise RigError(f"{path}: no {key!r} array ({e})") from None
+
+
+def load_episode(folder: Path) -> Episode:
+    """Read an episode folder; `RigError` naming the file for anything missing or inconsistent."""
+    folder = Path(folder)
+    rig = Rig.load(folder)
+    labels_path = folder / "labels.json"
+    if not labels_path.is_file():
+        raise RigError(f"{labels_path}: missing (the segment labels)")
+    labels = json.loads(labels_path.read_text())
+    objects, segment_to_id = {}, {}
+    for sid, lab in labels["segments"].items():
+        if "object" in lab:
+            objects[int(lab["object"])] = lab["class"]
+            segment_to_id[int(sid)] = int(lab["object"])
+        elif lab.get("support") == "table":
+            segment_to_id[int(sid)] = -1
+    gray, depth, segmentation = {}, {}, {}
+    n = None
+    for c in rig.cameras:
+        video = folder / f"{c.uid}.mp4"
+        if not video.is_file():
+            raise RigError(f"{video}: missing")
+        gray[c.uid] = _read_video(video)
+        depth[c.uid] = _load_array(folder / f"{c.uid}_depth.npz", "depth")
+        segmentation[c.uid] = _load_array(folder / f"{c.uid}_segmentation.npz", "segmentation")
+        for name, count in (
+            (video, len(gray[c.uid])),
+            (folder / f"{c.uid}_depth.npz", len(depth[c.uid])),
+            (folder / f"{c.uid}_segmentation.npz", len(segmentation[c.uid])),
+        ):
+            n = count if n is None else n
+            if count != n:
+                raise RigError(f"{name}: {count} frames, but the episode's other streams have {n}")
+        if depth[c.uid].shape[1:] != (c.height, c.width):
+            raise RigError(
+                f"{folder / f'{c.uid}_depth.npz'}: frames {depth[c.uid].shape[1:]}, calibration says {(c.height, c.width)}"
+            )
+    ep = Episode(folder, rig, gray, depth, segmentation, objects, segment_to_id, labels.get("meta", {}))
+    for oid, cls in sorted(objects.items()):
+        sids = [s for s, o in segment_to_id.items() if o == oid]
+        if not any(np.isin(segmentation[c.uid], sids).any() for c in rig.cameras):
+            raise RigError(f"{labels_path}: object {oid} ({cls}) is never visible in any camera")
+    return ep
+
+
+def track_episode(ep: Episode, config: TrackConfig) -> dict[int, dict[str, Tracks]]:
+    """Tracks of every object in every camera."""
+    out: dict[int, dict[str, Tracks]] = {}
+    for oid in sorted(ep.objects):
+        out[oid] = {}
+        for c in ep.rig.cameras:
+            masks = np.stack([ep.mask(c.uid, t, oid) for t in range(ep.n_frames)])
+            out[oid][c.uid] = track_object(ep.gray[c.uid], masks, config)
+    return out
+
+
+def _track_points(ep: Episode, uid: str, tracks: Tracks, frame: int, idx: np.ndarray, oid: int):
+    """3D points of tracks ``idx`` at ``frame`` and whether each landed on the object (depth and mask)."""
+    cam = next(c for c in ep.rig.cameras if c.uid == uid)
+    uv = tracks.uv[idx, frame].astype(np.float64)
+    z = sample_depth(ep.depth[uid][frame], uv)
+    rc = np.clip(np.rint(uv).astype(int), 0, [cam.width - 1, cam.height - 1])
+    on = (z > 0) & ep.mask(uid, frame, oid)[rc[:, 1], rc[:, 0]]
+    return lift_pixels(uv, z, cam), on
+
+
+def object_speed(ep: Episode, oid: int, tracks: dict[str, Tracks]) -> np.ndarray:
+    """(T,) m/s: the median 3D displacement of the object's tracks from the previous frame (NaN: none)."""
+    speed = np.full(ep.n_frames, np.nan)
+    for t in range(1, ep.n_frames):
+        d = []
+        for uid, tr in tracks.items():
+            idx = np.flatnonzero(tr.alive(t - 1) & tr.alive(t))
+            if len(idx) == 0:
+                continue
+            p0, ok0 = _track_points(ep, uid, tr, t - 1, idx, oid)
+            p1, ok1 = _track_points(ep, uid, tr, t, idx, oid)
+            ok = ok0 & ok1
+            d.append(np.linalg.norm(p1[ok] - p0[ok], axis=1))
+        d = np.concatenate(d) if d else np.zeros(0)
+        if len(d):
+            speed[t] = float(np.median(d)) * ep.rig.fps
+    return speed
+
+
+@dataclass
+class ExtractedMove:
+    object_id: int
+    object_class: str
+    movement: Movement
+    transform: np.ndarray
+    quality: dict
+    dropped: str | None = None
+    """Why the transition is not in the dataset (None: kept)."""
+
+    def to_json(self) -> dict:
+        return {
+            "object": self.object_id,
+            "class": self.object_class,
+            "before": self.movement.before,
+            "after": self.movement.after,
+            "transform": np.asarray(self.transform).tolist(),
+            "quality": self.quality,
+            "dropped": self.dropped,
+        }
+
+
+def estimate_transform(
+    ep: Episode, oid: int, mv: Movement, tracks: dict[str, Tracks], config: ExtractConfig
+) -> tuple[np.ndarray, dict]:
+    """World-frame transform of object ``oid`` over movement ``mv``, and how it was found."""
+    a, b = [], []
+    for uid, tr in tracks.items():
+        idx = tr.spanning(mv.before, mv.after)
+        if len(idx) == 0:
+            continue
+        p0, ok0 = _track_points(ep, uid, tr, mv.before, idx, oid)
+        p1, ok1 = _track_points(ep, uid, tr, mv.after, idx, oid)
+        a.append(p0[ok0 & ok1])
+        b.append(p1[ok0 & ok1])
+    a = np.concatenate(a) if a else np.zeros((0, 3))
+    b = np.concatenate(b) if b else np.zeros((0, 3))
+    src, dst = ep.object_points(mv.before, oid), ep.object_points(mv.after, oid)
+    quality: dict = {"correspondences": len(a), "points_before": len(src), "points_after": len(dst)}
+    rng = np.random.default_rng(config.seed)
+    init = None
+    if len(a) >= config.min_correspondences:
+        r = ransac_rigid(a, b, config.ransac_threshold, rng, min_inliers=config.min_correspondences)
+        if r is not None:
+            init = r.transform
+            quality.update(init="tracks", inliers=int(r.inliers.sum()), ransac_rmse=r.rmse)
+    if init is None:
+        if len(src) == 0 or len(dst) == 0:
+            quality.update(init="none")
+            return np.eye(4), quality
+        quality.update(init="centroid", inliers=0)
+    s = src[_voxel(src, config.icp_voxel)]
+    d = dst[_voxel(dst, config.icp_voxel)]
+    if init is not None:
+        icp = icp_refine(s, d, init, config.icp_distances)
+    else:  # the centroid shift, with the yaw tried every ``yaw_step_deg`` over the class's yaw period
+        order = symmetry_order(ep.objects[oid])
+        yaws = [0.0] if order == 0 else np.arange(0.0, yaw_period(order), np.deg2rad(config.yaw_step_deg))
+        c0, c1 = src.mean(0), dst.mean(0)
+        tries = [icp_refine(s, d, se3.yaw_about(c0, y, c1 - c0), config.icp_distances) for y in yaws]
+        icp = max(tries, key=lambda r: (round(r.fitness, 2), -r.rmse))
+    quality.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)
+    return icp.transform, quality
+
+
+def _voxel(points: np.ndarray, voxel: float) -> np.ndarray:
+    from spot_maniskill.observation import voxel_subsample
+
+    return voxel_subsample(points, voxel)
+
+
+def visible_rotation_deg(T: np.ndarray, object_class: str) -> float:
+    """How far T turns the object, in degrees; for a solid of revolution (standing upright) only the tilt
+    of its axis, since its yaw cannot be seen."""
+    if symmetry_order(object_class) == 0:
+        return float(np.rad2deg(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+    return float(np.rad2deg(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
+
+
+def _centroid_shift(ep: Episode, oid: int, mv: Movement) -> float:
+    p0, p1 = ep.object_points(mv.before, oid), ep.object_points(mv.after, oid)
+    if len(p0) == 0 or len(p1) == 0:
+        return float("inf")
+    return float(np.linalg.norm(p1.mean(0) - p0.mean(0)))
+
+
+def extract_moves(ep: Episode, config: ExtractConfig = ExtractConfig(), progress=None) -> list[ExtractedMove]:
+    """Every move in the episode, in the order they started, with transforms and quality."""
+    tracks = track_episode(ep, config.tracks)
+    found: list[ExtractedMove] = []
+    for oid in sorted(ep.objects):
+        speed = object_speed(ep, oid, tracks[oid])
+        for mv in movements(speed, config.periods):
+            T, quality = estimate_transform(ep, oid, mv, tracks[oid], config)
+            shift = _centroid_shift(ep, oid, mv)
+            turn = visible_rotation_deg(T, ep.objects[oid])
+            quality.update(centroid_shift=shift, rotation_deg=turn)
+            if shift < config.min_displacement and turn < config.min_rotation_deg:
+                continue
+            found.append(ExtractedMove(oid, ep.objects[oid], mv, T, quality))
+        if progress is not None:
+            progress(oid)
+    found.sort(key=lambda m: (m.movement.before, m.object_id))
+    for m in found:
+        q = m.quality
+        if q.get("init") == "none":
+            m.dropped = "no_points"
+        elif any(
+            o is not m and o.movement.before < m.movement.after and m.movement.before < o.movement.after
+            for o in found
+        ):
+            m.dropped = "concurrent"
+        elif q["icp_fitness"] < config.min_fitness or q["icp_rmse"] > config.max_rmse:
+            m.dropped = "quality"
+    return found
+
+
+def transitions(
+    ep: Episode, moves: list[ExtractedMove], config: ExtractConfig = ExtractConfig()
+) -> list[Transition]:
+    """The dataset's transitions of the kept moves (cloud before, cloud after, object, transform)."""
+    env_id, seed = ep.meta.get("env_id", "?"), int(ep.meta.get("seed", 0))
+    out = []
+    for m in (m for m in moves if m.dropped is None):
+        before, after = ep.cloud(m.movement.before, config.cloud), ep.cloud(m.movement.after, config.cloud)
+        out.append(Transition(before, after, m.object_id, m.transform, env_id, seed, index=len(out)))
+    return out
+
+
+def config_json(config: ExtractConfig) -> dict:
+    return asdict(config)
+
+
+__all__ = [
+    "Episode",
+    "ExtractConfig",
+    "ExtractedMove",
+    "estimate_transform",
+    "extract_moves",
+    "kabsch",
+    "load_episode",
+    "transitions",
+]

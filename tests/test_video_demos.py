@@ -1,0 +1,148 @@
+"""Demonstrations from RGB-D video: rigid fits, movement periods, extraction from a synthetic clip and from
+a recorded episode (against the simulator's ground truth, which the extraction never reads), and the
+errors a bad recording gives."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from video_synthetic import SIZE, write_episode
+
+from spot_maniskill import se3
+from spot_maniskill.video.extract import extract_moves, load_episode, transitions
+from spot_maniskill.video.periods import Movement, PeriodConfig, movements
+from spot_maniskill.video.rig import RigError
+from spot_maniskill.video.rigid import kabsch, ransac_rigid, transform_error
+
+P0 = se3.make_transform(translation=[-0.03, -0.02, SIZE / 2])
+T_SYNTH = se3.yaw_about(P0[:3, 3], np.deg2rad(30.0), [0.06, 0.04, 0.0])
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    return write_episode(tmp_path_factory.mktemp("video") / "synthetic", T_SYNTH, moving=20)
+
+
+def test_kabsch_and_ransac_recover_a_transform_among_outliers():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-0.05, 0.05, (40, 3))
+    T = se3.yaw_about([0.01, 0.0, 0.0], 0.7, [0.1, -0.05, 0.02])
+    b = se3.apply(T, a)
+    np.testing.assert_allclose(kabsch(a, b), T, atol=1e-9)
+    b_noisy = b + rng.normal(0, 0.0005, b.shape)
+    b_noisy[:10] += rng.uniform(0.02, 0.05, (10, 3))  # a quarter are wrong matches
+    r = ransac_rigid(a, b_noisy, 0.003, rng)
+    assert r is not None and r.inliers[10:].all() and not r.inliers[:10].any()
+    assert np.abs(r.transform - T).max() < 5e-3 and r.rmse < 0.001
+    assert ransac_rigid(a[:2], b[:2], 0.003, rng) is None
+
+
+def test_transform_error_folds_the_symmetry_of_the_class():
+    pose = se3.make_transform(translation=[0.0, 0.0, 0.02])
+    quarter = se3.yaw_about(pose[:3, 3], np.pi / 2)
+    assert transform_error(quarter, np.eye(4), pose, "red_block") == pytest.approx((0.0, 0.0), abs=1e-6)
+    assert transform_error(quarter, np.eye(4), pose, "teapot")[1] == pytest.approx(90.0)
+    assert transform_error(quarter, np.eye(4), pose, "bowl")[1] == pytest.approx(0.0, abs=1e-6)
+    tilt = se3.make_transform(se3.quat_to_matrix(np.array([np.cos(0.05), np.sin(0.05), 0, 0])))
+    assert transform_error(tilt, np.eye(4), pose, "bowl")[1] == pytest.approx(np.rad2deg(0.1), rel=1e-6)
+
+
+def test_movement_periods_need_sustained_speed_and_a_confirmed_rest():
+    cfg = PeriodConfig(start_speed=0.03, stop_speed=0.01, start_frames=2, stop_frames=3)
+    speed = np.zeros(30)
+    speed[5] = 0.2  # a one-frame spike: no move
+    speed[10:18] = 0.3
+    speed[13] = np.nan  # no tracks for a frame: neither starts nor ends anything
+    speed[14] = 0.005  # slow for one frame mid-move: not yet a rest
+    speed[25:29] = 0.3  # still moving at the end: no rest after it, not returned
+    assert movements(speed, cfg) == [Movement(before=9, after=20)]
+
+
+def test_extraction_recovers_a_known_transform_from_a_synthetic_clip(synthetic):
+    ep = load_episode(synthetic)
+    moves = extract_moves(ep)
+    assert len(moves) == 1
+    m = moves[0]
+    assert m.object_id == 0 and m.dropped is None
+    assert m.movement.before < 8 <= 28 <= m.movement.after  # rest, 20 moving frames, rest
+    assert m.quality["init"] == "tracks" and m.quality["inliers"] >= 6
+    dt, dr = transform_error(m.transform, T_SYNTH, P0, "red_block")
+    assert dt < 0.003 and dr < 2.0
+    (t,) = transitions(ep, moves)
+    assert t.moved_id == 0 and len(t.before.object_points(0)) > 100 and len(t.after.object_points(0)) > 100
+    assert np.allclose(t.transform, m.transform)
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_bad_recordings_give_an_error_naming_the_file(synthetic, tmp_path):
+    missing_depth = _copy(synthetic, tmp_path / "no_depth")
+    (missing_depth / "cam_depth.npz").unlink()
+    with pytest.raises(RigError, match="cam_depth.npz: missing"):
+        load_episode(missing_depth)
+    no_calibration = _copy(synthetic, tmp_path / "no_calibration")
+    (no_calibration / "calibration.json").unlink()
+    with pytest.raises(RigError, match="calibration.json: no calibration file"):
+        load_episode(no_calibration)
+    short = _copy(synthetic, tmp_path / "short")
+    seg = np.load(short / "cam_segmentation.npz")["segmentation"]
+    np.savez_compressed(short / "cam_segmentation.npz", segmentation=seg[:-3])
+    with pytest.raises(
+        RigError, match=r"cam_segmentation.npz: \d+ frames, but the episode's other streams have"
+    ):
+        load_episode(short)
+    unseen = _copy(synthetic, tmp_path / "unseen")
+    labels = json.loads((unseen / "labels.json").read_text())
+    labels["segments"]["99"] = {"object": 1, "class": "blue_block"}
+    (unseen / "labels.json").write_text(json.dumps(labels))
+    with pytest.raises(RigError, match=r"labels.json: object 1 \(blue_block\) is never visible"):
+        load_episode(unseen)
+
+
+def test_extract_command_reports_a_bad_folder_without_a_traceback(synthetic, tmp_path, capsys):
+    from spot_maniskill.learning.video_demos import main
+
+    broken = _copy(synthetic, tmp_path / "broken")
+    (broken / "cam_depth.npz").unlink()
+    for video in (tmp_path / "nothing_here", broken):
+        with pytest.raises(SystemExit) as e:
+            main(["extract", "--video", str(video), "--out", str(tmp_path / "out")])
+        assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert (
+        "nothing_here: no such folder" in err and "cam_depth.npz: missing" in err and "Traceback" not in err
+    )
+
+
+def test_extract_command_writes_the_dataset_and_its_report(synthetic, tmp_path):
+    from spot_maniskill.learning.data import load_episode as load_demo
+    from spot_maniskill.learning.video_demos import main
+
+    main(["extract", "--video", str(synthetic), "--out", str(tmp_path / "ds")])
+    report = json.loads((tmp_path / "ds" / "extraction.json").read_text())
+    assert report["summary"] == {"episodes": 1, "moves": 1, "kept": 1, "dropped": {}}
+    (transition,) = load_demo(report["episodes"][0]["file"])
+    assert transition.moved_id == 0
+
+
+@pytest.mark.sim
+def test_a_recorded_two_move_episode_yields_both_moves_within_the_error_targets(tmp_path):
+    from spot_maniskill.envs import make_env
+    from spot_maniskill.video.evaluate import evaluate_episode
+    from spot_maniskill.video.recorder import VIDEO_OBS_MODE, record_episode
+
+    env = make_env("SpotBlockStacking", control_mode="pd_joint_pos", obs_mode=VIDEO_OBS_MODE)
+    try:
+        folder = record_episode(env, tmp_path / "episode", seed=3, moves=2)
+    finally:
+        env.close()
+    rows = evaluate_episode(folder)
+    truth = [r for r in rows if r.get("missed") or r.get("matched")]
+    assert len(truth) >= 2 and not any(r.get("missed") for r in rows)
+    assert not [r for r in rows if not r.get("missed") and not r["matched"]]  # no false moves
+    for r in rows:
+        assert r["translation_error"] < 0.01 and r["rotation_error_deg"] < 5.0
