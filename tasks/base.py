@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 import torch
+import trimesh
 from mani_skill.agents.robots import Panda
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
@@ -29,6 +30,7 @@ from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID
 from spot_maniskill.robot import OBSERVE_QPOS, PANDA_BASE
 from spot_maniskill.scene import Scene, SceneError, SceneObject, as_scene
+from spot_maniskill.tasks.texture import add_speckle
 
 
 @dataclass(frozen=True)
@@ -73,7 +75,7 @@ class SpotRearrangementEnv(BaseEnv):
     camera_resolution: int = 256
     """Per-camera width and height of the sensor images (pixels)."""
 
-    def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, **kwargs):
+    def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, textured=False, **kwargs):
         name = self.default_env_id or type(self).__name__
         if robot_uids not in self.SUPPORTED_ROBOTS:
             raise ValueError(
@@ -89,6 +91,8 @@ class SpotRearrangementEnv(BaseEnv):
                 f"{name} supports reward_mode {', '.join(map(repr, supported))} (got {reward_mode!r})"
             )
         self.robot_init_qpos_noise = robot_init_qpos_noise
+        self.textured = bool(textured)
+        """Objects printed with a speckle of dots (`tasks.texture`): visual only."""
         self.objects: list[Actor] = []
         self._geometry: tuple[SceneObject, ...] = ()
         self._scenes: list[Scene] = []
@@ -256,13 +260,16 @@ class SpotRearrangementEnv(BaseEnv):
 
     def _build_box(self, o: SceneObject, color, name: str) -> Actor:
         """A dynamic box of the object's size, parked off the workspace until the episode places it."""
-        return actors.build_box(
-            self.scene,
-            half_sizes=[s / 2 for s in o.size],
-            color=color,
-            name=name,
-            initial_pose=sapien.Pose(p=[0.3 * o.id, 1.0, o.size[2] / 2]),
-        )
+        park = sapien.Pose(p=[0.3 * o.id, 1.0, o.size[2] / 2])
+        half = [s / 2 for s in o.size]
+        if not self.textured:
+            return actors.build_box(self.scene, half_sizes=half, color=color, name=name, initial_pose=park)
+        builder = self.scene.create_actor_builder()  # what actors.build_box builds, plus the speckle
+        builder.add_box_collision(half_size=half)
+        builder.add_box_visual(half_size=half, material=sapien.render.RenderMaterial(base_color=list(color)))
+        add_speckle(builder, trimesh.creation.box(extents=o.size), o.cls)
+        builder.initial_pose = park
+        return builder.build(name=name)
 
     def sample_scene(
         self, rng: np.random.Generator, geometry: tuple[SceneObject, ...] | None = None

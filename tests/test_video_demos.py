@@ -65,7 +65,7 @@ def test_extraction_recovers_a_known_transform_from_a_synthetic_clip(synthetic):
     assert len(moves) == 1
     m = moves[0]
     assert m.object_id == 0 and m.dropped is None
-    assert m.movement.before < 8 <= 28 <= m.movement.after  # rest, 20 moving frames, rest
+    assert m.movement.before < 14 <= 34 <= m.movement.after  # rest, 20 moving frames, rest
     assert m.quality["init"] == "tracks" and m.quality["inliers"] >= 6
     dt, dr = transform_error(m.transform, T_SYNTH, P0, "red_block")
     assert dt < 0.003 and dr < 2.0
@@ -146,3 +146,35 @@ def test_a_recorded_two_move_episode_yields_both_moves_within_the_error_targets(
     assert not [r for r in rows if not r.get("missed") and not r["matched"]]  # no false moves
     for r in rows:
         assert r["translation_error"] < 0.01 and r["rotation_error_deg"] < 5.0
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_name", ["SpotBlockStacking", "SpotTableBussing"])
+def test_the_textured_option_changes_only_how_the_objects_look(env_name):
+    from spot_maniskill.envs import make_env
+    from spot_maniskill.execution.observe import step_obs_mode
+    from spot_maniskill.video.recorder import VIDEO_OBS_MODE
+
+    seen = {}
+    for textured in (False, True):
+        env = make_env(env_name, obs_mode=VIDEO_OBS_MODE, textured=textured)
+        try:
+            env.reset(seed=0)
+            base = env.unwrapped
+            with step_obs_mode(env, VIDEO_OBS_MODE):
+                data = base._get_obs_sensor_data()["cam_left"]
+            seen[textured] = {
+                "mass": [float(a.mass[0]) for a in base.objects],
+                "rgb": data["rgb"][0].numpy().astype(int),
+                "segmentation": data["segmentation"][0, ..., 0].numpy(),
+                "objects": sorted(sid for sid, oid in base.segmentation_map().items() if oid >= 0),
+            }
+        finally:
+            env.close()
+    plain, textured = seen[False], seen[True]
+    assert textured["mass"] == pytest.approx(plain["mass"]) and textured["objects"] == plain["objects"]
+    on_objects = np.isin(plain["segmentation"], plain["objects"])
+    same_segment = plain["segmentation"] == textured["segmentation"]
+    assert same_segment.mean() > 0.995  # the dots stand ~1 mm proud: a few outline pixels change
+    changed = np.abs(textured["rgb"] - plain["rgb"]).sum(-1) > 60
+    assert changed[on_objects].mean() > 0.05  # the speckle shows on the objects

@@ -74,7 +74,7 @@ def render(cam: CameraCalibration, pose: np.ndarray):
     return rgb, depth, seg
 
 
-def write_episode(folder: Path, T: np.ndarray, rest: int = 8, moving: int = 12, fps: float = 10.0) -> Path:
+def write_episode(folder: Path, T: np.ndarray, rest: int = 14, moving: int = 12, fps: float = 10.0) -> Path:
     """The cube rests at P0, moves to T @ P0 over ``moving`` frames (lifted 4 cm half-way), rests."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -10,8 +10,9 @@ moves from the video files alone into the transition dataset the trainers read.
 millimetres and segmentation ids; calibration, segment labels, and the simulator's ground truth for
 evaluation; `spot_maniskill.video.rig`). The segmentation stream stands in for an open-vocabulary
 segmenter (Grounded-SAM in SPOT's pipeline). ``extract`` writes one demonstration file per episode
-(`spot_maniskill.learning.data` schema) and ``extraction.json``: every detected move with its quality, and
-what was dropped and why (`spot_maniskill.video.extract`).
+(`spot_maniskill.learning.data` schema), a picture per episode (its tracks on a frame, each object's
+speed with the detected moves), and ``extraction.json``: every detected move with its quality, and what
+was dropped and why (`spot_maniskill.video.extract`).
 """
 
 from __future__ import annotations
@@ -81,11 +82,12 @@ def extract(video: Path, out: Path, progress: bool = True) -> dict:
     from spot_maniskill.learning.data import episode_path, write_episode
     from spot_maniskill.video.extract import (
         ExtractConfig,
+        analyse_episode,
         config_json,
-        extract_moves,
         load_episode,
         transitions,
     )
+    from spot_maniskill.video.figure import episode_figure
 
     folders = episode_folders(video)
     if not folders:
@@ -97,9 +99,16 @@ def extract(video: Path, out: Path, progress: bool = True) -> dict:
     with progress_bar(len(folders), f"extract {Path(video).name}", disable=not progress) as bar:
         for folder in folders:
             ep = load_episode(folder)
-            moves = extract_moves(ep, config)
+            analysis = analyse_episode(ep, config)
+            moves = analysis.moves
             kept = transitions(ep, moves, config)
-            entry = {"folder": str(folder), "moves": [m.to_json() for m in moves], "file": None}
+            figure = episode_figure(ep, analysis, out / f"{folder.name}.png")
+            entry = {
+                "folder": str(folder),
+                "moves": [m.to_json() for m in moves],
+                "file": None,
+                "figure": str(figure),
+            }
             if kept:
                 meta = {"generator": EXTRACTOR, "video": str(folder)}
                 path = episode_path(out, kept[0].env_id, kept[0].seed)

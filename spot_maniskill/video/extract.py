@@ -296,12 +296,23 @@ def _centroid_shift(ep: Episode, oid: int, mv: Movement) -> float:
     return float(np.linalg.norm(p1.mean(0) - p0.mean(0)))
 
 
-def extract_moves(ep: Episode, config: ExtractConfig = ExtractConfig(), progress=None) -> list[ExtractedMove]:
-    """Every move in the episode, in the order they started, with transforms and quality."""
+@dataclass
+class Analysis:
+    """What the extraction found in an episode: tracks and speed per object, and the moves."""
+
+    tracks: dict[int, dict[str, Tracks]]
+    speed: dict[int, np.ndarray]
+    moves: list[ExtractedMove]
+
+
+def analyse_episode(ep: Episode, config: ExtractConfig | None = None) -> Analysis:
+    """Track every object, find its movements, and estimate and judge each movement's transform."""
+    config = config or ExtractConfig()
     tracks = track_episode(ep, config.tracks)
+    speeds: dict[int, np.ndarray] = {}
     found: list[ExtractedMove] = []
     for oid in sorted(ep.objects):
-        speed = object_speed(ep, oid, tracks[oid])
+        speeds[oid] = speed = object_speed(ep, oid, tracks[oid])
         for mv in movements(speed, config.periods):
             T, quality = estimate_transform(ep, oid, mv, tracks[oid], config)
             shift = _centroid_shift(ep, oid, mv)
@@ -310,8 +321,6 @@ def extract_moves(ep: Episode, config: ExtractConfig = ExtractConfig(), progress
             if shift < config.min_displacement and turn < config.min_rotation_deg:
                 continue
             found.append(ExtractedMove(oid, ep.objects[oid], mv, T, quality))
-        if progress is not None:
-            progress(oid)
     found.sort(key=lambda m: (m.movement.before, m.object_id))
     for m in found:
         q = m.quality
@@ -324,13 +333,19 @@ def extract_moves(ep: Episode, config: ExtractConfig = ExtractConfig(), progress
             m.dropped = "concurrent"
         elif q["icp_fitness"] < config.min_fitness or q["icp_rmse"] > config.max_rmse:
             m.dropped = "quality"
-    return found
+    return Analysis(tracks, speeds, found)
+
+
+def extract_moves(ep: Episode, config: ExtractConfig | None = None) -> list[ExtractedMove]:
+    """Every move in the episode, in the order they started, with transforms and quality."""
+    return analyse_episode(ep, config).moves
 
 
 def transitions(
-    ep: Episode, moves: list[ExtractedMove], config: ExtractConfig = ExtractConfig()
+    ep: Episode, moves: list[ExtractedMove], config: ExtractConfig | None = None
 ) -> list[Transition]:
     """The dataset's transitions of the kept moves (cloud before, cloud after, object, transform)."""
+    config = config or ExtractConfig()
     env_id, seed = ep.meta.get("env_id", "?"), int(ep.meta.get("seed", 0))
     out = []
     for m in (m for m in moves if m.dropped is None):

@@ -14,7 +14,9 @@ class PeriodConfig:
     stop_speed: float = 0.01
     """m/s below which a moving object comes to rest (for ``stop_frames`` frames in a row)."""
     start_frames: int = 2
-    stop_frames: int = 5
+    stop_frames: int = 10
+    """At 10 fps, 1 s: longer than the arm's pauses while it carries an object (~0.5 s between the
+    executor's transit and its descent to the place), shorter than the rest after a move."""
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,7 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         for o in geometry:
             spec = TABLEWARE[o.cls]
             park = sapien.Pose(p=[cfg.park_spacing * (o.id - 1), cfg.park_y, spec.height / 2])
-            objects.append(build_tableware(self.scene, spec, f"{o.cls}_{o.id}", park))
+            objects.append(build_tableware(self.scene, spec, f"{o.cls}_{o.id}", park, self.textured))
         specs = [TABLEWARE[o.cls] for o in geometry]
         self._half_height = torch.tensor([s.height / 2 for s in specs], device=self.device)
         self._floor_top = torch.tensor([s.floor_thickness for s in specs], device=self.device)

@@ -39,6 +39,7 @@ import trimesh
 from mani_skill.utils.structs.actor import Actor
 
 import spot_maniskill.assets
+from spot_maniskill.tasks.texture import add_speckle
 
 MESH_SUBDIR = ("meshes", "tableware")
 SPEC_FILE = "spec.json"
@@ -319,8 +320,11 @@ def mesh_files(spec: TablewareSpec, root: Path | None = None) -> tuple[Path, lis
     return folder / VISUAL_FILE, pieces
 
 
-def build_tableware(scene, spec: TablewareSpec, name: str, initial_pose: sapien.Pose) -> Actor:
-    """A dynamic ManiSkill actor from the baked meshes (one convex shape per piece)."""
+def build_tableware(
+    scene, spec: TablewareSpec, name: str, initial_pose: sapien.Pose, textured: bool = False
+) -> Actor:
+    """A dynamic ManiSkill actor from the baked meshes (one convex shape per piece); ``textured``: with a
+    printed speckle (`tasks.texture`)."""
     visual, pieces = mesh_files(spec)
     builder = scene.create_actor_builder()
     material = sapien.physx.PhysxMaterial(spec.static_friction, spec.dynamic_friction, 0.0)
@@ -329,6 +333,8 @@ def build_tableware(scene, spec: TablewareSpec, name: str, initial_pose: sapien.
     builder.add_visual_from_file(
         str(visual), material=sapien.render.RenderMaterial(base_color=list(spec.color), roughness=0.4)
     )
+    if textured:
+        add_speckle(builder, trimesh.load(str(visual), force="mesh"), spec.name)
     builder.initial_pose = initial_pose
     actor = builder.build(name=name)
     for obj in actor._objs:
