@@ -47,7 +47,8 @@ class ExtractConfig:
     ransac_threshold: float = 0.006
     min_correspondences: int = 6
     yaw_step_deg: float = 15.0
-    """Without track correspondences, ICP starts from the centroid shift at yaws this far apart."""
+    """Without track correspondences, ICP starts from the centroid shift at yaws this far apart
+    (`start_rotations`)."""
     icp_distances: tuple[float, ...] = (0.02, 0.01, 0.005)
     icp_voxel: float = 0.004
     min_fitness: float = 0.5
@@ -265,14 +266,28 @@ def estimate_transform(
     d = dst[_voxel(dst, config.icp_voxel)]
     if init is not None:
         icp = icp_refine(s, d, init, config.icp_distances)
-    else:  # the centroid shift, with the yaw tried every ``yaw_step_deg`` over the class's yaw period
-        order = symmetry_order(ep.objects[oid])
-        yaws = [0.0] if order == 0 else np.arange(0.0, yaw_period(order), np.deg2rad(config.yaw_step_deg))
+    else:  # the centroid shift, from each of `start_rotations`
         c0, c1 = src.mean(0), dst.mean(0)
-        tries = [icp_refine(s, d, se3.yaw_about(c0, y, c1 - c0), config.icp_distances) for y in yaws]
+        tries = []
+        for R in start_rotations(ep.objects[oid], config.yaw_step_deg):
+            start = se3.make_transform(R, c1 - R @ c0)
+            tries.append(icp_refine(s, d, start, config.icp_distances))
         icp = max(tries, key=lambda r: (round(r.fitness, 2), -r.rmse))
     quality.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)
     return icp.transform, quality
+
+
+def start_rotations(object_class: str, yaw_step_deg: float) -> list[np.ndarray]:
+    """The rotations ICP starts from without track correspondences: yaws every ``yaw_step_deg`` over the
+    class's yaw period; for a solid of revolution, whose yaw cannot be seen, upright and tipped over
+    instead (90 deg about eight horizontal axes, and upside down): a cup knocked onto its side."""
+    order = symmetry_order(object_class)
+    if order != 0:
+        return [se3.rot_z(y) for y in np.arange(0.0, yaw_period(order), np.deg2rad(yaw_step_deg))]
+    out = [np.eye(3), se3.rot_y(np.pi)]
+    for a in np.arange(0.0, 2 * np.pi, np.pi / 4):
+        out.append(se3.rot_z(a) @ se3.rot_y(np.pi / 2) @ se3.rot_z(-a))
+    return out
 
 
 def _voxel(points: np.ndarray, voxel: float) -> np.ndarray:
