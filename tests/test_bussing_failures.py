@@ -173,3 +173,34 @@ def test_a_bowl_seen_under_a_lid_is_not_lowered_around_the_cup(bussing_env):
         boxes = object_boxes(plan.cloud_after(i), ids)[None]
         j = ids.index(step.object_id)
         assert not lowered_over(boxes, j, 0.01, disc_host(boxes, radius, j))[0], plan.describe()
+
+
+@pytest.mark.sim
+def test_a_bowl_pinched_beside_a_cup_leaves_the_cup_standing():
+    """The cup stands 1.8 cm from the bowl's lip, on the far side from the robot, where the first rim pinch
+    goes: its outer finger came down inside the cup and dragged it along (then the cup lay on its side,
+    out of every pinch's reach). With the executor's finger clearance the bowl is pinched elsewhere."""
+    from spot_maniskill import se3
+    from spot_maniskill.envs import make_env
+    from spot_maniskill.execution import execute_step
+    from spot_maniskill.observation import observe
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.suites import SCENES_DIR
+
+    s = Scene.load(SCENES_DIR / "table_bussing/report/two_plates/len2/009.json")
+    env = make_env(BUSSING, control_mode="pd_joint_pos")
+    try:
+        obs, _ = env.reset(seed=0, options={"scene": s})
+        cloud = observe(env, obs)
+        plan = build_planner(BUSSING, s.goal).plan(cloud, np.random.default_rng(0))
+        step = plan.steps[0]
+        assert plan.found and cloud.classes[step.object_id] == "bowl"
+        cup = next(i for i, c in cloud.classes.items() if c == "cup")
+        before = se3.pose_to_matrix(env.unwrapped.object_poses()[0, cup].numpy())
+        result = execute_step(env, cloud, step.object_id, step.transform)
+        after = se3.pose_to_matrix(env.unwrapped.object_poses()[0, cup].numpy())
+    finally:
+        env.close()
+    assert result.ok, result.to_dict()
+    assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 0.005  # the cup stayed where it stood
+    assert after[2, 2] > np.cos(np.deg2rad(5.0))  # upright
