@@ -4,9 +4,10 @@
    segmenter); robot pixels carry robot labels, so they are in no object's mask.
 2. Lucas-Kanade tracks per object and camera (`tracking`).
 3. Each object's speed per frame: the median 3D displacement of its tracks between consecutive frames
-   (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`); a
-   movement whose net displacement is below ``min_displacement`` (and rotation below ``min_rotation_deg``) is
-   a jitter, not a move.
+   (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`). A
+   movement whose estimated transform (step 4) shifts the object by less than ``min_displacement`` and
+   turns it by less than ``min_rotation_deg`` is not a move: an object whose top is uncovered, or whose
+   edge tracks are dragged by a neighbour moving past, seems to move but keeps its place.
 4. The transform of each movement: the tracks that span it give 3D correspondences between its last
    stationary frame and the first one after it, fitted by RANSAC + SVD; with too few, the centroid shift of
    the object's fused cloud starts it. ICP on the object's segmented clouds refines it. Solids of revolution
@@ -41,7 +42,7 @@ class ExtractConfig:
     tracks: TrackConfig = field(default_factory=TrackConfig)
     periods: PeriodConfig = field(default_factory=PeriodConfig)
     min_displacement: float = 0.01
-    """m: a movement that shifts the object's centroid less than this (and turns it less than
+    """m: a movement whose transform shifts the object's centre less than this (and turns it less than
     ``min_rotation_deg``) is not a move."""
     min_rotation_deg: float = 10.0
     ransac_threshold: float = 0.006
@@ -272,6 +273,9 @@ def estimate_transform(
         for R in start_rotations(ep.objects[oid], config.yaw_step_deg):
             start = se3.make_transform(R, c1 - R @ c0)
             tries.append(icp_refine(s, d, start, config.icp_distances))
+        # and from no motion at all: uncovering an object's top (the block on it was taken away) shifts
+        # its visible centroid, and tracks at its edge can be dragged along by the block moving past
+        tries.append(icp_refine(s, d, np.eye(4), config.icp_distances))
         icp = max(tries, key=lambda r: (round(r.fitness, 2), -r.rmse))
     quality.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)
     return icp.transform, quality
@@ -330,9 +334,11 @@ def analyse_episode(ep: Episode, config: ExtractConfig | None = None) -> Analysi
         speeds[oid] = speed = object_speed(ep, oid, tracks[oid])
         for mv in movements(speed, config.periods):
             T, quality = estimate_transform(ep, oid, mv, tracks[oid], config)
-            shift = _centroid_shift(ep, oid, mv)
+            pts = ep.object_points(mv.before, oid)
+            centre = pts.mean(0) if len(pts) else np.zeros(3)
+            shift = float(np.linalg.norm(se3.apply(T, centre[None])[0] - centre)) if len(pts) else np.inf
             turn = visible_rotation_deg(T, ep.objects[oid])
-            quality.update(centroid_shift=shift, rotation_deg=turn)
+            quality.update(shift=shift, centroid_shift=_centroid_shift(ep, oid, mv), rotation_deg=turn)
             if shift < config.min_displacement and turn < config.min_rotation_deg:
                 continue
             found.append(ExtractedMove(oid, ep.objects[oid], mv, T, quality))
