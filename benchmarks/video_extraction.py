@@ -32,7 +32,15 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--video", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument(
+        "--frame-step",
+        type=int,
+        default=1,
+        help="keep every N-th frame: the recording at 1/N of its frame rate",
+    )
     args = p.parse_args(argv)
+    if args.frame_step < 1:
+        p.error("--frame-step must be at least 1")
     if not args.video.is_dir():
         p.error(f"--video {args.video}: no such folder")
     folders = episode_folders(args.video)
@@ -44,12 +52,13 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     with open(args.out / "rows.jsonl", "w") as fh:
         for i, folder in enumerate(folders):
-            for r in evaluate_episode(folder, config):
+            for r in evaluate_episode(folder, config, args.frame_step):
                 rows.append(r)
                 fh.write(json.dumps(r, default=float) + "\n")
             print(f"[{i + 1}/{len(folders)}] {folder.name}", flush=True)
     info = {
         "video": str(args.video),
+        "frame_step": args.frame_step,
         "episodes": len(folders),
         "wall_s": time.perf_counter() - t0,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",

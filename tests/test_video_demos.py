@@ -49,14 +49,15 @@ def test_transform_error_folds_the_symmetry_of_the_class():
 
 
 def test_movement_periods_need_sustained_speed_and_a_confirmed_rest():
-    cfg = PeriodConfig(start_speed=0.03, stop_speed=0.01, start_frames=2, stop_frames=3)
+    cfg = PeriodConfig(start_speed=0.03, stop_speed=0.01, start_s=0.2, stop_s=0.3)  # 2 and 3 frames
     speed = np.zeros(30)
     speed[5] = 0.2  # a one-frame spike: no move
     speed[10:18] = 0.3
     speed[13] = np.nan  # no tracks for a frame: neither starts nor ends anything
     speed[14] = 0.005  # slow for one frame mid-move: not yet a rest
     speed[25:29] = 0.3  # still moving at the end: no rest after it, not returned
-    assert movements(speed, cfg) == [Movement(before=9, after=20)]
+    assert movements(speed, 10.0, cfg) == [Movement(before=9, after=20)]
+    assert movements(speed[::2], 5.0, cfg) == [Movement(before=4, after=10)]  # the same clip at 5 fps
 
 
 def test_extraction_recovers_a_known_transform_from_a_synthetic_clip(synthetic):

@@ -49,11 +49,12 @@ def true_moves(folder: Path, classes: dict[int, str]) -> list[dict]:
     return out
 
 
-def evaluate_episode(folder: Path, config: ExtractConfig | None = None) -> list[dict]:
-    """Extract one episode, then judge it: a row per extracted move (matched or not, with its error) and
-    per true move it missed."""
+def evaluate_episode(folder: Path, config: ExtractConfig | None = None, frame_step: int = 1) -> list[dict]:
+    """Extract one episode (every ``frame_step``-th frame: a lower frame rate), then judge it: a row per
+    extracted move (matched or not, with its error) and per true move it missed. Frames in the rows are
+    the recording's."""
     t0 = time.perf_counter()
-    ep = load_episode(folder)
+    ep = load_episode(folder, frame_step)
     moves = extract_moves(ep, config or ExtractConfig())
     seconds = time.perf_counter() - t0
     poses = np.load(Path(folder) / "ground_truth.npz")["poses"]
@@ -61,7 +62,7 @@ def evaluate_episode(folder: Path, config: ExtractConfig | None = None) -> list[
     matched_truth: set[int] = set()
     rows = []
     for m in moves:
-        a, b = m.movement.before, m.movement.after
+        a, b = m.movement.before * frame_step, m.movement.after * frame_step
         match = next(
             (
                 i
@@ -154,7 +155,7 @@ def summarize(rows: list[dict], info: dict) -> tuple[dict, str]:
     md = [
         f"## Video extraction against ground truth: {info['video']}",
         "",
-        f"{info['episodes']} episodes; {info['machine']}; wall {info['wall_s'] / 60:.1f} min",
+        f"{info['episodes']} episodes, frame step {info.get('frame_step', 1)}; {info['machine']}; wall {info['wall_s'] / 60:.1f} min",
         "",
         f"**recall {len(matched)} / {n_true}** ({100 * agg['recall']:.1f} %), false moves {agg['false_moves']}, "
         f"dropped {sum(dropped.values())} {dropped or ''}",

@@ -128,8 +128,9 @@ def _load_array(path: Path, key: str) -> np.ndarray:
         raise RigError(f"{path}: no {key!r} array ({e})") from None
 
 
-def load_episode(folder: Path) -> Episode:
-    """Read an episode folder; `RigError` naming the file for anything missing or inconsistent."""
+def load_episode(folder: Path, frame_step: int = 1) -> Episode:
+    """Read an episode folder; `RigError` naming the file for anything missing or inconsistent. With
+    ``frame_step`` > 1 only every ``frame_step``-th frame is kept: the same recording at a lower frame rate."""
     folder = Path(folder)
     rig = Rig.load(folder)
     labels_path = folder / "labels.json"
@@ -164,6 +165,12 @@ def load_episode(folder: Path) -> Episode:
             raise RigError(
                 f"{folder / f'{c.uid}_depth.npz'}: frames {depth[c.uid].shape[1:]}, calibration says {(c.height, c.width)}"
             )
+    if frame_step > 1:
+        for c in rig.cameras:
+            gray[c.uid] = gray[c.uid][::frame_step]
+            depth[c.uid] = depth[c.uid][::frame_step]
+            segmentation[c.uid] = segmentation[c.uid][::frame_step]
+        rig = Rig(rig.cameras, rig.fps / frame_step)
     ep = Episode(folder, rig, gray, depth, segmentation, objects, segment_to_id, labels.get("meta", {}))
     for oid, cls in sorted(objects.items()):
         sids = [s for s, o in segment_to_id.items() if o == oid]
@@ -332,7 +339,7 @@ def analyse_episode(ep: Episode, config: ExtractConfig | None = None) -> Analysi
     found: list[ExtractedMove] = []
     for oid in sorted(ep.objects):
         speeds[oid] = speed = object_speed(ep, oid, tracks[oid])
-        for mv in movements(speed, config.periods):
+        for mv in movements(speed, ep.rig.fps, config.periods):
             T, quality = estimate_transform(ep, oid, mv, tracks[oid], config)
             pts = ep.object_points(mv.before, oid)
             centre = pts.mean(0) if len(pts) else np.zeros(3)

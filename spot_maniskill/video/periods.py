@@ -10,27 +10,33 @@ import numpy as np
 @dataclass(frozen=True)
 class PeriodConfig:
     start_speed: float = 0.03
-    """m/s above which a stationary object starts moving (for ``start_frames`` frames in a row)."""
+    """m/s above which a stationary object starts moving (for ``start_s`` in a row)."""
     stop_speed: float = 0.01
-    """m/s below which a moving object comes to rest (for ``stop_frames`` frames in a row)."""
-    start_frames: int = 2
-    stop_frames: int = 10
-    """At 10 fps, 1 s: longer than the arm's pauses while it carries an object (~0.5 s between the
-    executor's transit and its descent to the place), shorter than the rest after a move."""
+    """m/s below which a moving object comes to rest (for ``stop_s`` in a row)."""
+    start_s: float = 0.2
+    stop_s: float = 1.0
+    """Longer than the arm's pauses while it carries an object (~0.5 s between the executor's transit and
+    its descent to the place), shorter than the rest after a move."""
+
+    def frames(self, fps: float) -> tuple[int, int]:
+        """(start, stop) run lengths in frames at ``fps`` (at least 1 and 2)."""
+        return max(1, round(self.start_s * fps)), max(2, round(self.stop_s * fps))
 
 
 @dataclass(frozen=True)
 class Movement:
     """Frames ``before`` (the last stationary one before it) and ``after`` (the frame at which the next rest
-    is confirmed, ``stop_frames`` into it)."""
+    is confirmed, ``stop_s`` into it)."""
 
     before: int
     after: int
 
 
-def movements(speed: np.ndarray, config: PeriodConfig = PeriodConfig()) -> list[Movement]:
-    """Movements in a speed series (T,; m/s, NaN where unknown). Unknown frames neither start nor end a
-    movement. A movement still going at the end of the series is not returned (no rest after it)."""
+def movements(speed: np.ndarray, fps: float, config: PeriodConfig = PeriodConfig()) -> list[Movement]:
+    """Movements in a speed series (T,; m/s at ``fps`` frames a second, NaN where unknown). Unknown frames
+    neither start nor end a movement. A movement still going at the end of the series is not returned (no
+    rest after it)."""
+    start_frames, stop_frames = config.frames(fps)
     out: list[Movement] = []
     moving = False
     run = 0  # consecutive frames satisfying the pending transition
@@ -41,14 +47,14 @@ def movements(speed: np.ndarray, config: PeriodConfig = PeriodConfig()) -> list[
         if not moving:
             if s > config.start_speed:
                 run += 1
-                if run >= config.start_frames:
+                if run >= start_frames:
                     moving, run = True, 0
             else:
                 run, last_still = 0, t
         else:
             if s < config.stop_speed:
                 run += 1
-                if run >= config.stop_frames:
+                if run >= stop_frames:
                     out.append(Movement(last_still, t))
                     moving, run, last_still = False, 0, t
             else:
