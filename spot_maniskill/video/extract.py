@@ -50,6 +50,8 @@ class ExtractConfig:
     yaw_step_deg: float = 15.0
     """Without track correspondences, ICP starts from the centroid shift at yaws this far apart
     (`start_rotations`)."""
+    cube_fitness_margin: float = 0.1
+    """Cubes: ICP fits within this fitness of the best count as equally good (`estimate_transform`)."""
     icp_distances: tuple[float, ...] = (0.02, 0.01, 0.005)
     icp_voxel: float = 0.004
     min_fitness: float = 0.5
@@ -284,8 +286,18 @@ def estimate_transform(
         # its visible centroid, and tracks at its edge can be dragged along by the block moving past
         tries.append(icp_refine(s, d, np.eye(4), config.icp_distances))
         icp = max(tries, key=lambda r: (round(r.fitness, 2), -r.rmse))
+        if symmetry_order(ep.objects[oid]) == 4:
+            # a cube fits itself turned 90 deg about any axis, and partial views can make a tipped fit
+            # the better one: take the least tilted of the fits nearly as good as the best
+            close = [r for r in tries if r.fitness >= icp.fitness - config.cube_fitness_margin]
+            icp = min(close, key=lambda r: (round(_tilt_deg(r.transform) / 10), -r.fitness, r.rmse))
     quality.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)
     return icp.transform, quality
+
+
+def _tilt_deg(T: np.ndarray) -> float:
+    """Angle (deg) between the world's vertical and where T turns it."""
+    return float(np.rad2deg(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
 
 
 def start_rotations(object_class: str, yaw_step_deg: float) -> list[np.ndarray]:
