@@ -38,6 +38,19 @@ def test_kabsch_and_ransac_recover_a_transform_among_outliers():
     assert ransac_rigid(a[:2], b[:2], 0.003, rng) is None
 
 
+def test_yaw_only_icp_recovers_a_turn_about_the_vertical_and_keeps_the_object_upright():
+    from spot_maniskill.video.rigid import icp_yaw
+
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-0.03, 0.03, (400, 3))
+    T = se3.yaw_about([0.0, 0.0, 0.0], 0.3, [0.01, -0.005, 0.002])
+    r = icp_yaw(a, se3.apply(T, a), np.eye(4))
+    assert np.abs(r.transform - T).max() < 1e-6 and r.fitness == 1.0
+    tilted_target = se3.apply(se3.make_transform(se3.rot_y(0.2)), a)
+    r = icp_yaw(a, tilted_target, np.eye(4))
+    assert r.transform[2, 2] == pytest.approx(1.0)  # it never tilts, whatever the target
+
+
 def test_transform_error_folds_the_symmetry_of_the_class():
     pose = se3.make_transform(translation=[0.0, 0.0, 0.02])
     quarter = se3.yaw_about(pose[:3, 3], np.pi / 2)

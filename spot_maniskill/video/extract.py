@@ -33,7 +33,7 @@ from spot_maniskill.observation import CloudConfig, segmented_cloud
 from spot_maniskill.symmetry import symmetry_order, yaw_period
 from spot_maniskill.video.periods import Movement, PeriodConfig, movements
 from spot_maniskill.video.rig import Rig, RigError, lift_depth_image, lift_pixels, sample_depth
-from spot_maniskill.video.rigid import icp_refine, kabsch, ransac_rigid
+from spot_maniskill.video.rigid import icp_refine, icp_yaw, kabsch, ransac_rigid
 from spot_maniskill.video.tracking import TrackConfig, Tracks, track_object
 
 
@@ -288,7 +288,10 @@ def estimate_transform(
         icp = max(tries, key=lambda r: (round(r.fitness, 2), -r.rmse))
         if symmetry_order(ep.objects[oid]) == 4:
             # a cube fits itself turned 90 deg about any axis, and partial views can make a tipped fit
-            # the better one: take the least tilted of the fits nearly as good as the best
+            # the better one: take the least tilted of the fits nearly as good as the best, upright ones
+            # (turned about the vertical only) among them
+            for R in start_rotations(ep.objects[oid], config.yaw_step_deg):
+                tries.append(icp_yaw(s, d, se3.make_transform(R, c1 - R @ c0), config.icp_distances))
             close = [r for r in tries if r.fitness >= icp.fitness - config.cube_fitness_margin]
             icp = min(close, key=lambda r: (round(_tilt_deg(r.transform) / 10), -r.fitness, r.rmse))
     quality.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)

@@ -113,6 +113,41 @@ def icp_refine(
     return IcpResult(T, float(result.fitness), float(result.inlier_rmse))
 
 
+def icp_yaw(
+    source: np.ndarray,
+    target: np.ndarray,
+    init: np.ndarray,
+    distances: tuple[float, ...] = (0.02, 0.01, 0.005),
+    iterations: int = 30,
+) -> IcpResult:
+    """ICP restricted to a turn about the vertical and a translation (for an object that stays upright),
+    from ``init`` (whose own rotation is kept), coarse to fine over the correspondence ``distances``."""
+    from scipy.spatial import cKDTree
+
+    source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    tree = cKDTree(target)
+    T = np.asarray(init, np.float64).copy()
+    for d in distances:
+        for _ in range(iterations):
+            moved = se3.apply(T, source)
+            dist, idx = tree.query(moved, distance_upper_bound=d)
+            ok = np.isfinite(dist)
+            if ok.sum() < 3:
+                break
+            a, b = moved[ok], target[idx[ok]]
+            ca, cb = a.mean(0), b.mean(0)
+            H = (a[:, :2] - ca[:2]).T @ (b[:, :2] - cb[:2])
+            yaw = np.arctan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
+            step = se3.yaw_about(ca, yaw, cb - ca)
+            T = step @ T
+            if abs(yaw) < 1e-6 and np.linalg.norm(cb - ca) < 1e-6:
+                break
+    dist, _ = tree.query(se3.apply(T, source), distance_upper_bound=distances[-1])
+    ok = np.isfinite(dist)
+    rmse = float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else 0.0
+    return IcpResult(T, float(ok.mean()), rmse)
+
+
 def transform_error(
     estimate: np.ndarray, truth: np.ndarray, object_pose: np.ndarray, object_class: str
 ) -> tuple[float, float]:
