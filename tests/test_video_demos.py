@@ -176,7 +176,7 @@ def test_the_textured_option_changes_only_how_the_objects_look(env_name):
             env.reset(seed=0)
             base = env.unwrapped
             with step_obs_mode(env, VIDEO_OBS_MODE):
-                data = base._get_obs_sensor_data()["cam_left"]
+                data = base.get_obs()["sensor_data"]["cam_left"]
             seen[textured] = {
                 "mass": [float(a.mass[0]) for a in base.objects],
                 "rgb": data["rgb"][0].numpy().astype(int),

@@ -133,7 +133,7 @@ class Recorder:
 
     def frame(self) -> int:
         with step_obs_mode(self.env, VIDEO_OBS_MODE):
-            data = self.base._get_obs_sensor_data()
+            data = self.base.get_obs()["sensor_data"]
         poses = self.base.object_poses()[0].cpu().numpy()
         return self.writer.add(data, poses, self.steps / self.base.control_freq)
 
