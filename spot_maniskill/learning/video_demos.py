@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
@@ -83,7 +84,6 @@ def extract(video: Path, out: Path, progress: bool = True) -> dict:
     from spot_maniskill.video.extract import (
         ExtractConfig,
         analyse_episode,
-        config_json,
         load_episode,
         transitions,
     )
@@ -95,7 +95,7 @@ def extract(video: Path, out: Path, progress: bool = True) -> dict:
     config = ExtractConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"extractor": EXTRACTOR, "config": config_json(config), "episodes": []}
+    report = {"extractor": EXTRACTOR, "config": asdict(config), "episodes": []}
     with progress_bar(len(folders), f"extract {Path(video).name}", disable=not progress) as bar:
         for folder in folders:
             ep = load_episode(folder)

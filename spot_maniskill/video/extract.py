@@ -20,7 +20,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -29,11 +29,11 @@ import numpy as np
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.learning.data import Transition
-from spot_maniskill.observation import CloudConfig, segmented_cloud
+from spot_maniskill.observation import CloudConfig, segmented_cloud, voxel_subsample
 from spot_maniskill.symmetry import symmetry_order, yaw_period
 from spot_maniskill.video.periods import Movement, PeriodConfig, movements
 from spot_maniskill.video.rig import Rig, RigError, lift_depth_image, lift_pixels, sample_depth
-from spot_maniskill.video.rigid import icp_refine, icp_yaw, kabsch, ransac_rigid
+from spot_maniskill.video.rigid import icp_refine, icp_yaw, ransac_rigid
 from spot_maniskill.video.tracking import TrackConfig, Tracks, track_object
 
 
@@ -76,23 +76,30 @@ class Episode:
     segment_to_id: dict[int, int]
     """Segment id -> object id (>= 0) or support id (< 0)."""
     meta: dict
+    _segments_of: dict[int, list[int]] = field(default_factory=dict, repr=False)
+    _points: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        for sid, oid in self.segment_to_id.items():
+            self._segments_of.setdefault(oid, []).append(sid)
 
     @property
     def n_frames(self) -> int:
         return len(next(iter(self.gray.values())))
 
     def mask(self, uid: str, frame: int, object_id: int) -> np.ndarray:
-        seg = self.segmentation[uid][frame]
-        ids = [s for s, o in self.segment_to_id.items() if o == object_id]
-        return np.isin(seg, ids)
+        return np.isin(self.segmentation[uid][frame], self._segments_of.get(object_id, []))
 
     def object_points(self, frame: int, object_id: int) -> np.ndarray:
-        """The object's points at ``frame``, fused over the cameras (world, m)."""
-        pts = [
-            lift_depth_image(self.depth[c.uid][frame], c, self.mask(c.uid, frame, object_id))[0]
-            for c in self.rig.cameras
-        ]
-        return np.concatenate(pts) if pts else np.zeros((0, 3))
+        """The object's points at ``frame``, fused over the cameras (world, m; computed once)."""
+        key = (frame, object_id)
+        if key not in self._points:
+            pts = [
+                lift_depth_image(self.depth[c.uid][frame], c, self.mask(c.uid, frame, object_id))[0]
+                for c in self.rig.cameras
+            ]
+            self._points[key] = np.concatenate(pts) if pts else np.zeros((0, 3))
+        return self._points[key]
 
     def cloud(self, frame: int, config: CloudConfig | None = None) -> SegmentedCloud:
         """The planner's segmented cloud of ``frame`` (objects and supports, fused over the cameras)."""
@@ -272,8 +279,8 @@ def estimate_transform(
             quality.update(init="none")
             return np.eye(4), quality
         quality.update(init="centroid", inliers=0)
-    s = src[_voxel(src, config.icp_voxel)]
-    d = dst[_voxel(dst, config.icp_voxel)]
+    s = src[voxel_subsample(src, config.icp_voxel)]
+    d = dst[voxel_subsample(dst, config.icp_voxel)]
     if init is not None:
         icp = icp_refine(s, d, init, config.icp_distances)
     else:  # the centroid shift, from each of `start_rotations`
@@ -316,17 +323,11 @@ def start_rotations(object_class: str, yaw_step_deg: float) -> list[np.ndarray]:
     return out
 
 
-def _voxel(points: np.ndarray, voxel: float) -> np.ndarray:
-    from spot_maniskill.observation import voxel_subsample
-
-    return voxel_subsample(points, voxel)
-
-
 def visible_rotation_deg(T: np.ndarray, object_class: str) -> float:
     """How far T turns the object, in degrees; for a solid of revolution (standing upright) only the tilt
     of its axis, since its yaw cannot be seen."""
     if symmetry_order(object_class) == 0:
-        return float(np.rad2deg(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+        return _tilt_deg(T)
     return float(np.rad2deg(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
 
 
@@ -397,17 +398,12 @@ def transitions(
     return out
 
 
-def config_json(config: ExtractConfig) -> dict:
-    return asdict(config)
-
-
 __all__ = [
     "Episode",
     "ExtractConfig",
     "ExtractedMove",
     "estimate_transform",
     "extract_moves",
-    "kabsch",
     "load_episode",
     "transitions",
 ]

@@ -20,6 +20,7 @@ import numpy as np
 from spot_maniskill import se3
 from spot_maniskill.execution.executor import StepExecutor
 from spot_maniskill.execution.observe import render_cloud, step_obs_mode
+from spot_maniskill.observation import _numpy
 from spot_maniskill.video.rig import CameraCalibration, Rig
 
 VIDEO_OBS_MODE = "rgb+depth+segmentation+position"
@@ -34,10 +35,6 @@ class RecordConfig:
     rest_s: float = 1.0
     """Seconds of simulated time the arm rests at its observation pose before the first move and after
     each move (the stationary periods the extraction looks for)."""
-
-
-def _numpy(x) -> np.ndarray:
-    return x.cpu().numpy() if hasattr(x, "cpu") else np.asarray(x)
 
 
 def rig_of(env, config: RecordConfig = RecordConfig()) -> Rig:
