@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/video_extraction.py --video data/video/SpotTableBussing-v1 \
         --out benchmarks/results/video_extraction_bussing
 
-Every episode folder under ``--video`` is extracted from its files alone (`spot_maniskill.video.extract`);
+Every episode folder under ``--video`` (one folder or several) is extracted from its files alone (`spot_maniskill.video.extract`);
 only then is its ``ground_truth.npz`` read. A true move is an object whose pose changed over one of the
 demonstrator's moves (frames from its start to the end of the rest after it) by at least 1 cm or 10 deg of
 visible rotation (tilt only for dishes): the commanded object, or one it knocked along. An extracted move
@@ -30,7 +30,7 @@ from spot_maniskill.video.extract import ExtractConfig
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--video", type=Path, required=True)
+    p.add_argument("--video", type=Path, nargs="+", required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument(
         "--frame-step",
@@ -41,11 +41,14 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.frame_step < 1:
         p.error("--frame-step must be at least 1")
-    if not args.video.is_dir():
-        p.error(f"--video {args.video}: no such folder")
-    folders = episode_folders(args.video)
-    if not folders:
-        p.error(f"--video {args.video}: no recorded episodes")
+    folders = []
+    for video in args.video:
+        if not video.is_dir():
+            p.error(f"--video {video}: no such folder")
+        found = episode_folders(video)
+        if not found:
+            p.error(f"--video {video}: no recorded episodes")
+        folders += found
     args.out.mkdir(parents=True, exist_ok=True)
     config = ExtractConfig()
     t0 = time.perf_counter()
@@ -57,7 +60,7 @@ def main(argv: list[str] | None = None) -> None:
                 fh.write(json.dumps(r, default=float) + "\n")
             print(f"[{i + 1}/{len(folders)}] {folder.name}", flush=True)
     info = {
-        "video": str(args.video),
+        "video": [str(v) for v in args.video],
         "frame_step": args.frame_step,
         "episodes": len(folders),
         "wall_s": time.perf_counter() - t0,

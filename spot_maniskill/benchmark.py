@@ -42,6 +42,7 @@ import numpy as np
 
 from spot_maniskill.cli import (
     EXIT_CODES,
+    add_models_argument,
     add_verify_argument,
     apply_verify_argument,
     nonnegative_int,
@@ -55,6 +56,7 @@ from spot_maniskill.suites import SCENES_DIR
 ROWS = "rows.jsonl"
 SETTINGS = (
     "env_id",
+    "models",
     "placement",
     "object_suggester",
     "deviation",
@@ -63,6 +65,8 @@ SETTINGS = (
     "max_replans",
 )
 """The run settings every row stores (``row["settings"]``): rows of one folder must agree on them."""
+SETTING_DEFAULTS = {"models": "sim"}
+"""What a row written before a setting existed ran with."""
 
 
 class SetupError(ValueError):
@@ -128,6 +132,7 @@ def run_one(job: dict) -> dict:
             job["object_suggester"],
             job["deviation"],
             disabled_priors=job["disabled_priors"],
+            models=job["models"],
         )
         rng = np.random.default_rng(job["seed"])
         t0 = time.perf_counter()
@@ -228,9 +233,9 @@ def settings_conflict(rows: list[dict], settings: dict, where: Path) -> str | No
     for n, r in enumerate(rows, 1):
         theirs = r.get("settings") or {}
         diff = [
-            f"{k} {theirs.get(k)!r} there, {settings[k]!r} now"
+            f"{k} {theirs.get(k, SETTING_DEFAULTS.get(k))!r} there, {settings[k]!r} now"
             for k in SETTINGS
-            if theirs.get(k) != settings[k]
+            if theirs.get(k, SETTING_DEFAULTS.get(k)) != settings[k]
         ]
         if diff:
             return (
@@ -279,6 +284,7 @@ def check_setup(
     object_suggester: str,
     deviation: str,
     disabled: list[str],
+    models: str = "sim",
 ) -> None:
     """Raise `SetupError` unless every scene file loads and is for ``env_id`` and every planner builds (names,
     priors, checkpoints present and loadable): each distinct planner is built once, here."""
@@ -303,7 +309,14 @@ def check_setup(
     for name in dict.fromkeys(planners):
         try:
             build_planner(
-                env_id, goal, name, placement, object_suggester, deviation, disabled_priors=disabled
+                env_id,
+                goal,
+                name,
+                placement,
+                object_suggester,
+                deviation,
+                disabled_priors=disabled,
+                models=models,
             )
         except (CheckpointError, UnknownPlannerError, UnknownPriorError) as e:
             raise SetupError(f"planner {name!r}: {e}") from e
@@ -465,6 +478,7 @@ def main(argv: list[str] | None = None) -> int:
         help="scene folders or files (relative to assets/scenes or paths)",
     )
     p.add_argument("--planners", nargs="+", default=["spot"])
+    add_models_argument(p)
     p.add_argument("--placement", default="learned")
     p.add_argument("--object-suggester", default="learned")
     p.add_argument("--deviation", default="learned")
@@ -534,6 +548,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         p.error(problem)
     settings = dict(
         env_id=env_id,
+        models=args.models,
         placement=args.placement,
         object_suggester=args.object_suggester,
         deviation=args.deviation,
@@ -558,6 +573,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             args.object_suggester,
             args.deviation,
             off,
+            args.models,
         )
     except SetupError as e:
         p.error(str(e))
@@ -601,6 +617,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             "env_id": env_id,
             "suites": args.suite,
             "planners": planners,
+            "models": args.models,
             "placement": args.placement,
             "object_suggester": args.object_suggester,
             "deviation": args.deviation,
@@ -619,7 +636,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             "completed": done,
         }
         header = (
-            f"## {env_id}: {', '.join(args.suite)}\n\nplacement={args.placement}, object suggester="
+            f"## {env_id}: {', '.join(args.suite)}\n\nmodels={args.models}, placement={args.placement}, object suggester="
             f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
             f"seeds {seeds}; {machine}; {args.workers} workers ({args.backend}); wall {wall / 60:.1f} min"
             + (f" (this invocation; {skipped} rows from earlier runs into this folder)" if skipped else "")

@@ -40,6 +40,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
     """The exceptions that are the user's input, reported with exit 2 and no traceback."""
     from spot_maniskill.cloud import CloudError
     from spot_maniskill.learning.checkpoints import CheckpointError
+    from spot_maniskill.learning.loading import UnknownModelSetError
     from spot_maniskill.pipeline import UnknownPlannerError
     from spot_maniskill.priors import UnknownPriorError
     from spot_maniskill.scene import SceneError
@@ -53,6 +54,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
         SceneError,
         CheckpointError,
         CloudError,
+        UnknownModelSetError,
     )
 
 
@@ -68,17 +70,30 @@ def nonnegative_int(text: str) -> int:
 
 
 def add_planner_arguments(p: argparse.ArgumentParser) -> None:
-    """--planner, --placement, --object-suggester, --deviation and the prior flags."""
+    """--planner, --models, --placement, --object-suggester, --deviation and the prior flags."""
     from spot_maniskill.pipeline import DEVIATIONS, OBJECT_SUGGESTERS, PLACEMENTS
     from spot_maniskill.planners.configs import CONFIGS
     from spot_maniskill.priors import add_prior_arguments
 
     p.add_argument("--planner", default="spot", help=f"one of {', '.join(sorted(CONFIGS))}")
+    add_models_argument(p)
     p.add_argument("--placement", default="learned", choices=PLACEMENTS)
     p.add_argument("--object-suggester", default="learned", choices=OBJECT_SUGGESTERS)
     p.add_argument("--deviation", default="learned", choices=DEVIATIONS)
     add_prior_arguments(p)
     add_verify_argument(p)
+
+
+def add_models_argument(p: argparse.ArgumentParser) -> None:
+    from spot_maniskill.learning.loading import MODEL_SETS
+
+    p.add_argument(
+        "--models",
+        default="sim",
+        choices=list(MODEL_SETS),
+        help="the learned model set; --placement and --deviation choose within it: "
+        + "; ".join(f"{k}: {v}" for k, v in MODEL_SETS.items()),
+    )
 
 
 def add_verify_argument(p: argparse.ArgumentParser) -> None:
@@ -113,6 +128,7 @@ def planner_from_args(env_id: str, goal: dict | None, args: argparse.Namespace, 
         args.object_suggester,
         args.deviation,
         disabled_priors=disabled_priors(args.no_prior, args.learned_only),
+        models=args.models,
         **overrides,
     )
 

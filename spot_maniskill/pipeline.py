@@ -84,17 +84,25 @@ def build_planner(
     deviation: Any = "learned",
     disabled_priors: Iterable[str] = (),
     checkpoint_dir=None,
+    models: str = "sim",
     **overrides: Any,
 ) -> Planner:
     """A planner for the task ``env_id`` (full id or short name) and a scene's ``goal`` dict.
 
     ``placement`` / ``object_suggester`` / ``deviation`` are names (`PLACEMENTS`, `OBJECT_SUGGESTERS`,
-    `DEVIATIONS`; learned models load from the checkpoints) or suggester objects. ``disabled_priors``
-    names task priors to turn off (`spot_maniskill.priors`). ``overrides`` replace `PlannerConfig` fields."""
-    from spot_maniskill.learning.loading import load_deviation_estimator, load_object_suggester
+    `DEVIATIONS`; learned models load from the checkpoints of the model set ``models``, `MODEL_SETS`, or
+    from ``checkpoint_dir``) or suggester objects. ``disabled_priors`` names task priors to turn off
+    (`spot_maniskill.priors`). ``overrides`` replace `PlannerConfig` fields."""
+    from spot_maniskill.learning.loading import (
+        load_deviation_estimator,
+        load_object_suggester,
+        model_set_dir,
+    )
 
     task = get_task(env_id)
     check_choices(planner, placement, object_suggester, deviation)
+    if checkpoint_dir is None:
+        checkpoint_dir = model_set_dir(models)
     off = frozenset(disabled_priors)
     task.check_priors(off)
     config = CONFIGS[planner]

@@ -120,6 +120,7 @@ def run(args: argparse.Namespace) -> dict:
         "seed": args.seed,
         "scene": str(args.scene) if args.scene else None,
         "planner": args.planner,
+        "models": args.models,
         "placement": args.placement,
         "disabled_priors": sorted(disabled_priors(args.no_prior, args.learned_only)),
         "closed_loop": not args.open_loop,

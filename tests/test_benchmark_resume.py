@@ -91,6 +91,20 @@ def test_a_folder_of_other_settings_is_refused(fake, tmp_path, capsys):
     assert len(_rows(out)) == 1
 
 
+def test_rows_from_before_the_model_sets_resume_as_the_default_set(fake, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert benchmark.main([*BASE, "--seeds", "0", "--out", str(out)]) == 0
+    rows = _rows(out)
+    assert rows[0]["settings"]["models"] == "sim"
+    del rows[0]["settings"]["models"]
+    (out / "rows.jsonl").write_text(json.dumps(rows[0]) + "\n")
+    capsys.readouterr()
+    assert benchmark.main([*BASE, "--seeds", "0", "--out", str(out)]) == 0
+    assert "skipping 1 of 1 jobs" in capsys.readouterr().out
+    assert _exit_code([*BASE, "--seeds", "0", "--models", "video", "--out", str(out)]) == 2
+    assert "models 'sim' there, 'video' now" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("where", ["/proc/self/x", "file"])
 def test_an_unusable_out_is_refused_before_any_work(fake, tmp_path, monkeypatch, capsys, where):
     def no_work(*a, **k):

@@ -204,6 +204,21 @@ def test_cloud_errors_and_occluded_objects():
         planner().plan(no_red)
 
 
+def test_each_model_set_loads_from_its_own_folder(tmp_path, monkeypatch):
+    from spot_maniskill.learning.loading import UnknownModelSetError, model_set_dir
+
+    monkeypatch.setenv("SPOT_CHECKPOINT_DIR", str(tmp_path))
+    assert model_set_dir("sim") == tmp_path and model_set_dir("video") == tmp_path / "video"
+    with pytest.raises(UnknownModelSetError, match="unknown model set 'phone'; choose from sim, video"):
+        build_planner(STACK, planner="spot", models="phone")
+    with pytest.raises(
+        MissingCheckpointError,
+        match=r"video/SpotBlockStacking-v1/dense_head\.pt: record and extract video with `python -m "
+        r"spot_maniskill\.learning\.video_demos record",
+    ):
+        build_planner(STACK, planner="spot", models="video")
+
+
 def test_learned_defaults_raise_with_training_command(tmp_path):
     with pytest.raises(
         MissingCheckpointError, match=r"python -m spot_maniskill\.train placement --env SpotBlockStacking-v1"

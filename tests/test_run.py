@@ -48,6 +48,11 @@ def test_run_plans_and_executes_with_shipped_models(tmp_path):
             ["--env", "SpotTableBussing", "--scene", str(SCENE)],
             "scene is for 'SpotBlockStacking-v1', not 'SpotTableBussing-v1'",
         ),
+        (  # no video-trained model set for packing: the message says how to make one
+            ["--env", "SpotConstrainedPacking", "--models", "video"],
+            "video/SpotConstrainedPacking-v1/dense_head.pt: record and extract video with "
+            "`python -m spot_maniskill.learning.video_demos record",
+        ),
     ],
 )
 def test_run_rejects_bad_input(argv, message, tmp_path, capsys):

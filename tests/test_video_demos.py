@@ -12,7 +12,7 @@ from video_synthetic import SIZE, write_episode
 from spot_maniskill import se3
 from spot_maniskill.video.extract import extract_moves, load_episode, transitions
 from spot_maniskill.video.periods import Movement, PeriodConfig, movements
-from spot_maniskill.video.rig import RigError
+from spot_maniskill.video.rig import RigError, load_robot_log
 from spot_maniskill.video.rigid import kabsch, ransac_rigid, transform_error
 
 P0 = se3.make_transform(translation=[-0.03, -0.02, SIZE / 2])
@@ -88,6 +88,35 @@ def test_extraction_recovers_a_known_transform_from_a_synthetic_clip(synthetic):
     assert np.allclose(t.transform, m.transform)
 
 
+def test_deviation_samples_compare_the_commanded_move_with_what_the_cameras_saw(synthetic):
+    from spot_maniskill.video.extract import deviation_samples
+    from spot_maniskill.video.rig import CommandedMove, load_robot_log
+
+    ep = load_episode(synthetic)
+    (move,) = load_robot_log(synthetic)
+    (followed,) = deviation_samples(ep, [move])
+    assert followed.moved_id == 0 and np.allclose(followed.transform, T_SYNTH)
+    assert len(followed.start.object_points(0)) > 100 and len(followed.executed.object_points(0)) > 100
+    # the same video against a command to leave the cube where it was: the cube moved anyway
+    stay = CommandedMove(0, 0, np.eye(4), move.first, move.last, True, "ok")
+    (ignored,) = deviation_samples(ep, [stay])
+    assert followed.deviation < 0.2 and ignored.deviation > 10.0
+
+
+def test_an_episode_counts_as_recorded_once_its_ground_truth_is_written(synthetic, tmp_path):
+    from spot_maniskill.learning.video_demos import recorded
+
+    folder = _copy(synthetic, tmp_path / "episode")
+    assert not recorded(folder, moves=1, frame_every=2)  # the synthetic clip's labels name no settings
+    labels = json.loads((folder / "labels.json").read_text())
+    labels["meta"].update(moves=1, frame_every=2)
+    (folder / "labels.json").write_text(json.dumps(labels))
+    assert recorded(folder, moves=1, frame_every=2)
+    assert not recorded(folder, moves=2, frame_every=2) and not recorded(folder, moves=1, frame_every=4)
+    (folder / "ground_truth.npz").unlink()
+    assert not recorded(folder, moves=1, frame_every=2)
+
+
 def _copy(src, dst):
     shutil.copytree(src, dst)
     return dst
@@ -115,6 +144,10 @@ def test_bad_recordings_give_an_error_naming_the_file(synthetic, tmp_path):
     (unseen / "labels.json").write_text(json.dumps(labels))
     with pytest.raises(RigError, match=r"labels.json: object 1 \(blue_block\) is never visible"):
         load_episode(unseen)
+    no_log = _copy(synthetic, tmp_path / "no_log")
+    (no_log / "robot_log.json").unlink()
+    with pytest.raises(RigError, match="robot_log.json: missing"):
+        load_robot_log(no_log)
 
 
 def test_extract_command_reports_a_bad_folder_without_a_traceback(synthetic, tmp_path, capsys):
@@ -134,13 +167,22 @@ def test_extract_command_reports_a_bad_folder_without_a_traceback(synthetic, tmp
 
 def test_extract_command_writes_the_dataset_and_its_report(synthetic, tmp_path):
     from spot_maniskill.learning.data import load_episode as load_demo
+    from spot_maniskill.learning.data import load_mde_samples
     from spot_maniskill.learning.video_demos import main
 
     main(["extract", "--video", str(synthetic), "--out", str(tmp_path / "ds")])
     report = json.loads((tmp_path / "ds" / "extraction.json").read_text())
-    assert report["summary"] == {"episodes": 1, "moves": 1, "kept": 1, "dropped": {}}
+    assert report["summary"] == {
+        "episodes": 1,
+        "moves": 1,
+        "kept": 1,
+        "dropped": {},
+        "deviation_samples": 1,
+    }
     (transition,) = load_demo(report["episodes"][0]["file"])
     assert transition.moved_id == 0
+    (sample,) = load_mde_samples(tmp_path / "ds")
+    assert sample.moved_id == 0 and np.allclose(sample.transform, T_SYNTH)
 
 
 @pytest.mark.sim
@@ -154,6 +196,7 @@ def test_a_recorded_two_move_episode_yields_both_moves_within_the_error_targets(
         folder = record_episode(env, tmp_path / "episode", seed=3, moves=2)
     finally:
         env.close()
+    assert [(m.index, m.first < m.last) for m in load_robot_log(folder)] == [(0, True), (1, True)]
     rows = evaluate_episode(folder)
     truth = [r for r in rows if r.get("missed") or r.get("matched")]
     assert len(truth) >= 2 and not any(r.get("missed") for r in rows)
@@ -192,3 +235,45 @@ def test_the_textured_option_changes_only_how_the_objects_look(env_name):
     assert same_segment.mean() > 0.995  # the dots stand ~1 mm proud: a few outline pixels change
     changed = np.abs(textured["rgb"] - plain["rgb"]).sum(-1) > 60
     assert changed[on_objects].mean() > 0.05  # the speckle shows on the objects
+
+
+def test_shipping_video_models_names_their_dataset_and_its_extraction_error(tmp_path, monkeypatch):
+    from test_learning_models import small_dense, small_pn2
+
+    from spot_maniskill.learning.checkpoints import load_checkpoint, save_checkpoint
+    from spot_maniskill.learning.mde import MDE, MDEConfig
+    from spot_maniskill.learning.object_suggester import ObjectSuggester, ObjectSuggesterConfig
+    from spot_maniskill.learning.video_demos import main
+
+    env = "SpotBlockStacking-v1"
+    trained = tmp_path / "trained"
+    models = {
+        "object_suggester": ObjectSuggester(ObjectSuggesterConfig(n_points=256, encoder=small_pn2(1), hidden=(32,))),
+        "dense_head": small_dense(),
+        "mde": MDE(MDEConfig(n_points=256, encoder=small_pn2(3), hidden=(32,))),
+    }
+    for kind, model in models.items():
+        save_checkpoint(trained / f"{kind}.pt", model, {"env": env, "steps": 1})
+    recordings = tmp_path / "video"
+    dataset = tmp_path / "dataset"
+    dataset.mkdir()
+    summary = {"episodes": 1, "moves": 4, "kept": 4, "dropped": {}, "deviation_samples": 4}
+    report = {"extractor": "x", "episodes": [{"folder": str(recordings / "ep0")}], "summary": summary}
+    (dataset / "extraction.json").write_text(json.dumps(report))
+    errors = {"n": 4, "translation_mm_median": 0.7, "translation_mm_p95": 1.5}
+    measured = {"info": {"video": [str(recordings)]}, "recall": 1.0, "false_moves": 0, "errors_kept": errors}
+    (tmp_path / "results.json").write_text(json.dumps(measured))
+    monkeypatch.setenv("SPOT_CHECKPOINT_DIR", str(tmp_path / "assets"))
+    argv = ["ship", "--env", "SpotBlockStacking", "--checkpoints", str(trained), "--dataset", str(dataset)]
+    main([*argv, "--extraction-error", str(tmp_path / "results.json")])
+    for kind in models:
+        model, manifest = load_checkpoint(tmp_path / "assets" / "video" / env / f"{kind}.pt", kind, env)
+        assert manifest["video"]["extraction"] == summary
+        assert manifest["video"]["extraction_error"]["translation_mm_p95"] == 1.5
+        assert json.loads((tmp_path / "assets" / "video" / env / f"{kind}.manifest.json").read_text()) == manifest
+    # an error file of other recordings is refused, naming both
+    measured["info"]["video"] = [str(tmp_path / "other")]
+    (tmp_path / "results.json").write_text(json.dumps(measured))
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--extraction-error", str(tmp_path / "results.json")])
+    assert e.value.code == 2

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from spot_maniskill import se3
-from spot_maniskill.video.rig import CameraCalibration, Rig
+from spot_maniskill.video.rig import CameraCalibration, CommandedMove, Rig, save_robot_log
 
 SIZE = 0.06
 W = H = 160
@@ -109,11 +109,6 @@ def write_episode(folder: Path, T: np.ndarray, rest: int = 14, moving: int = 12,
         json.dumps({"segments": labels, "meta": {"env_id": "synthetic", "seed": 0}})
     )
     pose7 = np.stack([se3.matrix_to_pose(P) for P in poses])[:, None]
-    moves = [{"index": 0, "object": 0, "frames": [0, len(poses) - 1], "ok": True, "reason": "ok"}]
-    np.savez_compressed(
-        folder / "ground_truth.npz",
-        poses=pose7,
-        times=np.arange(len(poses)) / fps,
-        moves=np.array(json.dumps(moves)),
-    )
+    save_robot_log(folder, [CommandedMove(0, 0, T, 0, len(poses) - 1, True, "ok")])
+    np.savez_compressed(folder / "ground_truth.npz", poses=pose7, times=np.arange(len(poses)) / fps)
     return folder

@@ -124,6 +124,20 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, manifest: dict) ->
     return path
 
 
+def copy_checkpoint(src: str | Path, dst: str | Path, **manifest_fields) -> Path:
+    """Copy the checkpoint ``src`` to ``dst`` (its manifest beside it), adding ``manifest_fields`` to the
+    manifest inside the file and to its copy; the weights and their sha256 are unchanged."""
+    blob = read_checkpoint(src)
+    blob["manifest"] = json.loads(json.dumps({**blob["manifest"], **manifest_fields}, default=str))
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_suffix(dst.suffix + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(dst)
+    manifest_path(dst).write_text(json.dumps(blob["manifest"], indent=2, default=str) + "\n")
+    return dst
+
+
 def _fail(path: Path, kind: str | None, env: str | None, why: str) -> CheckpointError:
     if kind is None:
         how = "train it with `python -m spot_maniskill.train {object-suggester|placement|mde} ...`"

@@ -1,6 +1,7 @@
 """The learned suggesters from checkpoints: ``<checkpoint_dir>/<env_id>/<stem>.pt``.
 
-``checkpoint_dir`` defaults to ``$SPOT_CHECKPOINT_DIR`` or the shipped ``assets/checkpoints``. A missing
+``checkpoint_dir`` defaults to ``$SPOT_CHECKPOINT_DIR`` or the shipped ``assets/checkpoints``; the shipped
+model sets (`MODEL_SETS`) are folders of it (`model_set_dir`). A missing
 checkpoint raises `MissingCheckpointError` naming the commands that make the data and train the model; a
 corrupt one raises `CheckpointError` naming the training command.
 """
@@ -35,9 +36,29 @@ _TRAIN = {
 }
 
 
+MODEL_SETS = {
+    "sim": "trained on demonstrations labelled from simulator poses (the default)",
+    "video": "trained on demonstrations extracted from recorded RGB-D video (`video_demos`)",
+}
+"""The shipped model sets: ``sim`` in ``assets/checkpoints/<env>/``, ``video`` in
+``assets/checkpoints/video/<env>/``."""
+
+
+class UnknownModelSetError(ValueError):
+    pass
+
+
 def default_checkpoint_dir() -> Path:
     env = os.environ.get("SPOT_CHECKPOINT_DIR")
     return Path(env) if env else CHECKPOINT_ROOT
+
+
+def model_set_dir(models: str = "sim") -> Path:
+    """The checkpoint folder of the model set ``models`` (`MODEL_SETS`)."""
+    if models not in MODEL_SETS:
+        raise UnknownModelSetError(f"unknown model set {models!r}; choose from {', '.join(MODEL_SETS)}")
+    root = default_checkpoint_dir()
+    return root if models == "sim" else root / models
 
 
 def checkpoint_path(env_id: str, stem: str, checkpoint_dir: str | Path | None = None) -> Path:
@@ -50,11 +71,19 @@ def _existing(env_id: str, stem: str, checkpoint_dir: str | Path | None) -> Path
     if path.exists():
         return path
     deviation = stem.startswith("mde")
-    demos = "spot_maniskill.learning.mde_demos" if deviation else "spot_maniskill.learning.demos"
-    data = f"data/{'mde' if deviation else 'demos'}/{env_id}"
     train = "mde" if deviation else _TRAIN.get(stem, "placement")
+    if path.parent.parent == model_set_dir("video"):
+        data = f"data/video_demos/{env_id}"
+        make = (
+            f"record and extract video with `python -m spot_maniskill.learning.video_demos record --env "
+            f"{env_id} --out data/video/{env_id}` and `... extract --video data/video/{env_id} --out {data}`"
+        )
+    else:
+        demos = "spot_maniskill.learning.mde_demos" if deviation else "spot_maniskill.learning.demos"
+        data = f"data/{'mde' if deviation else 'demos'}/{env_id}"
+        make = f"record data with `python -m {demos} --env {env_id} --out {data}`"
     raise MissingCheckpointError(
-        f"no checkpoint {path}: record data with `python -m {demos} --env {env_id} --out {data}` and train "
+        f"no checkpoint {path}: {make} and train "
         f"it with `python -m spot_maniskill.train {train} --env {env_id} --data {data} --out {path}`, or "
         "pass a suggester explicitly (e.g. planners.oracles.GeometricPlacementOracle, the geometric "
         "upper-bound baseline, for placement)"

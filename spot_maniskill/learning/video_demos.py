@@ -7,10 +7,12 @@ moves from the video files alone into the transition dataset the trainers read.
         --out data/video_demos/SpotTableBussing-v1
 
 ``record`` writes one folder per episode (``<env_id>__seed<seed>/``: per camera an mp4, 16-bit depth in
-millimetres and segmentation ids; calibration, segment labels, and the simulator's ground truth for
-evaluation; `spot_maniskill.video.rig`). The segmentation stream stands in for an open-vocabulary
-segmenter (Grounded-SAM in SPOT's pipeline). ``extract`` writes one demonstration file per episode
-(`spot_maniskill.learning.data` schema), a picture per episode (its tracks on a frame, each object's
+millimetres and segmentation ids; calibration, segment labels, the robot's log of its commanded moves,
+and the simulator's ground truth for evaluation; `spot_maniskill.video.rig`); episodes whose folder is
+complete are kept, not recorded again. The segmentation stream stands in for an open-vocabulary
+segmenter (Grounded-SAM in SPOT's pipeline). ``extract`` writes per episode a demonstration file and a
+model-deviation file (`spot_maniskill.learning.data` schemas: the moves found in the video, and each
+commanded move against what the cameras saw after it), a picture (its tracks on a frame, each object's
 speed with the detected moves), and ``extraction.json``: every detected move with its quality, and what
 was dropped and why (`spot_maniskill.video.extract`).
 """
@@ -42,15 +44,26 @@ def episode_folder(out: Path, env_id: str, seed: int) -> Path:
     return Path(out) / f"{env_id}__seed{seed}"
 
 
+def recorded(folder: Path, moves: int, frame_every: int) -> bool:
+    """Whether ``folder`` holds a complete recording of ``moves`` moves at ``frame_every`` (the recorder
+    writes the ground truth last)."""
+    labels = folder / "labels.json"
+    if not (folder / "ground_truth.npz").is_file() or not labels.is_file():
+        return False
+    meta = json.loads(labels.read_text()).get("meta", {})
+    return meta.get("moves") == moves and meta.get("frame_every") == frame_every
+
+
 def _record_one(env_id: str, env_kwargs: dict, out: Path, moves: int, seed: int, frame_every: int, e: int):
     from spot_maniskill.learning.demos import episode_seed
     from spot_maniskill.video.recorder import VIDEO_OBS_MODE, RecordConfig, record_episode
 
-    env = worker_env(env_id, control_mode="pd_joint_pos", obs_mode=VIDEO_OBS_MODE, **env_kwargs)
     ep_seed = episode_seed(seed, e)
-    return record_episode(
-        env, episode_folder(out, env_id, ep_seed), ep_seed, moves, RecordConfig(frame_every=frame_every)
-    )
+    folder = episode_folder(out, env_id, ep_seed)
+    if recorded(folder, moves, frame_every):
+        return folder
+    env = worker_env(env_id, control_mode="pd_joint_pos", obs_mode=VIDEO_OBS_MODE, **env_kwargs)
+    return record_episode(env, folder, ep_seed, moves, RecordConfig(frame_every=frame_every))
 
 
 def record(
@@ -78,41 +91,54 @@ def episode_folders(video: Path) -> list[Path]:
     return sorted(p for p in video.iterdir() if p.is_dir() and (p / "calibration.json").is_file())
 
 
-def extract(video: Path, out: Path, progress: bool = True) -> dict:
-    """Extract every episode under ``video`` into ``out``; the extraction report (also ``out/extraction.json``)."""
-    from spot_maniskill.learning.data import episode_path, write_episode
+def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
+    """Extract every episode under ``video`` (a folder, or several) into ``out``; the extraction report (also
+    ``out/extraction.json``)."""
+    from spot_maniskill.learning.data import episode_path, write_episode, write_mde_episode
     from spot_maniskill.video.extract import (
         ExtractConfig,
         analyse_episode,
+        deviation_samples,
         load_episode,
         transitions,
     )
+    from spot_maniskill.video.rig import load_robot_log
     from spot_maniskill.video.figure import episode_figure
 
-    folders = episode_folders(video)
-    if not folders:
-        raise FileNotFoundError(f"{video}: no recorded episodes (folders with a calibration.json)")
+    videos = [Path(v) for v in (video if isinstance(video, (list, tuple)) else [video])]
+    folders = []
+    for v in videos:
+        found = episode_folders(v)
+        if not found:
+            raise FileNotFoundError(f"{v}: no recorded episodes (folders with a calibration.json)")
+        folders += found
     config = ExtractConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"extractor": EXTRACTOR, "config": asdict(config), "episodes": []}
-    with progress_bar(len(folders), f"extract {Path(video).name}", disable=not progress) as bar:
+    with progress_bar(len(folders), f"extract {videos[0].name}", disable=not progress) as bar:
         for folder in folders:
             ep = load_episode(folder)
             analysis = analyse_episode(ep, config)
             moves = analysis.moves
             kept = transitions(ep, moves, config)
             figure = episode_figure(ep, analysis, out / f"{folder.name}.png")
+            samples = deviation_samples(ep, load_robot_log(folder), config)
             entry = {
                 "folder": str(folder),
                 "moves": [m.to_json() for m in moves],
                 "file": None,
+                "deviation_file": None,
+                "deviation_samples": len(samples),
                 "figure": str(figure),
             }
+            meta = {"generator": EXTRACTOR, "video": str(folder)}
             if kept:
-                meta = {"generator": EXTRACTOR, "video": str(folder)}
                 path = episode_path(out, kept[0].env_id, kept[0].seed)
                 entry["file"] = str(write_episode(path, kept, meta))
+            if samples:
+                path = episode_path(out, samples[0].env_id, samples[0].seed, kind="mde")
+                entry["deviation_file"] = str(write_mde_episode(path, samples, meta))
             report["episodes"].append(entry)
             bar.update(1)
     moves = [m for e in report["episodes"] for m in e["moves"]]
@@ -125,9 +151,55 @@ def extract(video: Path, out: Path, progress: bool = True) -> dict:
         "moves": len(moves),
         "kept": len(moves) - sum(dropped.values()),
         "dropped": dropped,
+        "deviation_samples": sum(e["deviation_samples"] for e in report["episodes"]),
     }
     (out / "extraction.json").write_text(json.dumps(report, indent=1))
     return report
+
+
+SHIPPED_KINDS = ("object_suggester", "dense_head", "mde")
+"""The models of the video-trained set: object suggester, placement (dense head), deviation estimator."""
+
+
+def ship(env_name: str, checkpoints: Path, dataset: Path, extraction_error: Path) -> list[Path]:
+    """Copy the video-trained checkpoints of ``env_name`` from ``checkpoints`` into the shipped ``video``
+    model set, each manifest naming the dataset, what its extraction kept and dropped, and its error
+    against the simulator's ground truth (``extraction_error``: a `benchmarks/video_extraction.py`
+    results.json over the same recordings)."""
+    from spot_maniskill.learning.checkpoints import copy_checkpoint
+    from spot_maniskill.learning.loading import model_set_dir
+
+    env_id = resolve_env_id(env_name)
+    report_path = Path(dataset) / "extraction.json"
+    if not report_path.is_file():
+        raise FileNotFoundError(f"{report_path}: missing (the dataset's extraction report)")
+    if not Path(extraction_error).is_file():
+        raise FileNotFoundError(f"{extraction_error}: missing (benchmarks/video_extraction.py results.json)")
+    report = json.loads(report_path.read_text())
+    error = json.loads(Path(extraction_error).read_text())
+    recordings = sorted({str(Path(e["folder"]).parent) for e in report["episodes"]})
+    measured = error["info"]["video"]
+    if sorted(Path(v).resolve() for v in measured) != sorted(Path(r).resolve() for r in recordings):
+        raise ValueError(
+            f"{extraction_error} measured {measured}, but {report_path} extracted {recordings}"
+        )
+    provenance = {
+        "dataset": str(dataset),
+        "recordings": recordings,
+        "extractor": report["extractor"],
+        "extraction": report["summary"],
+        "extraction_error": {
+            "results": str(extraction_error),
+            "recall": error["recall"],
+            "false_moves": error["false_moves"],
+            **error["errors_kept"],
+        },
+    }
+    out = []
+    for kind in SHIPPED_KINDS:
+        src = Path(checkpoints) / f"{kind}.pt"
+        out.append(copy_checkpoint(src, model_set_dir("video") / env_id / f"{kind}.pt", video=provenance))
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -150,9 +222,31 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
     add_parallel_arguments(r, workers=1)
     x = sub.add_parser("extract", help="extract the moves of recorded episodes into a demonstration dataset")
-    x.add_argument("--video", type=Path, required=True, help="a recorded episode folder, or a folder of them")
+    x.add_argument(
+        "--video", type=Path, nargs="+", required=True, help="recorded episode folders, or folders of them"
+    )
     x.add_argument("--out", type=Path, required=True)
+    s = sub.add_parser("ship", help="copy video-trained checkpoints into the shipped video model set")
+    s.add_argument("--env", required=True)
+    s.add_argument("--checkpoints", type=Path, required=True, help="folder with the trained <kind>.pt files")
+    s.add_argument("--dataset", type=Path, required=True, help="the extracted dataset they were trained on")
+    s.add_argument(
+        "--extraction-error",
+        type=Path,
+        required=True,
+        help="results.json of benchmarks/video_extraction.py over the dataset's recordings",
+    )
     args = p.parse_args(argv)
+    if args.command == "ship":
+        from spot_maniskill.learning.checkpoints import CheckpointError
+
+        try:
+            paths = ship(args.env, args.checkpoints, args.dataset, args.extraction_error)
+        except (CheckpointError, FileNotFoundError, ValueError) as e:
+            print(f"{p.prog}: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        print(json.dumps({"shipped": [str(x) for x in paths]}))
+        return
     if args.command == "record":
         if args.episodes < 1 or args.moves < 1 or args.frame_every < 1:
             p.error("--episodes, --moves and --frame-every must be positive")
@@ -175,9 +269,10 @@ def main(argv: list[str] | None = None) -> None:
         return
     from spot_maniskill.video.rig import RigError
 
-    if not args.video.exists():
-        print(f"{p.prog}: --video {args.video}: no such folder", file=sys.stderr)
-        raise SystemExit(2)
+    for video in args.video:
+        if not video.exists():
+            print(f"{p.prog}: --video {video}: no such folder", file=sys.stderr)
+            raise SystemExit(2)
     try:
         report = extract(args.video, args.out)
     except (RigError, FileNotFoundError) as e:

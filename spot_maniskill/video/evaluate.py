@@ -11,7 +11,6 @@ of a matched move is its transform against the true one between the same two fra
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.video.extract import ExtractConfig, extract_moves, load_episode, visible_rotation_deg
+from spot_maniskill.video.rig import load_robot_log
 from spot_maniskill.video.rigid import transform_error
 
 MIN_TRUE_SHIFT = 0.01
@@ -27,11 +27,10 @@ MIN_TRUE_TURN_DEG = 10.0
 
 def true_moves(folder: Path, classes: dict[int, str]) -> list[dict]:
     """Every object that moved over each of the demonstrator's moves, from the ground truth."""
-    gt = np.load(Path(folder) / "ground_truth.npz")
-    poses, log = gt["poses"], json.loads(str(gt["moves"]))
+    poses = np.load(Path(folder) / "ground_truth.npz")["poses"]
     out = []
-    for step in log:
-        f0, f1 = step["frames"]
+    for step in load_robot_log(folder):
+        f0, f1 = step.first, step.last
         for oid, cls in classes.items():
             P0, P1 = se3.pose_to_matrix(poses[f0, oid]), se3.pose_to_matrix(poses[f1, oid])
             T = P1 @ se3.invert(P0)
@@ -42,7 +41,7 @@ def true_moves(folder: Path, classes: dict[int, str]) -> list[dict]:
                         "object": oid,
                         "class": cls,
                         "frames": [f0, f1],
-                        "commanded": oid == step["object"],
+                        "commanded": oid == step.object_id,
                         "shift": shift,
                     }
                 )
@@ -153,7 +152,7 @@ def summarize(rows: list[dict], info: dict) -> tuple[dict, str]:
     }
     e, k = agg["errors_all_matched"], agg["errors_kept"]
     md = [
-        f"## Video extraction against ground truth: {info['video']}",
+        f"## Video extraction against ground truth: {', '.join(info['video'])}",
         "",
         f"{info['episodes']} episodes, frame step {info.get('frame_step', 1)}; {info['machine']}; wall {info['wall_s'] / 60:.1f} min",
         "",

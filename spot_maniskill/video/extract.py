@@ -15,6 +15,10 @@
    left at zero; errors are measured modulo that symmetry (`rigid.transform_error`).
 5. A transition per movement (cloud before, cloud after, moved object, transform) with its quality; those
    below the bar (ICP fitness, residual) or overlapping another object's movement are dropped and counted.
+
+Model-deviation samples come from the robot's log instead (`deviation_samples`): for every move the robot
+was commanded, the cloud before it, the commanded transform, and the cloud observed once the arm is back at
+rest; the label compares the commanded prediction with what happened (`mde.deviation_label`).
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from spot_maniskill.learning.data import Transition
 from spot_maniskill.observation import CloudConfig, segmented_cloud, voxel_subsample
 from spot_maniskill.symmetry import symmetry_order, yaw_period
 from spot_maniskill.video.periods import Movement, PeriodConfig, movements
-from spot_maniskill.video.rig import Rig, RigError, lift_depth_image, lift_pixels, sample_depth
+from spot_maniskill.video.rig import CommandedMove, Rig, RigError, lift_depth_image, lift_pixels, sample_depth
 from spot_maniskill.video.rigid import icp_refine, icp_yaw, ransac_rigid
 from spot_maniskill.video.tracking import TrackConfig, Tracks, track_object
 
@@ -76,6 +80,8 @@ class Episode:
     segment_to_id: dict[int, int]
     """Segment id -> object id (>= 0) or support id (< 0)."""
     meta: dict
+    frame_step: int = 1
+    """Every ``frame_step``-th recorded frame was kept: recorded frame f is frame f // frame_step here."""
     _segments_of: dict[int, list[int]] = field(default_factory=dict, repr=False)
     _points: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
 
@@ -180,7 +186,9 @@ def load_episode(folder: Path, frame_step: int = 1) -> Episode:
             depth[c.uid] = depth[c.uid][::frame_step]
             segmentation[c.uid] = segmentation[c.uid][::frame_step]
         rig = Rig(rig.cameras, rig.fps / frame_step)
-    ep = Episode(folder, rig, gray, depth, segmentation, objects, segment_to_id, labels.get("meta", {}))
+    ep = Episode(
+        folder, rig, gray, depth, segmentation, objects, segment_to_id, labels.get("meta", {}), frame_step
+    )
     for oid, cls in sorted(objects.items()):
         sids = [s for s, o in segment_to_id.items() if o == oid]
         if not any(np.isin(segmentation[c.uid], sids).any() for c in rig.cameras):
@@ -398,8 +406,33 @@ def transitions(
     return out
 
 
+def deviation_samples(ep: Episode, log: list[CommandedMove], config: ExtractConfig | None = None):
+    """A model-deviation sample per commanded move of the robot's log: the cloud of the last frame before
+    the move, the commanded transform, and the cloud of its last frame (the arm at rest again), labelled by
+    `mde.deviation_label` with the task's eps. Failed and off-target moves are kept: they are the
+    deviations the estimator learns."""
+    from spot_maniskill.learning.data import DeviationSample
+    from spot_maniskill.learning.mde import deviation_label, mde_labels_for
+
+    config = config or ExtractConfig()
+    env_id, seed = ep.meta.get("env_id", "?"), int(ep.meta.get("seed", 0))
+    eps = mde_labels_for(env_id).eps
+    out = []
+    for move in log:
+        f0 = max(move.first - 1, 0) // ep.frame_step
+        f1 = min(move.last // ep.frame_step, ep.n_frames - 1)
+        start, executed = ep.cloud(f0, config.cloud), ep.cloud(f1, config.cloud)
+        if move.object_id not in start.movable_ids:
+            continue  # hidden from every camera before the move: nothing to predict
+        predicted = start.transform_object(move.object_id, move.transform)
+        label = deviation_label(predicted, executed, start, eps)
+        out.append(DeviationSample(start, executed, move.object_id, move.transform, label, env_id, seed))
+    return out
+
+
 __all__ = [
     "Episode",
+    "deviation_samples",
     "ExtractConfig",
     "ExtractedMove",
     "estimate_transform",

@@ -21,7 +21,7 @@ from spot_maniskill import se3
 from spot_maniskill.execution.executor import StepExecutor
 from spot_maniskill.execution.observe import render_cloud, step_obs_mode
 from spot_maniskill.observation import _numpy
-from spot_maniskill.video.rig import CameraCalibration, Rig
+from spot_maniskill.video.rig import CameraCalibration, CommandedMove, Rig, save_robot_log
 
 VIDEO_OBS_MODE = "rgb+depth+segmentation+position"
 """The obs mode a recording env is made with: what the cameras write, plus the positions the executor's
@@ -100,7 +100,9 @@ class FrameWriter:
     def n_frames(self) -> int:
         return len(self.times)
 
-    def close(self, labels: dict[int, dict], moves: list[dict], meta: dict) -> Path:
+    def close(self, labels: dict[int, dict], moves: list[CommandedMove], meta: dict) -> Path:
+        """Write the streams, calibration, labels, robot log and ground truth; the ground truth last, so a
+        folder with one is complete."""
         for v in self.videos.values():
             v.release()
         for uid in self.videos:
@@ -112,12 +114,8 @@ class FrameWriter:
         (self.folder / "labels.json").write_text(
             json.dumps({"segments": {str(k): v for k, v in sorted(labels.items())}, "meta": meta}, indent=1)
         )
-        np.savez_compressed(
-            self.folder / "ground_truth.npz",
-            poses=np.stack(self.poses),
-            times=np.asarray(self.times),
-            moves=np.array(json.dumps(moves)),
-        )
+        save_robot_log(self.folder, moves)
+        np.savez_compressed(self.folder / "ground_truth.npz", poses=np.stack(self.poses), times=np.asarray(self.times))
         return self.folder
 
 
@@ -177,15 +175,6 @@ def record_episode(env, folder: Path, seed: int, moves: int, config: RecordConfi
         cloud = render_cloud(env)
         result = recorder.run(executor.step_actions(cloud, oid, T, step_index=k))
         recorder.rest(executor)
-        log.append(
-            {
-                "index": k,
-                "object": int(oid),
-                "commanded_transform": T.tolist(),
-                "ok": bool(result.ok),
-                "reason": result.reason,
-                "frames": [first, writer.n_frames - 1],
-            }
-        )
+        log.append(CommandedMove(k, int(oid), T, first, writer.n_frames - 1, bool(result.ok), result.reason))
     meta = {"env_id": base.spec.id, "seed": int(seed), "moves": moves, "frame_every": config.frame_every}
     return writer.close(segment_labels(env), log, meta)

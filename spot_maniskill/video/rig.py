@@ -12,8 +12,10 @@ and, for the rig:
                        axes: x right, y down, z forward); the frame rate
     labels.json        segment id -> what it is: {"object": id, "class": name}, {"support": "table"}, or
                        {"robot": link}; the stand-in for an open-vocabulary segmenter such as Grounded-SAM
-    ground_truth.npz   simulator object poses per frame and the demonstrator's commanded moves: written
-                       for evaluation only, never read by the extraction
+    robot_log.json     the robot's own record of each move it was commanded: the object, the commanded
+                       transform (world frame), its first and last frame, and the executor's outcome
+    ground_truth.npz   simulator object poses and times per frame: written for evaluation only, never read
+                       by the extraction
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from pathlib import Path
 import numpy as np
 
 CALIBRATION_FORMAT = "spot-maniskill-rig/1"
+ROBOT_LOG_FORMAT = "spot-maniskill-robot-log/1"
+ROBOT_LOG = "robot_log.json"
 
 
 class RigError(ValueError):
@@ -86,6 +90,63 @@ class Rig:
             if isinstance(e, RigError):
                 raise
             raise RigError(f"{path}: not a calibration file ({e})") from None
+
+
+@dataclass(frozen=True)
+class CommandedMove:
+    """One move the robot was commanded, from its log: frames ``first`` .. ``last`` of the recording cover
+    the move and the rest after it; frame ``first - 1`` is the last one before it started."""
+
+    index: int
+    object_id: int
+    transform: np.ndarray
+    first: int
+    last: int
+    ok: bool
+    reason: str
+
+    def to_json(self) -> dict:
+        return {
+            "index": self.index,
+            "object": self.object_id,
+            "commanded_transform": np.asarray(self.transform).tolist(),
+            "frames": [self.first, self.last],
+            "ok": self.ok,
+            "reason": self.reason,
+        }
+
+
+def save_robot_log(folder: Path, moves: list[CommandedMove]) -> Path:
+    path = Path(folder) / ROBOT_LOG
+    path.write_text(json.dumps({"format": ROBOT_LOG_FORMAT, "moves": [m.to_json() for m in moves]}, indent=1))
+    return path
+
+
+def load_robot_log(folder: Path) -> list[CommandedMove]:
+    """The commanded moves of an episode folder; `RigError` naming the file if it is missing or unreadable."""
+    path = Path(folder) / ROBOT_LOG
+    if not path.is_file():
+        raise RigError(f"{path}: missing (the robot's log of its commanded moves)")
+    try:
+        data = json.loads(path.read_text())
+        if data.get("format") != ROBOT_LOG_FORMAT:
+            raise RigError(f"{path}: format {data.get('format')!r}, expected {ROBOT_LOG_FORMAT!r}")
+        return [
+            CommandedMove(
+                int(m["index"]),
+                int(m["object"]),
+                np.array(m["commanded_transform"], dtype=np.float64).reshape(4, 4),
+                int(m["frames"][0]),
+                int(m["frames"][1]),
+                bool(m["ok"]),
+                str(m["reason"]),
+            )
+            for m in data["moves"]
+        ]
+    except (KeyError, TypeError, ValueError, IndexError, json.JSONDecodeError) as e:
+        if isinstance(e, RigError):
+            raise
+        raise RigError(f"{path}: not a robot log ({e})") from None
 
 
 def lift_pixels(uv: np.ndarray, depth_m: np.ndarray, camera: CameraCalibration) -> np.ndarray:
