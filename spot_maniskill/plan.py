@@ -69,7 +69,12 @@ def plan_scene(args: argparse.Namespace) -> int:
     env_id, scene = scene_for(args.env, args.scene)
     planner = planner_from_args(env_id, scene.goal if scene is not None else None, args)
     prepare_out(args.out, args.overwrite)
-    summary = {"env_id": env_id, "seed": args.seed, "scene": args.scene and str(args.scene)}
+    summary = {
+        "env_id": env_id,
+        "seed": args.seed,
+        "scene": args.scene and str(args.scene),
+        "models": args.models,
+    }
     with recorded_run(args.out, summary, plan_found=False):
         env = make_env(env_id)
         try:

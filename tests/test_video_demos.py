@@ -248,7 +248,9 @@ def test_shipping_video_models_names_their_dataset_and_its_extraction_error(tmp_
     env = "SpotBlockStacking-v1"
     trained = tmp_path / "trained"
     models = {
-        "object_suggester": ObjectSuggester(ObjectSuggesterConfig(n_points=256, encoder=small_pn2(1), hidden=(32,))),
+        "object_suggester": ObjectSuggester(
+            ObjectSuggesterConfig(n_points=256, encoder=small_pn2(1), hidden=(32,))
+        ),
         "dense_head": small_dense(),
         "mde": MDE(MDEConfig(n_points=256, encoder=small_pn2(3), hidden=(32,))),
     }
@@ -270,10 +272,33 @@ def test_shipping_video_models_names_their_dataset_and_its_extraction_error(tmp_
         model, manifest = load_checkpoint(tmp_path / "assets" / "video" / env / f"{kind}.pt", kind, env)
         assert manifest["video"]["extraction"] == summary
         assert manifest["video"]["extraction_error"]["translation_mm_p95"] == 1.5
-        assert json.loads((tmp_path / "assets" / "video" / env / f"{kind}.manifest.json").read_text()) == manifest
+        assert (
+            json.loads((tmp_path / "assets" / "video" / env / f"{kind}.manifest.json").read_text())
+            == manifest
+        )
     # an error file of other recordings is refused, naming both
     measured["info"]["video"] = [str(tmp_path / "other")]
     (tmp_path / "results.json").write_text(json.dumps(measured))
     with pytest.raises(SystemExit) as e:
         main([*argv, "--extraction-error", str(tmp_path / "results.json")])
     assert e.value.code == 2
+
+
+@pytest.mark.sim
+def test_the_shipped_video_models_plan_block_stacking(tmp_path):
+    from spot_maniskill import plan
+    from spot_maniskill.learning.loading import model_set_dir
+    from spot_maniskill.suites import SCENES_DIR
+
+    env = "SpotBlockStacking-v1"
+    video = json.loads((model_set_dir("video") / env / "dense_head.manifest.json").read_text())
+    sim = json.loads((model_set_dir("sim") / env / "dense_head.manifest.json").read_text())
+    assert video["sha256"] != sim["sha256"] and video["data"]["source"].startswith("data/video_demos/")
+    scene = SCENES_DIR / "block_stacking" / "len3" / "000.json"
+    out = tmp_path / "plan"
+    code = plan.main(
+        ["--env", "SpotBlockStacking", "--scene", str(scene), "--models", "video", "--out", str(out)]
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 0 and summary["plan_found"] and summary["models"] == "video"
+    assert len(summary["plan"]) >= 3

@@ -102,8 +102,8 @@ def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
         load_episode,
         transitions,
     )
-    from spot_maniskill.video.rig import load_robot_log
     from spot_maniskill.video.figure import episode_figure
+    from spot_maniskill.video.rig import load_robot_log
 
     videos = [Path(v) for v in (video if isinstance(video, (list, tuple)) else [video])]
     folders = []
@@ -180,9 +180,7 @@ def ship(env_name: str, checkpoints: Path, dataset: Path, extraction_error: Path
     recordings = sorted({str(Path(e["folder"]).parent) for e in report["episodes"]})
     measured = error["info"]["video"]
     if sorted(Path(v).resolve() for v in measured) != sorted(Path(r).resolve() for r in recordings):
-        raise ValueError(
-            f"{extraction_error} measured {measured}, but {report_path} extracted {recordings}"
-        )
+        raise ValueError(f"{extraction_error} measured {measured}, but {report_path} extracted {recordings}")
     provenance = {
         "dataset": str(dataset),
         "recordings": recordings,

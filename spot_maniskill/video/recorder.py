@@ -115,7 +115,9 @@ class FrameWriter:
             json.dumps({"segments": {str(k): v for k, v in sorted(labels.items())}, "meta": meta}, indent=1)
         )
         save_robot_log(self.folder, moves)
-        np.savez_compressed(self.folder / "ground_truth.npz", poses=np.stack(self.poses), times=np.asarray(self.times))
+        np.savez_compressed(
+            self.folder / "ground_truth.npz", poses=np.stack(self.poses), times=np.asarray(self.times)
+        )
         return self.folder
 
 
