@@ -257,6 +257,8 @@ def test_shipping_video_models_names_their_dataset_and_its_extraction_error(tmp_
     for kind, model in models.items():
         save_checkpoint(trained / f"{kind}.pt", model, {"env": env, "steps": 1})
     recordings = tmp_path / "video"
+    (recordings / "ep0").mkdir(parents=True)
+    (recordings / "ep0" / "calibration.json").write_text("{}")
     dataset = tmp_path / "dataset"
     dataset.mkdir()
     summary = {"episodes": 1, "moves": 4, "kept": 4, "dropped": {}, "deviation_samples": 4}

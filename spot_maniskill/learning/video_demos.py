@@ -179,8 +179,12 @@ def ship(env_name: str, checkpoints: Path, dataset: Path, extraction_error: Path
     error = json.loads(Path(extraction_error).read_text())
     recordings = sorted({str(Path(e["folder"]).parent) for e in report["episodes"]})
     measured = error["info"]["video"]
-    if sorted(Path(v).resolve() for v in measured) != sorted(Path(r).resolve() for r in recordings):
-        raise ValueError(f"{extraction_error} measured {measured}, but {report_path} extracted {recordings}")
+    measured_episodes = {f.resolve() for v in measured if Path(v).is_dir() for f in episode_folders(Path(v))}
+    if measured_episodes != {Path(e["folder"]).resolve() for e in report["episodes"]}:
+        raise ValueError(
+            f"{extraction_error} measured the episodes under {measured}, but {report_path} extracted "
+            f"those under {recordings}"
+        )
     provenance = {
         "dataset": str(dataset),
         "recordings": recordings,
