@@ -165,6 +165,26 @@ def test_extract_command_reports_a_bad_folder_without_a_traceback(synthetic, tmp
     )
 
 
+def test_extraction_never_reads_the_ground_truth(synthetic, tmp_path):
+    from spot_maniskill.learning.data import load_episode as load_demo
+    from spot_maniskill.learning.data import load_mde_samples
+    from spot_maniskill.learning.video_demos import main
+
+    blind = _copy(synthetic, tmp_path / "blind")
+    (blind / "ground_truth.npz").unlink()
+    for name, video in (("with", synthetic), ("without", blind)):
+        main(["extract", "--video", str(video), "--out", str(tmp_path / name)])
+    (seen,) = load_demo(next((tmp_path / "with").glob("*__seed*.npz")))
+    (blind_move,) = load_demo(next((tmp_path / "without").glob("*__seed*.npz")))
+    # the same up to float summation order (open3d's ICP runs multi-threaded)
+    np.testing.assert_allclose(seen.transform, blind_move.transform, atol=1e-9)
+    np.testing.assert_allclose(
+        [s.deviation for s in load_mde_samples(tmp_path / "with")],
+        [s.deviation for s in load_mde_samples(tmp_path / "without")],
+        rtol=1e-9,
+    )
+
+
 def test_extract_command_writes_the_dataset_and_its_report(synthetic, tmp_path):
     from spot_maniskill.learning.data import load_episode as load_demo
     from spot_maniskill.learning.data import load_mde_samples
