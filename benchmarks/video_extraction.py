@@ -23,7 +23,7 @@ import platform
 import time
 from pathlib import Path
 
-from spot_maniskill.learning.video_demos import episode_folders
+from spot_maniskill.learning.video_demos import recorded_episodes
 from spot_maniskill.video.evaluate import evaluate_episode, summarize
 from spot_maniskill.video.extract import ExtractConfig
 
@@ -41,14 +41,10 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.frame_step < 1:
         p.error("--frame-step must be at least 1")
-    folders = []
-    for video in args.video:
-        if not video.is_dir():
-            p.error(f"--video {video}: no such folder")
-        found = episode_folders(video)
-        if not found:
-            p.error(f"--video {video}: no recorded episodes")
-        folders += found
+    try:
+        folders = recorded_episodes(args.video)
+    except FileNotFoundError as e:
+        p.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
     config = ExtractConfig()
     t0 = time.perf_counter()

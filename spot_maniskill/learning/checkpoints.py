@@ -117,10 +117,15 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, manifest: dict) ->
         "state_dict": state,
         "manifest": manifest,
     }
+    return _write(path, blob)
+
+
+def _write(path: Path, blob: dict) -> Path:
+    """Write ``blob`` atomically, and its manifest beside it."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)
-    manifest_path(path).write_text(json.dumps(manifest, indent=2, default=str) + "\n")
+    manifest_path(path).write_text(json.dumps(blob["manifest"], indent=2, default=str) + "\n")
     return path
 
 
@@ -131,11 +136,7 @@ def copy_checkpoint(src: str | Path, dst: str | Path, **manifest_fields) -> Path
     blob["manifest"] = json.loads(json.dumps({**blob["manifest"], **manifest_fields}, default=str))
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_suffix(dst.suffix + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(dst)
-    manifest_path(dst).write_text(json.dumps(blob["manifest"], indent=2, default=str) + "\n")
-    return dst
+    return _write(dst, blob)
 
 
 def _fail(path: Path, kind: str | None, env: str | None, why: str) -> CheckpointError:

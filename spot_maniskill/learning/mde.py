@@ -20,7 +20,7 @@ from torch import nn
 
 from spot_maniskill.cloud import SegmentedCloud
 from spot_maniskill.geometry import chamfer_distance
-from spot_maniskill.learning.data import fixed_size_indices
+from spot_maniskill.learning.data import DeviationSample, fixed_size_indices
 from spot_maniskill.learning.pointnet2 import PointNet2, PointNet2Config
 
 
@@ -67,6 +67,22 @@ def deviation_label(
         p, a, s = predicted.object_points(oid), actual.object_points(oid), start.object_points(oid)
         total += (cd(p, a) + eps) / (cd(p, s) + eps)
     return total
+
+
+def labelled_sample(
+    start: SegmentedCloud,
+    executed: SegmentedCloud,
+    moved_id: int,
+    transform: np.ndarray,
+    eps: float,
+    env_id: str,
+    seed: int,
+) -> DeviationSample:
+    """The model-deviation sample of moving ``moved_id`` by ``transform`` from ``start``, with the
+    `deviation_label` of the prediction (``start`` with the move applied) against ``executed``."""
+    T = np.asarray(transform, dtype=np.float64)
+    label = deviation_label(start.transform_object(moved_id, T), executed, start, eps)
+    return DeviationSample(start, executed, int(moved_id), T, label, env_id, seed)
 
 
 @dataclass

@@ -40,7 +40,7 @@ import numpy as np
 from spot_maniskill import se3
 from spot_maniskill.learning.data import DeviationSample, episode_path, write_mde_episode
 from spot_maniskill.learning.demos import episode_seed
-from spot_maniskill.learning.mde import deviation_label, mde_labels_for
+from spot_maniskill.learning.mde import labelled_sample, mde_labels_for
 from spot_maniskill.parallel import (
     GenerationError,
     ParallelConfig,
@@ -108,8 +108,7 @@ def _execute_and_label(
     teleport(env, oid, target7)
     settle(env)
     executed = observe(env)
-    dev = deviation_label(start.transform_object(oid, T), executed, start, eps)
-    return DeviationSample(start, executed, oid, np.asarray(T), dev, env.unwrapped.spec.id, seed)
+    return labelled_sample(start, executed, oid, T, eps, env.unwrapped.spec.id, seed)
 
 
 PROPOSAL_LIFT = 0.003

@@ -182,7 +182,7 @@ def write_synthetic_demos(directory: str | Path, env: str, seeds, meta: dict | N
 def make_deviation_sample(env: str, seed: int) -> DeviationSample:
     """A synthetic (cloud, action, executed) triple for the MDE: the stacking scene, the action puts a
     cube above another cube with an xy offset; beyond 2 cm overhang the cube "falls" to the table."""
-    from spot_maniskill.learning.mde import deviation_label, mde_labels_for
+    from spot_maniskill.learning.mde import labelled_sample, mde_labels_for
 
     rng = np.random.default_rng(10_000_000 + seed)
     poses, local, table, moved, _, _, _ = stacking_scene(rng)
@@ -211,9 +211,7 @@ def make_deviation_sample(env: str, seed: int) -> DeviationSample:
     ex_objects = dict(objects)
     ex_objects[moved] = (local[moved], executed_pose)
     executed = _cloud(ex_objects, table, BLOCK_CLASSES, rng, 0.001)
-    predicted = start.transform_object(moved, T)
-    dev = deviation_label(predicted, executed, start, eps=mde_labels_for(env).eps)
-    return DeviationSample(start, executed, moved, T, dev, env, seed)
+    return labelled_sample(start, executed, moved, T, mde_labels_for(env).eps, env, seed)
 
 
 def write_synthetic_mde(directory: str | Path, env: str, seeds) -> list[Path]:

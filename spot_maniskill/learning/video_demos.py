@@ -91,6 +91,20 @@ def episode_folders(video: Path) -> list[Path]:
     return sorted(p for p in video.iterdir() if p.is_dir() and (p / "calibration.json").is_file())
 
 
+def recorded_episodes(videos: list[Path]) -> list[Path]:
+    """The episode folders of several ``--video`` arguments; `FileNotFoundError` naming one that is
+    missing or holds none."""
+    folders = []
+    for v in map(Path, videos):
+        if not v.exists():
+            raise FileNotFoundError(f"--video {v}: no such folder")
+        found = episode_folders(v)
+        if not found:
+            raise FileNotFoundError(f"{v}: no recorded episodes (folders with a calibration.json)")
+        folders += found
+    return folders
+
+
 def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
     """Extract every episode under ``video`` (a folder, or several) into ``out``; the extraction report (also
     ``out/extraction.json``)."""
@@ -106,12 +120,7 @@ def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
     from spot_maniskill.video.rig import load_robot_log
 
     videos = [Path(v) for v in (video if isinstance(video, (list, tuple)) else [video])]
-    folders = []
-    for v in videos:
-        found = episode_folders(v)
-        if not found:
-            raise FileNotFoundError(f"{v}: no recorded episodes (folders with a calibration.json)")
-        folders += found
+    folders = recorded_episodes(videos)
     config = ExtractConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -271,10 +280,6 @@ def main(argv: list[str] | None = None) -> None:
         return
     from spot_maniskill.video.rig import RigError
 
-    for video in args.video:
-        if not video.exists():
-            print(f"{p.prog}: --video {video}: no such folder", file=sys.stderr)
-            raise SystemExit(2)
     try:
         report = extract(args.video, args.out)
     except (RigError, FileNotFoundError) as e:

@@ -84,6 +84,7 @@ class Episode:
     """Every ``frame_step``-th recorded frame was kept: recorded frame f is frame f // frame_step here."""
     _segments_of: dict[int, list[int]] = field(default_factory=dict, repr=False)
     _points: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
+    _clouds: dict[tuple[int, CloudConfig], SegmentedCloud] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         for sid, oid in self.segment_to_id.items():
@@ -108,8 +109,11 @@ class Episode:
         return self._points[key]
 
     def cloud(self, frame: int, config: CloudConfig | None = None) -> SegmentedCloud:
-        """The planner's segmented cloud of ``frame`` (objects and supports, fused over the cameras)."""
+        """The planner's segmented cloud of ``frame`` (objects and supports, fused over the cameras;
+        computed once per frame and config)."""
         config = config or CloudConfig()
+        if (frame, config) in self._clouds:
+            return self._clouds[(frame, config)]
         xyz, ids = [], []
         for c in self.rig.cameras:
             seg = self.segmentation[c.uid][frame].astype(np.int64)
@@ -118,7 +122,9 @@ class Episode:
             xyz.append(pts)
             lut = np.vectorize(self.segment_to_id.get)(seg[uv[:, 1].astype(int), uv[:, 0].astype(int)])
             ids.append(np.asarray(lut, np.int64).reshape(-1))
-        return segmented_cloud(np.concatenate(xyz), np.concatenate(ids), dict(self.objects), config)
+        cloud = segmented_cloud(np.concatenate(xyz), np.concatenate(ids), dict(self.objects), config)
+        self._clouds[(frame, config)] = cloud
+        return cloud
 
 
 def _read_video(path: Path) -> list[np.ndarray]:
@@ -411,8 +417,7 @@ def deviation_samples(ep: Episode, log: list[CommandedMove], config: ExtractConf
     the move, the commanded transform, and the cloud of its last frame (the arm at rest again), labelled by
     `mde.deviation_label` with the task's eps. Failed and off-target moves are kept: they are the
     deviations the estimator learns."""
-    from spot_maniskill.learning.data import DeviationSample
-    from spot_maniskill.learning.mde import deviation_label, mde_labels_for
+    from spot_maniskill.learning.mde import labelled_sample, mde_labels_for
 
     config = config or ExtractConfig()
     env_id, seed = ep.meta.get("env_id", "?"), int(ep.meta.get("seed", 0))
@@ -424,9 +429,7 @@ def deviation_samples(ep: Episode, log: list[CommandedMove], config: ExtractConf
         start, executed = ep.cloud(f0, config.cloud), ep.cloud(f1, config.cloud)
         if move.object_id not in start.movable_ids:
             continue  # hidden from every camera before the move: nothing to predict
-        predicted = start.transform_object(move.object_id, move.transform)
-        label = deviation_label(predicted, executed, start, eps)
-        out.append(DeviationSample(start, executed, move.object_id, move.transform, label, env_id, seed))
+        out.append(labelled_sample(start, executed, move.object_id, move.transform, eps, env_id, seed))
     return out
 
 
