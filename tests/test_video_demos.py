@@ -88,6 +88,32 @@ def test_extraction_recovers_a_known_transform_from_a_synthetic_clip(synthetic):
     assert np.allclose(t.transform, m.transform)
 
 
+def test_a_resting_object_partly_hidden_is_not_a_move(synthetic, monkeypatch):
+    import spot_maniskill.video.extract as extract
+    from spot_maniskill.video.extract import ExtractConfig, unchanged_depth_fraction
+
+    ep = load_episode(synthetic)
+    still, n = unchanged_depth_fraction(ep, 0, 0, ep.n_frames - 1, 2.0)
+    assert n > 50 and still < 0.5  # the real move changes the depth of the pixels seen at both ends
+    # an occluder (robot pixels, nearer the camera) over half the resting cube in frame 5
+    seg, depth = ep.segmentation["cam"].copy(), ep.depth["cam"].copy()
+    rows = np.flatnonzero(ep.mask("cam", 5, 0).any(axis=1))
+    cover = np.zeros_like(seg[5], bool)
+    cover[rows[: len(rows) // 2]] = True
+    cover &= ep.mask("cam", 5, 0)
+    seg[5][cover], depth[5][cover] = 99, depth[5][cover] - 30
+    ep.segmentation["cam"], ep.depth["cam"] = seg, depth
+    still, n = unchanged_depth_fraction(ep, 0, 0, 5, 2.0)
+    assert still == 1.0 and 0 < n < ep.mask("cam", 0, 0).sum()
+    # a movement found over those frames is dropped before any transform is fitted
+    monkeypatch.setattr(extract, "movements", lambda speed, fps, cfg: [Movement(before=0, after=5)])
+    monkeypatch.setattr(extract, "estimate_transform", lambda *a: pytest.fail("fitted a resting object"))
+    assert extract.extract_moves(ep) == []
+    # with the depth check off, the same movement reaches the transform fit
+    with pytest.raises(pytest.fail.Exception):
+        extract.extract_moves(ep, ExtractConfig(static_depth_fraction=1.01))
+
+
 def test_deviation_samples_compare_the_commanded_move_with_what_the_cameras_saw(synthetic):
     from spot_maniskill.video.extract import deviation_samples
     from spot_maniskill.video.rig import CommandedMove, load_robot_log
@@ -203,6 +229,33 @@ def test_extract_command_writes_the_dataset_and_its_report(synthetic, tmp_path):
     assert transition.moved_id == 0
     (sample,) = load_mde_samples(tmp_path / "ds")
     assert sample.moved_id == 0 and np.allclose(sample.transform, T_SYNTH)
+
+
+def test_the_extraction_benchmark_judges_a_dataset_as_it_judges_its_recordings(synthetic, tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    from spot_maniskill.learning.video_demos import main as video_demos
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "video_extraction.py"
+    spec = importlib.util.spec_from_file_location("video_extraction", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    recordings = tmp_path / "recordings"
+    for name in ("a", "b"):
+        _copy(synthetic, recordings / name)
+    video_demos(["extract", "--video", str(recordings), "--out", str(tmp_path / "ds"), "--workers", "2"])
+    bench.main(["--video", str(recordings), "--out", str(tmp_path / "from_video")])
+    bench.main(["--dataset", str(tmp_path / "ds"), "--out", str(tmp_path / "from_dataset")])
+    by_video, by_dataset = (
+        json.loads((tmp_path / d / "results.json").read_text()) for d in ("from_video", "from_dataset")
+    )
+    assert by_video["true_moves"] == by_dataset["true_moves"] == 2 and by_dataset["recall"] == 1.0
+    assert by_dataset["errors_kept"] == pytest.approx(by_video["errors_kept"], abs=1e-6)
+    assert by_dataset["info"]["video"] == [str(recordings)]  # what ship checks against the dataset
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--dataset", str(tmp_path / "from_video"), "--out", str(tmp_path / "x")])
+    assert e.value.code == 2 and "no extraction.json" in capsys.readouterr().err
 
 
 @pytest.mark.sim

@@ -32,7 +32,6 @@ from spot_maniskill.parallel import (
     ParallelConfig,
     add_parallel_arguments,
     config_from_args,
-    progress_bar,
     run_episodes,
 )
 from spot_maniskill.suites import parse_kwarg
@@ -105,9 +104,9 @@ def recorded_episodes(videos: list[Path]) -> list[Path]:
     return folders
 
 
-def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
-    """Extract every episode under ``video`` (a folder, or several) into ``out``; the extraction report (also
-    ``out/extraction.json``)."""
+def _extract_one(out: Path, folders: list[Path], e: int) -> dict:
+    """Extract episode folder ``folders[e]`` into ``out``: its entry of the extraction report (with an
+    ``error`` instead for a recording that cannot be read)."""
     from spot_maniskill.learning.data import episode_path, write_episode, write_mde_episode
     from spot_maniskill.video.extract import (
         ExtractConfig,
@@ -117,40 +116,61 @@ def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
         transitions,
     )
     from spot_maniskill.video.figure import episode_figure
-    from spot_maniskill.video.rig import load_robot_log
+    from spot_maniskill.video.rig import RigError, load_robot_log
+
+    folder, config = folders[e], ExtractConfig()
+    try:
+        ep = load_episode(folder)
+        log = load_robot_log(folder)
+    except RigError as err:
+        return {"folder": str(folder), "error": str(err)}
+    analysis = analyse_episode(ep, config)
+    moves = analysis.moves
+    kept = transitions(ep, moves, config)
+    samples = deviation_samples(ep, log, config)
+    entry = {
+        "folder": str(folder),
+        "moves": [m.to_json() for m in moves],
+        "file": None,
+        "deviation_file": None,
+        "deviation_samples": len(samples),
+        "figure": str(episode_figure(ep, analysis, out / f"{folder.name}.png")),
+    }
+    meta = {"generator": EXTRACTOR, "video": str(folder)}
+    if kept:
+        path = episode_path(out, kept[0].env_id, kept[0].seed)
+        entry["file"] = str(write_episode(path, kept, meta))
+    if samples:
+        path = episode_path(out, samples[0].env_id, samples[0].seed, kind="mde")
+        entry["deviation_file"] = str(write_mde_episode(path, samples, meta))
+    return entry
+
+
+def extract(
+    video: Path | list[Path], out: Path, parallel: ParallelConfig | None = None, progress: bool = True
+) -> dict:
+    """Extract every episode under ``video`` (a folder, or several) into ``out``; the extraction report (also
+    ``out/extraction.json``). A recording that cannot be read raises `RigError` naming its file once the
+    others are extracted; then no report is written, since the dataset is incomplete."""
+    from spot_maniskill.video.extract import ExtractConfig
+    from spot_maniskill.video.rig import RigError
 
     videos = [Path(v) for v in (video if isinstance(video, (list, tuple)) else [video])]
     folders = recorded_episodes(videos)
-    config = ExtractConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"extractor": EXTRACTOR, "config": asdict(config), "episodes": []}
-    with progress_bar(len(folders), f"extract {videos[0].name}", disable=not progress) as bar:
-        for folder in folders:
-            ep = load_episode(folder)
-            analysis = analyse_episode(ep, config)
-            moves = analysis.moves
-            kept = transitions(ep, moves, config)
-            figure = episode_figure(ep, analysis, out / f"{folder.name}.png")
-            samples = deviation_samples(ep, load_robot_log(folder), config)
-            entry = {
-                "folder": str(folder),
-                "moves": [m.to_json() for m in moves],
-                "file": None,
-                "deviation_file": None,
-                "deviation_samples": len(samples),
-                "figure": str(figure),
-            }
-            meta = {"generator": EXTRACTOR, "video": str(folder)}
-            if kept:
-                path = episode_path(out, kept[0].env_id, kept[0].seed)
-                entry["file"] = str(write_episode(path, kept, meta))
-            if samples:
-                path = episode_path(out, samples[0].env_id, samples[0].seed, kind="mde")
-                entry["deviation_file"] = str(write_mde_episode(path, samples, meta))
-            report["episodes"].append(entry)
-            bar.update(1)
-    moves = [m for e in report["episodes"] for m in e["moves"]]
+    fn = partial(_extract_one, out, folders)
+    entries = run_episodes(
+        fn, len(folders), parallel or ParallelConfig(workers=1), f"extract {videos[0].name}", progress
+    )
+    bad = [e for e in entries if "error" in e]
+    if bad:
+        raise RigError(
+            f"{len(bad)} of {len(folders)} recordings could not be read (the others are extracted into "
+            f"{out}, without a report): " + "; ".join(e["error"] for e in bad)
+        )
+    report = {"extractor": EXTRACTOR, "config": asdict(ExtractConfig()), "episodes": entries}
+    moves = [m for e in entries for m in e["moves"]]
     dropped: dict[str, int] = {}
     for m in moves:
         if m["dropped"]:
@@ -160,7 +180,7 @@ def extract(video: Path | list[Path], out: Path, progress: bool = True) -> dict:
         "moves": len(moves),
         "kept": len(moves) - sum(dropped.values()),
         "dropped": dropped,
-        "deviation_samples": sum(e["deviation_samples"] for e in report["episodes"]),
+        "deviation_samples": sum(e["deviation_samples"] for e in entries),
     }
     (out / "extraction.json").write_text(json.dumps(report, indent=1))
     return report
@@ -237,6 +257,7 @@ def main(argv: list[str] | None = None) -> None:
         "--video", type=Path, nargs="+", required=True, help="recorded episode folders, or folders of them"
     )
     x.add_argument("--out", type=Path, required=True)
+    add_parallel_arguments(x, workers=1)
     s = sub.add_parser("ship", help="copy video-trained checkpoints into the shipped video model set")
     s.add_argument("--env", required=True)
     s.add_argument("--checkpoints", type=Path, required=True, help="folder with the trained <kind>.pt files")
@@ -280,8 +301,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     from spot_maniskill.video.rig import RigError
 
+    parallel = config_from_args(p, args)
     try:
-        report = extract(args.video, args.out)
+        report = extract(args.video, args.out, parallel)
     except (RigError, FileNotFoundError) as e:
         print(f"{p.prog}: {e}", file=sys.stderr)
         raise SystemExit(2) from None

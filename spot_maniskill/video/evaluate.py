@@ -17,7 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill import se3
-from spot_maniskill.video.extract import ExtractConfig, extract_moves, load_episode, visible_rotation_deg
+from spot_maniskill.video.extract import (
+    ExtractConfig,
+    extract_moves,
+    load_episode,
+    read_labels,
+    visible_rotation_deg,
+)
 from spot_maniskill.video.rig import load_robot_log
 from spot_maniskill.video.rigid import transform_error
 
@@ -49,25 +55,32 @@ def true_moves(folder: Path, classes: dict[int, str]) -> list[dict]:
 
 
 def evaluate_episode(folder: Path, config: ExtractConfig | None = None, frame_step: int = 1) -> list[dict]:
-    """Extract one episode (every ``frame_step``-th frame: a lower frame rate), then judge it: a row per
-    extracted move (matched or not, with its error) and per true move it missed. Frames in the rows are
-    the recording's."""
+    """Extract one episode (every ``frame_step``-th frame: a lower frame rate), then judge it (`judge_moves`)."""
     t0 = time.perf_counter()
     ep = load_episode(folder, frame_step)
-    moves = extract_moves(ep, config or ExtractConfig())
-    seconds = time.perf_counter() - t0
+    moves = [m.to_json() for m in extract_moves(ep, config or ExtractConfig())]
+    return judge_moves(folder, moves, frame_step, time.perf_counter() - t0)
+
+
+def judge_moves(
+    folder: Path, moves: list[dict], frame_step: int = 1, seconds: float | None = None
+) -> list[dict]:
+    """Moves extracted from the episode in ``folder`` (`ExtractedMove.to_json`, frames counted in steps of
+    ``frame_step``) against its ground truth: a row per extracted move (matched or not, with its error) and
+    per true move it missed. Frames in the rows are the recording's."""
     poses = np.load(Path(folder) / "ground_truth.npz")["poses"]
-    truth = true_moves(folder, ep.objects)
+    classes, _, _ = read_labels(folder)
+    truth = true_moves(folder, classes)
     matched_truth: set[int] = set()
     rows = []
     for m in moves:
-        a, b = m.movement.before * frame_step, m.movement.after * frame_step
+        a, b = m["before"] * frame_step, m["after"] * frame_step
         match = next(
             (
                 i
                 for i, t in enumerate(truth)
                 if i not in matched_truth
-                and t["object"] == m.object_id
+                and t["object"] == m["object"]
                 and a <= t["frames"][1]
                 and t["frames"][0] <= b
             ),
@@ -75,19 +88,19 @@ def evaluate_episode(folder: Path, config: ExtractConfig | None = None, frame_st
         )
         row = {
             "episode": Path(folder).name,
-            "object": m.object_id,
-            "class": m.object_class,
+            "object": m["object"],
+            "class": m["class"],
             "before": a,
             "after": b,
-            "dropped": m.dropped,
-            "quality": m.quality,
+            "dropped": m["dropped"],
+            "quality": m["quality"],
             "matched": match is not None,
         }
         if match is not None:
             matched_truth.add(match)
-            P0 = se3.pose_to_matrix(poses[a, m.object_id])
-            T_true = se3.pose_to_matrix(poses[b, m.object_id]) @ se3.invert(P0)
-            dt, dr = transform_error(m.transform, T_true, P0, m.object_class)
+            P0 = se3.pose_to_matrix(poses[a, m["object"]])
+            T_true = se3.pose_to_matrix(poses[b, m["object"]]) @ se3.invert(P0)
+            dt, dr = transform_error(np.asarray(m["transform"]), T_true, P0, classes[m["object"]])
             row.update(translation_error=dt, rotation_error_deg=dr, commanded=truth[match]["commanded"])
         rows.append(row)
     for i, t in enumerate(truth):
@@ -103,8 +116,9 @@ def evaluate_episode(folder: Path, config: ExtractConfig | None = None, frame_st
                     "shift": t["shift"],
                 }
             )
-    for r in rows:
-        r["extract_s"] = seconds
+    if seconds is not None:
+        for r in rows:
+            r["extract_s"] = seconds
     return rows
 
 
@@ -154,7 +168,11 @@ def summarize(rows: list[dict], info: dict) -> tuple[dict, str]:
     md = [
         f"## Video extraction against ground truth: {', '.join(info['video'])}",
         "",
-        f"{info['episodes']} episodes, frame step {info.get('frame_step', 1)}; {info['machine']}; wall {info['wall_s'] / 60:.1f} min",
+        (
+            f"{info['episodes']} episodes, the moves of the extraction report of {info['dataset']}; {info['machine']}"
+            if info.get("dataset")
+            else f"{info['episodes']} episodes, frame step {info.get('frame_step', 1)}; {info['machine']}; wall {info['wall_s'] / 60:.1f} min"
+        ),
         "",
         f"**recall {len(matched)} / {n_true}** ({100 * agg['recall']:.1f} %), false moves {agg['false_moves']}, "
         f"dropped {sum(dropped.values())} {dropped or ''}",

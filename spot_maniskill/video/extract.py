@@ -5,9 +5,12 @@
 2. Lucas-Kanade tracks per object and camera (`tracking`).
 3. Each object's speed per frame: the median 3D displacement of its tracks between consecutive frames
    (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`). A
-   movement whose estimated transform (step 4) shifts the object by less than ``min_displacement`` and
-   turns it by less than ``min_rotation_deg`` is not a move: an object whose top is uncovered, or whose
-   edge tracks are dragged by a neighbour moving past, seems to move but keeps its place.
+   movement is not a move when the object's pixels seen at both its ends keep their depth
+   (``static_depth_fraction``: the arm or a block set on top hid part of a resting object, which shifts
+   its visible centroid and tracks), or when its estimated transform (step 4) shifts the object by less
+   than ``min_displacement`` and turns it by less than ``min_rotation_deg`` (an object whose top is
+   uncovered, or whose edge tracks are dragged by a neighbour moving past, seems to move but keeps its
+   place).
 4. The transform of each movement: the tracks that span it give 3D correspondences between its last
    stationary frame and the first one after it, fitted by RANSAC + SVD; with too few, the centroid shift of
    the object's fused cloud starts it. ICP on the object's segmented clouds refines it. Solids of revolution
@@ -49,6 +52,14 @@ class ExtractConfig:
     """m: a movement whose transform shifts the object's centre less than this (and turns it less than
     ``min_rotation_deg``) is not a move."""
     min_rotation_deg: float = 10.0
+    static_depth_fraction: float = 0.9
+    """A movement whose object pixels, in the mask at both its ends (any camera), keep their depth within
+    ``static_depth_tolerance_mm`` in at least this fraction is not a move. A rigid move of a centimetre
+    changes the depth of most of them (at most 38 % unchanged over the recorded moves, a plate sliding
+    on its flat face); a resting object partly hidden by the arm keeps all of them."""
+    static_depth_tolerance_mm: float = 2.0
+    min_static_pixels: int = 10
+    """Fewer pixels in the mask at both ends than this: no verdict from depth."""
     ransac_threshold: float = 0.006
     min_correspondences: int = 6
     yaw_step_deg: float = 15.0
@@ -149,12 +160,10 @@ def _load_array(path: Path, key: str) -> np.ndarray:
         raise RigError(f"{path}: no {key!r} array ({e})") from None
 
 
-def load_episode(folder: Path, frame_step: int = 1) -> Episode:
-    """Read an episode folder; `RigError` naming the file for anything missing or inconsistent. With
-    ``frame_step`` > 1 only every ``frame_step``-th frame is kept: the same recording at a lower frame rate."""
-    folder = Path(folder)
-    rig = Rig.load(folder)
-    labels_path = folder / "labels.json"
+def read_labels(folder: Path) -> tuple[dict[int, str], dict[int, int], dict]:
+    """The episode's ``labels.json``: object id -> class, segment id -> object id (>= 0) or support id
+    (< 0), and the recording's meta."""
+    labels_path = Path(folder) / "labels.json"
     if not labels_path.is_file():
         raise RigError(f"{labels_path}: missing (the segment labels)")
     labels = json.loads(labels_path.read_text())
@@ -165,6 +174,16 @@ def load_episode(folder: Path, frame_step: int = 1) -> Episode:
             segment_to_id[int(sid)] = int(lab["object"])
         elif lab.get("support") == "table":
             segment_to_id[int(sid)] = -1
+    return objects, segment_to_id, labels.get("meta", {})
+
+
+def load_episode(folder: Path, frame_step: int = 1) -> Episode:
+    """Read an episode folder; `RigError` naming the file for anything missing or inconsistent. With
+    ``frame_step`` > 1 only every ``frame_step``-th frame is kept: the same recording at a lower frame rate."""
+    folder = Path(folder)
+    rig = Rig.load(folder)
+    labels_path = folder / "labels.json"
+    objects, segment_to_id, meta = read_labels(folder)
     gray, depth, segmentation = {}, {}, {}
     n = None
     for c in rig.cameras:
@@ -192,9 +211,7 @@ def load_episode(folder: Path, frame_step: int = 1) -> Episode:
             depth[c.uid] = depth[c.uid][::frame_step]
             segmentation[c.uid] = segmentation[c.uid][::frame_step]
         rig = Rig(rig.cameras, rig.fps / frame_step)
-    ep = Episode(
-        folder, rig, gray, depth, segmentation, objects, segment_to_id, labels.get("meta", {}), frame_step
-    )
+    ep = Episode(folder, rig, gray, depth, segmentation, objects, segment_to_id, meta, frame_step)
     for oid, cls in sorted(objects.items()):
         sids = [s for s, o in segment_to_id.items() if o == oid]
         if not any(np.isin(segmentation[c.uid], sids).any() for c in rig.cameras):
@@ -345,6 +362,21 @@ def visible_rotation_deg(T: np.ndarray, object_class: str) -> float:
     return float(np.rad2deg(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
 
 
+def unchanged_depth_fraction(
+    ep: Episode, oid: int, before: int, after: int, tolerance_mm: float
+) -> tuple[float, int]:
+    """Of the object's pixels in its mask at both frames (every camera), the fraction whose depth changed
+    by at most ``tolerance_mm``, and their count."""
+    kept = total = 0
+    for c in ep.rig.cameras:
+        both = ep.mask(c.uid, before, oid) & ep.mask(c.uid, after, oid)
+        d0 = ep.depth[c.uid][before][both].astype(np.float64)
+        d1 = ep.depth[c.uid][after][both].astype(np.float64)
+        kept += int((np.abs(d1 - d0) <= tolerance_mm).sum())
+        total += int(both.sum())
+    return (kept / total if total else float("nan")), total
+
+
 def _centroid_shift(ep: Episode, oid: int, mv: Movement) -> float:
     p0, p1 = ep.object_points(mv.before, oid), ep.object_points(mv.after, oid)
     if len(p0) == 0 or len(p1) == 0:
@@ -370,6 +402,11 @@ def analyse_episode(ep: Episode, config: ExtractConfig | None = None) -> Analysi
     for oid in sorted(ep.objects):
         speeds[oid] = speed = object_speed(ep, oid, tracks[oid])
         for mv in movements(speed, ep.rig.fps, config.periods):
+            still, n = unchanged_depth_fraction(
+                ep, oid, mv.before, mv.after, config.static_depth_tolerance_mm
+            )
+            if n >= config.min_static_pixels and still >= config.static_depth_fraction:
+                continue
             T, quality = estimate_transform(ep, oid, mv, tracks[oid], config)
             pts = ep.object_points(mv.before, oid)
             centre = pts.mean(0) if len(pts) else np.zeros(3)
