@@ -66,10 +66,10 @@ def block_scene(
     layout: dict[str, tuple[float, float, int]], yaw: dict[str, float] | None = None
 ) -> SegmentedCloud:
     """layout: colour -> (x, y, level); level 0 rests on the table, level 1 on a block, ...
-    Ids: red 0, green 1, blue 2."""
+    Ids: red 0, green 1, blue 2, then any other blocks in the layout's order."""
     yaw = yaw or {}
     objs = []
-    for name in COLOURS:
+    for name in [c for c in COLOURS if c in layout] + [c for c in layout if c not in COLOURS]:
         x, y, level = layout[name]
         objs.append((name, box_points((x, y, BLOCK / 2 + level * BLOCK), yaw=yaw.get(name, 0.0))))
     return make_cloud(objs)

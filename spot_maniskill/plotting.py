@@ -11,13 +11,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from spot_maniskill.cloud import SegmentedCloud  # noqa: E402
+from spot_maniskill.tasks.block_stacking.config import BLOCK_COLORS as BLOCK_PALETTE  # noqa: E402
 
 SUPPORT_COLORS = {"table": (0.75, 0.72, 0.70), "shelf": (0.55, 0.45, 0.35)}
-BLOCK_COLORS = {
-    "red_block": (1.0, 0.34, 0.35),
-    "green_block": (0.35, 0.63, 0.31),
-    "blue_block": (0.31, 0.47, 0.65),
-}
+BLOCK_COLORS = {name: rgba[:3] for name, rgba in BLOCK_PALETTE.items()}
 _CYCLE = plt.get_cmap("tab10")
 
 

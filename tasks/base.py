@@ -154,7 +154,7 @@ class SpotRearrangementEnv(BaseEnv):
                 self._scenes = [scenes[0]] * self.num_envs
             for i, s in zip(env_idx.tolist(), scenes):
                 self._scenes[i] = s
-            if not hasattr(self, "_start_z") or len(self._start_z) != self.num_envs:
+            if not hasattr(self, "_start_z") or self._start_z.shape != (self.num_envs, len(self.objects)):
                 self._start_z = torch.zeros((self.num_envs, len(self.objects)), device=self.device)
             self._start_z[env_idx] = poses[..., 2].to(self.device)  # the dense reward's "lifted"
             self._on_episode_scenes(env_idx, scenes)

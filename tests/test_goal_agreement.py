@@ -43,19 +43,44 @@ def _stack(dx_top=0.0, yaw_deg=(0, 20, 40), base=(0.0, 0.05)):
 def test_block_goal_matches_evaluate_on_constructed_scenes(blocks_env, scene, expected):
     obs, _ = blocks_env.reset(options={"scene": scene})
     sim = bool(blocks_env.unwrapped.evaluate()["success"][0])
-    task = get_task("SpotBlockStacking-v1").make_goal(order=scene["goal"]["order"])
+    task = get_task("SpotBlockStacking-v1").make_goal(scene["goal"])
     assert sim == expected
     assert task.goal(observe(blocks_env, obs)) == sim
 
 
 def test_block_goal_matches_evaluate_on_suite_scenes(blocks_env):
-    task = get_task("SpotBlockStacking-v1").make_goal(order=ORDER)
+    task = get_task("SpotBlockStacking-v1").make_goal({"order": ORDER})
     for scene in load_suite("block_stacking/len1")[:5] + load_suite("block_stacking/len3")[:5]:
         obs, _ = blocks_env.reset(options={"scene": scene})
         cloud = observe(blocks_env, obs)
         assert not bool(blocks_env.unwrapped.evaluate()["success"][0])
         assert not task.goal(cloud)
         assert task.heuristic(cloud) >= 1
+
+
+@pytest.mark.parametrize("offset, expected", [(0.0, True), (0.03, False)])
+def test_two_stack_goal_of_five_blocks_matches_evaluate(blocks_env, offset, expected):
+    """Five blocks, goal red/green/blue and purple/yellow (top first): the second stack's top block
+    ``offset`` off in x."""
+    stacks = [["red_block", "green_block", "blue_block"], ["purple_block", "yellow_block"]]
+    objects = []
+    for x, stack in ((-0.05, stacks[0]), (0.12, stacks[1])):
+        for level, cls in enumerate(reversed(stack)):
+            dx = offset if cls == "purple_block" else 0.0
+            objects.append(
+                {"class": cls, "size": [0.05] * 3, "pose": [x + dx, 0.0, 0.025 + 0.05 * level, 1, 0, 0, 0]}
+            )
+    for i, o in enumerate(objects):
+        o["id"] = i
+    scene = {
+        "env_id": "SpotBlockStacking-v1",
+        "objects": objects,
+        "goal": {"type": "stack", "stacks": stacks},
+    }
+    obs, _ = blocks_env.reset(options={"scene": scene})
+    sim = bool(blocks_env.unwrapped.evaluate()["success"][0])
+    assert sim == expected
+    assert get_task("SpotBlockStacking-v1").make_goal(scene["goal"]).goal(observe(blocks_env, obs)) == sim
 
 
 @pytest.fixture(scope="module")

@@ -39,7 +39,10 @@ def test_state_observations_hold_object_poses_and_the_goal(env_id):
     if env_id == "SpotBlockStacking-v1":
         scene = base.episode_scene()
         ids = {o.cls: o.id for o in scene.objects}
-        assert goal[0].long().tolist() == [ids[c] for c in scene.goal.get("order", base.cfg.stack_order)]
+        assert goal[0].long().tolist() == [ids[c] for c in scene.goal["order"]]
+        below = dict(zip(scene.goal["order"][:-1], scene.goal["order"][1:]))
+        support = [ids[below[o.cls]] if o.cls in below else -1 for o in scene.objects]
+        assert extra["goal_support"][0].long().tolist() == support
     if env_id == "SpotTableBussing-v1":
         assert int(goal[0].argmax()) == int(base.episode_scene().goal["reference"]) and goal.sum() == 1
     # after a step the poses are the new ones, and the flat state holds everything
@@ -49,7 +52,8 @@ def test_state_observations_hold_object_poses_and_the_goal(env_id):
     env.close()
     flat = make_env(env_id, obs_mode="state", render_backend="none")
     state, _ = flat.reset(seed=3)
-    assert state.shape == (1, n_robot + 7 + 7 * M + 3 * M + (width or M) + M + 3 + 3)
+    goal_width = (width or M) + (M if env_id == "SpotBlockStacking-v1" else 0)  # + goal_support
+    assert state.shape == (1, n_robot + 7 + 7 * M + 3 * M + goal_width + M + 3 + 3)
     flat.close()
 
 

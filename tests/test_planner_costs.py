@@ -84,7 +84,35 @@ def test_block_stacking_heuristic_counts_blocks_out_of_place():
     assert BlockStackingGoal(heuristic_kind="out_of_place").heuristic(half) == 2
     assert task.heuristic(half) == 3  # red is in green's way: off, then back on top
     # a configurable goal order makes the "wrong" stack right
-    assert BlockStackingGoal(order=["blue_block", "green_block", "red_block"]).goal(wrong)
+    assert BlockStackingGoal(stacks=[["blue_block", "green_block", "red_block"]]).goal(wrong)
+
+
+def test_block_stacking_goal_with_five_blocks_in_two_stacks():
+    stacks = [["red_block", "green_block", "blue_block"], ["purple_block", "yellow_block"]]
+    task = BlockStackingGoal(stacks=stacks)
+    done = block_scene(
+        {
+            "blue_block": (0, 0, 0),
+            "green_block": (0, 0, 1),
+            "red_block": (0, 0, 2),
+            "yellow_block": (0.15, 0, 0),
+            "purple_block": (0.15, 0, 1),
+        }
+    )
+    assert task.goal(done) and task.heuristic(done) == 0
+    assert not BlockStackingGoal(stacks=[[c for st in stacks for c in st]]).goal(done)  # one stack of five
+    # purple beside yellow instead of on it, red on purple: purple out, red out and on a block of the
+    # other stack (not its own goal support), so one move each
+    apart = block_scene(
+        {
+            "blue_block": (0, 0, 0),
+            "green_block": (0, 0, 1),
+            "red_block": (0.3, 0, 1),
+            "yellow_block": (0.15, 0, 0),
+            "purple_block": (0.3, 0, 0),
+        }
+    )
+    assert task.heuristic(apart) == 2 and not task.goal(apart)
 
 
 def test_block_stacking_tolerances_and_table_height():
@@ -269,7 +297,7 @@ def test_missing_object_errors_name_the_object():
     with pytest.raises(CloudError, match="red_block#0 has no visible points"):
         BlockStackingGoal().heuristic(occluded)
     with pytest.raises(CloudError, match="no yellow_block"):
-        BlockStackingGoal(order=["yellow_block", "blue_block"]).heuristic(cloud)
+        BlockStackingGoal(stacks=[["yellow_block", "blue_block"]]).heuristic(cloud)
 
 
 def test_action_ratios_on_a_cloud():

@@ -1,4 +1,4 @@
-"""Block stacking: three 5 cm cubes into one stack in a given order (SPOT's simulated task).
+"""Block stacking: 5 cm cubes into stacks in a given order; three in one stack by default (SPOT's simulated task).
 
 `TASK` is the task's definition: the env (`env.py`), the planner's goal on clouds (`goal.py`) and the
 settings of the planner, the learned models and the executor.

@@ -9,7 +9,15 @@ from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
 from spot_maniskill.tasks.base import NextMove, SpotRearrangementEnv, check_resting_boxes
 from spot_maniskill.tasks.block_stacking import samplers as block_samplers
-from spot_maniskill.tasks.block_stacking.config import BLOCK_COLORS, ENV_ID, GOAL_TYPE, BlockStackingConfig
+from spot_maniskill.tasks.block_stacking.config import (
+    BLOCK_COLORS,
+    ENV_ID,
+    GOAL_TYPE,
+    MIN_BLOCKS,
+    BlockStackingConfig,
+    block_classes,
+    goal_stacks,
+)
 
 SAMPLERS = ("piles", "piles_shuffled", "plan_length")
 
@@ -18,19 +26,22 @@ SAMPLERS = ("piles", "piles_shuffled", "plan_length")
 class SpotBlockStackingEnv(SpotRearrangementEnv):
     """
     **Task Description:**
-    Three 5 cm cubes (red, green, blue) must end as a single stack in a given order
-    (default: red on top, green in the middle, blue at the bottom).
+    5 cm cubes must end as stacks in a given order. By default three blocks (red, green, blue) in one
+    stack: red on top, green in the middle, blue at the bottom (SPOT's task). `num_blocks=2..8` takes that
+    many blocks of the palette (red, green, blue, yellow, purple, orange, cyan, pink), stacked in palette
+    order, top first; `stack_order` gives another order of them; `num_stacks=k` splits the order into k
+    stacks of near-equal height (the upper blocks form the first stack). A scene file names its own stacks.
 
     **Randomizations:**
-    - `sampler="piles"` (default, the SPOT paper's): blocks in fixed order; each block after the first starts a
-      new pile with probability 0.2, else goes on the last pile; pile centres uniform in +-0.15 m with 0.1 m
-      clearance in x or y; every block gets a random yaw.
+    - `sampler="piles"` (default, the SPOT paper's): blocks in palette order; each block after the first
+      starts a new pile with probability 0.2, else goes on the last pile; pile centres uniform in +-0.15 m
+      with 0.1 m clearance in x or y; every block gets a random yaw.
     - `sampler="piles_shuffled"`: the same with the block order shuffled.
-    - `sampler="plan_length"` with `plan_length=1..4`: a symbolic state of that optimal plan length (exact BFS),
-      laid out with the pile rule.
+    - `sampler="plan_length"` with `plan_length=1..2(N-1)`: a symbolic state of that optimal plan length
+      (exact breadth-first search over pile states), laid out with the pile rule.
 
     **Success Conditions:**
-    - the bottom block rests on the table (centre within 1 cm of half the block size);
+    - each stack's bottom block rests on the table (centre within 1 cm of half the block size);
     - each block above sits one block height higher (within 1 cm) and within 1.5 cm in xy of the one below;
     - all blocks are static and the robot holds none of them.
     """
@@ -38,17 +49,47 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
     object_classes = tuple(BLOCK_COLORS)
     default_env_id = ENV_ID
 
-    def __init__(self, *args, sampler="piles", plan_length=None, stack_order=None, **kwargs):
+    def __init__(
+        self,
+        *args,
+        sampler="piles",
+        plan_length=None,
+        num_blocks=None,
+        stack_order=None,
+        num_stacks=1,
+        **kwargs,
+    ):
         if sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {sampler!r} (choose from {', '.join(SAMPLERS)})")
-        if sampler == "plan_length" and plan_length not in (1, 2, 3, 4):
-            raise ValueError("sampler='plan_length' needs plan_length in 1..4")
+        if num_blocks is None:
+            num_blocks = len(stack_order) if stack_order is not None else 3
+        blocks = block_classes(num_blocks)
+        order = tuple(stack_order) if stack_order is not None else blocks
+        if sorted(order) != sorted(blocks):
+            raise ValueError(f"stack_order must be a permutation of {list(blocks)}, got {list(order)}")
+        if (
+            isinstance(num_stacks, bool)
+            or not isinstance(num_stacks, int)
+            or not 1 <= num_stacks <= len(order)
+        ):
+            raise ValueError(
+                f"num_stacks must be an int from 1 to num_blocks ({len(order)}), got {num_stacks!r}"
+            )
+        cuts = [-(-k * len(order) // num_stacks) for k in range(num_stacks + 1)]  # taller stacks first
+        stacks = tuple(order[a:b] for a, b in zip(cuts[:-1], cuts[1:]))
+        longest = block_samplers.max_plan_length(stacks)
+        if sampler == "plan_length" and (
+            isinstance(plan_length, bool)
+            or not isinstance(plan_length, int)
+            or not 1 <= plan_length <= longest
+        ):
+            raise ValueError(
+                f"sampler='plan_length' needs plan_length from 1 to {longest} for these {len(order)} blocks "
+                f"in {num_stacks} stack(s), got {plan_length!r}"
+            )
         self.sampler = sampler
         self.plan_length = plan_length
-        order = tuple(stack_order) if stack_order is not None else BlockStackingConfig.stack_order
-        if sorted(order) != sorted(BLOCK_COLORS):
-            raise ValueError(f"stack_order must be a permutation of {list(BLOCK_COLORS)}, got {list(order)}")
-        self.cfg = BlockStackingConfig(stack_order=order)
+        self.cfg = BlockStackingConfig(stacks=stacks)
         super().__init__(*args, **kwargs)
 
     def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
@@ -56,9 +97,13 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
 
     def sample_scene(self, rng: np.random.Generator, geometry=None) -> Scene:
         cfg = self.cfg
-        classes = tuple(BLOCK_COLORS)
+        if geometry is not None and sorted(o.cls for o in geometry) != sorted(cfg.blocks):
+            # the built blocks (a scene file's) differ from the configured ones: one stack of them
+            classes = tuple(c for c in BLOCK_COLORS if c in {o.cls for o in geometry})
+            cfg = BlockStackingConfig(stacks=(classes,))
+        classes = tuple(c for c in BLOCK_COLORS if c in cfg.blocks)  # palette order
         if self.sampler == "plan_length":
-            piles = block_samplers.sample_piles_with_length(cfg.stack_order, self.plan_length, rng)
+            piles = block_samplers.sample_piles_with_length(cfg.stacks, self.plan_length, rng)
             piles = sorted(piles, key=lambda p: rng.random())
         else:
             order = tuple(rng.permutation(classes)) if self.sampler == "piles_shuffled" else classes
@@ -75,14 +120,20 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
                 q = se3.yaw_quat(rng.uniform(0, 2 * np.pi))
                 pose_of[cls] = (float(x), float(y), s / 2 + s * level, *map(float, q))
         objects = tuple(SceneObject(i, c, (s, s, s), pose_of[c]) for i, c in enumerate(classes))
-        length = block_samplers.plan_lengths(cfg.stack_order)[frozenset(piles)]
+        length = block_samplers.plan_lengths(cfg.stacks)[frozenset(piles)]
         meta = {"sampler": self.sampler, "piles": [list(p) for p in piles], "plan_length": length}
-        return Scene(self.env_id, objects, {"type": GOAL_TYPE, "order": list(cfg.stack_order)}, meta)
+        if len(cfg.stacks) == 1:
+            goal = {"type": GOAL_TYPE, "order": list(cfg.stacks[0])}
+        else:
+            goal = {"type": GOAL_TYPE, "stacks": [list(st) for st in cfg.stacks]}
+        return Scene(self.env_id, objects, goal, meta)
 
     def _validate_task(self, scene: Scene) -> None:
-        classes = sorted(o.cls for o in scene.objects)
-        if classes != sorted(BLOCK_COLORS):
-            raise SceneError(f"block stacking needs exactly one each of {list(BLOCK_COLORS)}, got {classes}")
+        classes = [o.cls for o in scene.objects]
+        if len(set(classes)) != len(classes) or len(classes) < MIN_BLOCKS:
+            raise SceneError(
+                f"block stacking needs {MIN_BLOCKS} or more blocks of different colours, got {sorted(classes)}"
+            )
         for o in scene.objects:
             if not np.allclose(o.size, self.cfg.block_size, atol=1e-4):
                 raise SceneError(
@@ -91,9 +142,16 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         goal_type = scene.goal.get("type", GOAL_TYPE)
         if goal_type != GOAL_TYPE:
             raise SceneError(f"goal.type must be {GOAL_TYPE!r}, got {goal_type!r}")
-        order = scene.goal.get("order", list(self.cfg.stack_order))
-        if sorted(order) != sorted(BLOCK_COLORS):
-            raise SceneError(f"goal.order must be a permutation of {list(BLOCK_COLORS)}, got {order}")
+        try:
+            stacks = goal_stacks(scene.goal, self.cfg.stacks)
+        except ValueError as e:
+            raise SceneError(str(e)) from None
+        in_goal = [c for st in stacks for c in st]
+        if sorted(in_goal) != sorted(classes) or any(not st for st in stacks):
+            raise SceneError(
+                f"the goal stacks must hold every block of the scene once ({sorted(classes)}), got "
+                f"{[list(st) for st in stacks]}"
+            )
 
     def _validate_placement(self, scene: Scene) -> None:
         check_resting_boxes(scene.objects)
@@ -131,51 +189,64 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         return oid, np.array([xy[0], xy[1], z, *se3.yaw_quat(yaw)])
 
     def _on_episode_scenes(self, env_idx: torch.Tensor, scenes: list[Scene]) -> None:
-        if not hasattr(self, "_order_idx") or len(self._order_idx) != self.num_envs:
-            self._order_idx = torch.zeros((self.num_envs, 3), dtype=torch.long, device=self.device)
+        n = len(self._geometry)
+        if not hasattr(self, "_order_idx") or self._order_idx.shape != (self.num_envs, n):
+            self._order_idx = torch.zeros((self.num_envs, n), dtype=torch.long, device=self.device)
+            self._support_idx = torch.full((self.num_envs, n), -1, dtype=torch.long, device=self.device)
         for i, s in zip(env_idx.tolist(), scenes):
             ids = {o.cls: o.id for o in s.objects}
-            order = s.goal.get("order", list(self.cfg.stack_order))
-            self._order_idx[i] = torch.tensor([ids[c] for c in order], device=self.device)
+            stacks = goal_stacks(s.goal, self.cfg.stacks)
+            self._order_idx[i] = torch.tensor([ids[c] for st in stacks for c in st], device=self.device)
+            support = [-1] * n
+            for st in stacks:
+                for upper, lower in zip(st[:-1], st[1:]):
+                    support[ids[upper]] = ids[lower]
+            self._support_idx[i] = torch.tensor(support, device=self.device)
 
     def _goal_obs(self) -> dict[str, torch.Tensor]:
-        """``goal_stack_order``: the object ids of the goal stack, top to bottom."""
-        return {"goal_stack_order": self._order_idx.float()}
+        """``goal_stack_order``: the object ids of the goal stacks, each top to bottom, one after the other;
+        ``goal_support``: per object id, the id of the block it goes on (-1: the table)."""
+        return {"goal_stack_order": self._order_idx.float(), "goal_support": self._support_idx.float()}
+
+    def _placed(self) -> torch.Tensor:
+        """(b, n) per object id: in its goal place, with every block under it in the goal in place too."""
+        cfg, s = self.cfg, self.cfg.block_size
+        pos = self.object_poses()[..., :3]
+        b = torch.arange(self.num_envs, device=self.device)[:, None]
+        support = self._support_idx
+        lower = pos[b, support.clamp(min=0)]
+        on_table = torch.abs(pos[..., 2] - s / 2) < cfg.z_tolerance
+        on_lower = (torch.abs(pos[..., 2] - lower[..., 2] - s) < cfg.z_tolerance) & (
+            torch.linalg.norm(pos[..., :2] - lower[..., :2], dim=-1) < cfg.xy_tolerance
+        )
+        local = torch.where(support < 0, on_table, on_lower)
+        placed = local & (support < 0)
+        for _ in range(support.shape[1] - 1):  # up the stacks, one level a pass
+            placed = local & ((support < 0) | placed[b, support.clamp(min=0)])
+        return placed
 
     def _next_move(self, info: dict) -> NextMove:
-        """The lowest block of the goal stack not yet in place: onto the table where it stands (the
-        bottom), else onto the block below it in the goal."""
+        """The lowest goal block not yet in place whose goal support is in place (the first such in stack
+        order): onto the table where it stands (a bottom block), else onto its goal support."""
         s = self.cfg.block_size
-        placed = info["blocks_placed"].long()  # bottom, then middle, then top
+        placed = self._placed()
         b = torch.arange(self.num_envs, device=self.device)
-        k = (2 - placed).clamp(min=0)  # index into the order, top first
-        obj = self._order_idx[b, k]
+        support = self._support_idx
+        ready = ~placed & ((support < 0) | placed[b[:, None], support.clamp(min=0)])  # one per stack at most
+        first = ready[b[:, None], self._order_idx].float().argmax(dim=1)  # all placed: the first top block
+        obj = self._order_idx[b, first]
         pos = self.object_poses()[..., :3]
-        onto = pos[b, self._order_idx[b, (k + 1).clamp(max=2)]].clone()  # the goal block below
+        onto = pos[b, support[b, obj].clamp(min=0)].clone()
         onto[:, 2] += s
         on_table = pos[b, obj].clone()
         on_table[:, 2] = s / 2
-        target = torch.where((k == 2)[:, None], on_table, onto)
-        return NextMove(obj, target, placed.clamp(max=3), 3)
+        target = torch.where((support[b, obj] < 0)[:, None], on_table, onto)
+        return NextMove(obj, target, placed.sum(dim=1), placed.shape[1])
 
     def evaluate(self):
-        cfg = self.cfg
-        pos = self.object_poses()[..., :3]  # (b, 3, 3)
-        stack = torch.gather(pos, 1, self._order_idx[:, :, None].expand(-1, -1, 3))  # top, mid, bottom
-        top, mid, bottom = stack[:, 0], stack[:, 1], stack[:, 2]
-        s = cfg.block_size
-        bottom_on_table = torch.abs(bottom[:, 2] - s / 2) < cfg.z_tolerance
-
-        def on(upper, lower):
-            dz = torch.abs(upper[:, 2] - lower[:, 2] - s) < cfg.z_tolerance
-            dxy = torch.linalg.norm(upper[:, :2] - lower[:, :2], axis=1) < cfg.xy_tolerance
-            return dz & dxy
-
-        mid_on_bottom = on(mid, bottom)
-        top_on_mid = on(top, mid)
+        placed = self._placed()
         static = self.objects_static()
         grasped = self.any_grasped()
-        n_placed = bottom_on_table.int() + (bottom_on_table & mid_on_bottom).int()
-        n_placed = n_placed + (bottom_on_table & mid_on_bottom & top_on_mid).int()
-        success = (n_placed == 3) & static & ~grasped
+        n_placed = placed.sum(dim=1)
+        success = placed.all(dim=1) & static & ~grasped
         return {"success": success, "blocks_placed": n_placed, "is_static": static, "is_grasped": grasped}

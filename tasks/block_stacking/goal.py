@@ -1,4 +1,4 @@
-"""Block stacking's goal on clouds: one stack in the goal order, judged from the blocks' box centres with the
+"""Block stacking's goal on clouds: stacks in the goal order, judged from the blocks' box centres with the
 env's own tolerances (`config.BlockStackingConfig`)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 
 from spot_maniskill.cloud import CloudError, SegmentedCloud
 from spot_maniskill.planners.goal import GoalSpec, GoalValues, box_centres, column_of
-from spot_maniskill.tasks.block_stacking.config import BlockStackingConfig
+from spot_maniskill.tasks.block_stacking.config import BlockStackingConfig, goal_stacks
 
 BLOCKS = BlockStackingConfig()
 
@@ -20,7 +20,8 @@ BLOCKS = BlockStackingConfig()
 class BlockStackingGoal(GoalSpec):
     """SPOT's block-stacking heuristic: h counts blocks not yet in place, bottom-up; goal iff every block is in place.
 
-    Block pose = bbox midpoint of its visible points. The bottom block is in place if its centre is
+    Each goal stack is judged on its own and the values add up. Block pose = bbox midpoint of its visible
+    points. A stack's bottom block is in place if its centre is
     within ``z_tol`` of ``table_z + block_size / 2``; each block above is in place (only if the one below
     is) when its centre is ``block_size`` ± ``z_tol`` above and within ``xy_tol`` in xy of the one below.
     ``heuristic_kind="out_of_place"`` (the paper) stops there. ``"moves"`` (default) also counts a second
@@ -28,11 +29,11 @@ class BlockStackingGoal(GoalSpec):
     right on its own goal support and that support is in place (then one move re-aligns it): it must
     leave before the blocks between can be stacked, and come back after. Still a lower bound on the moves
     left, and it makes unstacking moves visible progress instead of a plateau of equal h.
-    Score (multi-goal selection) = −Σ xy distances of the blocks to the bottom block's centre.
+    Score (multi-goal selection) = −Σ xy distances of the blocks to their stack's bottom block's centre.
     """
 
-    order: list[str] = field(default_factory=lambda: list(BLOCKS.stack_order))
-    """Class names top -> bottom."""
+    stacks: list[list[str]] = field(default_factory=lambda: [list(st) for st in BLOCKS.stacks])
+    """Class names of each stack, top -> bottom."""
     table_z: float = 0.0
     block_size: float = BLOCKS.block_size
     z_tol: float = BLOCKS.z_tolerance
@@ -43,7 +44,7 @@ class BlockStackingGoal(GoalSpec):
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> np.ndarray:
         cols = []
-        for name in self.order:
+        for name in (c for stack in self.stacks for c in stack):
             cand = cloud.ids_of_class(name)
             if not cand:
                 raise CloudError(f"no {name} in the scene (classes: {cloud.classes}); the goal needs it")
@@ -51,7 +52,17 @@ class BlockStackingGoal(GoalSpec):
         return np.array(cols)
 
     def evaluate(self, boxes: np.ndarray, context: np.ndarray) -> GoalValues:
-        c = box_centres(boxes[:, context])  # (B, n, 3), top -> bottom
+        centres = box_centres(boxes[:, context])  # (B, n, 3): the stacks one after another, top -> bottom
+        h, done, score = np.zeros(len(centres)), np.ones(len(centres), bool), np.zeros(len(centres))
+        start = 0
+        for stack in self.stacks:
+            v = self._stack_values(centres[:, start : start + len(stack)])
+            start += len(stack)
+            h, done, score = h + v.heuristic, done & v.goal, score + v.score
+        return GoalValues(h, done, score)
+
+    def _stack_values(self, c: np.ndarray) -> GoalValues:
+        """h, goal and score of one stack from its blocks' centres (B, n, 3), top -> bottom."""
         n, s = c.shape[1], self.block_size
         bottom = c[:, -1]
         placed = np.zeros(c.shape[:2], dtype=bool)
@@ -85,7 +96,8 @@ class BlockStackingGoal(GoalSpec):
 
 
 def make_goal(scene_goal: Mapping[str, Any] | None = None, **params: Any) -> BlockStackingGoal:
-    """The goal for a scene's ``goal`` dict (``order``: class names top -> bottom); ``params`` override fields."""
-    if scene_goal and "order" in scene_goal:
-        params.setdefault("order", list(scene_goal["order"]))
+    """The goal for a scene's ``goal`` dict (``order``: one stack's class names top -> bottom; ``stacks``:
+    several); ``params`` override fields."""
+    if scene_goal:
+        params.setdefault("stacks", [list(st) for st in goal_stacks(scene_goal, BLOCKS.stacks)])
     return BlockStackingGoal(**params)

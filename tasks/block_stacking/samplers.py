@@ -16,8 +16,9 @@ import numpy as np
 Piles = frozenset[tuple[str, ...]]
 
 
-def goal_piles(order_top_to_bottom: tuple[str, ...]) -> Piles:
-    return frozenset([tuple(reversed(order_top_to_bottom))])
+def goal_piles(stacks: tuple[tuple[str, ...], ...]) -> Piles:
+    """The symbolic goal state of goal stacks given top -> bottom."""
+    return frozenset(tuple(reversed(stack)) for stack in stacks)
 
 
 def successors(state: Piles) -> list[Piles]:
@@ -36,10 +37,11 @@ def successors(state: Piles) -> list[Piles]:
 
 
 @lru_cache(maxsize=16)
-def plan_lengths(order_top_to_bottom: tuple[str, ...]) -> dict[Piles, int]:
-    """Optimal number of moves to the goal stack, for every symbolic state of these blocks."""
+def plan_lengths(stacks: tuple[tuple[str, ...], ...]) -> dict[Piles, int]:
+    """Optimal number of moves to the goal stacks (each top -> bottom), for every symbolic state of their
+    blocks (4,051 states for 6 blocks, 37,633 for 7)."""
     # The move graph is symmetric, so BFS from the goal gives distances to it.
-    goal = goal_piles(order_top_to_bottom)
+    goal = goal_piles(stacks)
     dist = {goal: 0}
     queue = deque([goal])
     while queue:
@@ -79,11 +81,16 @@ def sample_piles_paper(blocks: tuple[str, ...], rng: np.random.Generator, p_new_
     return frozenset(tuple(p) for p in piles)
 
 
+def max_plan_length(stacks: tuple[tuple[str, ...], ...]) -> int:
+    """The longest optimal plan of any state of these blocks to the goal stacks."""
+    return max(plan_lengths(stacks).values())
+
+
 def sample_piles_with_length(
-    order_top_to_bottom: tuple[str, ...], length: int, rng: np.random.Generator
+    stacks: tuple[tuple[str, ...], ...], length: int, rng: np.random.Generator
 ) -> Piles:
-    """A uniformly drawn symbolic state whose optimal plan length is ``length``."""
-    dist = plan_lengths(order_top_to_bottom)
+    """A uniformly drawn symbolic state whose optimal plan length to the goal ``stacks`` is ``length``."""
+    dist = plan_lengths(stacks)
     candidates = sorted((s for s, d in dist.items() if d == length), key=lambda s: sorted(s))
     if not candidates:
         have = sorted(set(dist.values()))
