@@ -250,7 +250,7 @@ class CandidateGenerator:
         placements each, or (``choose_one``) one placement drawn uniformly among all proposals."""
         cfg, pb = self.config, self.problem
         cols = [j for j in range(pb.M) if pb.ids[j] != node.moved]
-        if node.depth >= cfg.max_depth or not cols:
+        if node.depth >= cfg.depth_limit(pb.M) or not cols:
             return None
         pts = pb.points(node.cum)
         cloud = pb.with_points(pts)

@@ -87,6 +87,13 @@ def test_last_moved_object_is_not_moved_again_and_depth_limit():
             assert n.moved != nodes[n.parent].moved
 
 
+def test_the_default_depth_limit_grows_with_the_objects_past_four():
+    from spot_maniskill.planners.configs import SPOT
+
+    assert [SPOT.depth_limit(m) for m in (3, 4, 5, 6)] == [6, 6, 8, 10]  # the paper's 6, then 2 (M - 1)
+    assert SPOT.with_(max_depth=6).depth_limit(6) == 6
+
+
 def test_multi_goal_picks_best_score():
     # two goal spots for the last move: on green exactly, or 1 cm off (still a goal, worse alignment)
     class TwoWays(FixedSpotsSuggester):
