@@ -141,3 +141,68 @@ def test_plan_seed_means_what_it_means_in_run(monkeypatch, tmp_path, argv, reset
     assert plan_cli.main(["--env", "SpotBlockStacking", *argv, "--out", str(tmp_path)]) == 0
     assert seen["reset"] == reset_seed
     assert seen["draw"] == np.random.default_rng(plan_seed).random()
+
+
+def test_horizon_scaling_groups_rows_by_planner_blocks_and_plan_length(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "horizon_scaling.py"
+    spec = importlib.util.spec_from_file_location("horizon_scaling", path)
+    scaling = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scaling)
+    scenes = {}
+    for n in (4, 6):
+        f = tmp_path / f"n{n}.json"
+        f.write_text(json.dumps({"objects": [{}] * n}))
+        scenes[n] = str(f)
+    rows = [
+        {
+            "scene": scenes[6],
+            "planner": "spot",
+            "plan_length_optimal": 8,
+            "found": True,
+            "planning_s": s,
+            "generated": 100,
+            "expanded": 10,
+            "path_length": 8,
+            "exec_closed": ok,
+        }
+        for s, ok in ((2.0, True), (4.0, False))
+    ]
+    rows.append(
+        {
+            "scene": scenes[6],
+            "planner": "spot",
+            "plan_length_optimal": 8,
+            "found": False,
+            "planning_s": 50.0,
+            "generated": 900,
+            "expanded": 200,
+            "path_length": None,
+        }
+    )
+    rows.append(
+        {
+            "scene": scenes[4],
+            "planner": "beam",
+            "plan_length_optimal": 2,
+            "found": True,
+            "planning_s": 0.5,
+            "generated": 20,
+            "expanded": 2,
+            "path_length": 2,
+        }
+    )
+    rows.append({"scene": scenes[4], "planner": "beam", "error": "boom"})  # an error row is not a result
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "rows.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+    scaling.main(["--results", str(tmp_path / "run"), "--out", str(tmp_path / "out")])
+    beam, spot = json.loads((tmp_path / "out" / "results.json").read_text())["entries"]
+    assert (beam["planner"], beam["n_objects"], beam["plan_length"], beam["scenes"]) == ("beam", 4, 2, 1)
+    assert (spot["n_objects"], spot["scenes"], spot["found"]) == (6, 3, 2)
+    assert (
+        spot["planning_s_median"] == 3.0 and spot["expanded_mean"] == 220 / 3
+    )  # the failure counts in nodes
+    assert (spot["closed_loop"], spot["executed"]) == (1, 2) and (tmp_path / "out" / "scaling.png").is_file()
