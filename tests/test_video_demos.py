@@ -114,6 +114,19 @@ def test_a_resting_object_partly_hidden_is_not_a_move(synthetic, monkeypatch):
         extract.extract_moves(ep, ExtractConfig(static_depth_fraction=1.01))
 
 
+def test_a_pause_with_the_object_in_the_air_does_not_end_its_movement(synthetic):
+    from spot_maniskill.video.extract import support_gap, supported_movements
+
+    ep = load_episode(synthetic)
+    mid = 14 + 10  # half-way through the 20 moving frames: the cube is lifted 4 cm
+    assert support_gap(ep, 0, 0) < 0.005 and support_gap(ep, 0, ep.n_frames - 1) < 0.005
+    assert support_gap(ep, 0, mid) > 0.03
+    split = [Movement(before=5, after=mid), Movement(before=mid, after=ep.n_frames - 1)]
+    assert supported_movements(ep, 0, split, 0.03) == [Movement(before=5, after=ep.n_frames - 1)]
+    assert supported_movements(ep, 0, split[:1], 0.03) == []  # still held when the video ends
+    assert supported_movements(ep, 0, split, 0.05) == split
+
+
 def test_deviation_samples_compare_the_commanded_move_with_what_the_cameras_saw(synthetic):
     from spot_maniskill.video.extract import deviation_samples
     from spot_maniskill.video.rig import CommandedMove, load_robot_log

@@ -5,7 +5,8 @@
 2. Lucas-Kanade tracks per object and camera (`tracking`).
 3. Each object's speed per frame: the median 3D displacement of its tracks between consecutive frames
    (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`). A
-   movement is not a move when the object's pixels seen at both its ends keep their depth
+   rest with the object hanging in the air (``max_support_gap``: the arm paused while carrying it) does
+   not end its movement. A movement is not a move when the object's pixels seen at both its ends keep their depth
    (``static_depth_fraction``: the arm or a block set on top hid part of a resting object, which shifts
    its visible centroid and tracks), or when its estimated transform (step 4) shifts the object by less
    than ``min_displacement`` and turns it by less than ``min_rotation_deg`` (an object whose top is
@@ -57,6 +58,10 @@ class ExtractConfig:
     ``static_depth_tolerance_mm`` in at least this fraction is not a move. A rigid move of a centimetre
     changes the depth of most of them (at most 38 % unchanged over the recorded moves, a plate sliding
     on its flat face); a resting object partly hidden by the arm keeps all of them."""
+    max_support_gap: float = 0.03
+    """m: an object whose lowest visible point is this far above everything under it (the table top, other
+    objects' points in its footprint) is held, not at rest: the arm paused while carrying it, and its
+    movement goes on into the next one."""
     static_depth_tolerance_mm: float = 2.0
     min_static_pixels: int = 10
     """Fewer pixels in the mask at both ends than this: no verdict from depth."""
@@ -377,6 +382,41 @@ def unchanged_depth_fraction(
     return (kept / total if total else float("nan")), total
 
 
+def support_gap(ep: Episode, oid: int, frame: int, margin: float = 0.01) -> float:
+    """How far (m) the object's lowest visible points lie above what is under them at ``frame``: the table
+    top (z = 0) or the highest point of another object within its footprint (grown by ``margin``) and
+    below its bottom; 0 for an object without points."""
+    pts = ep.object_points(frame, oid)
+    if len(pts) < 10:
+        return 0.0
+    bottom = float(np.percentile(pts[:, 2], 2))
+    lo, hi = pts[:, :2].min(0) - margin, pts[:, :2].max(0) + margin
+    support = 0.0
+    for other in ep.objects:
+        if other == oid:
+            continue
+        q = ep.object_points(frame, other)
+        under = np.all((q[:, :2] >= lo) & (q[:, :2] <= hi), axis=1) & (q[:, 2] < bottom + margin)
+        if under.any():
+            support = max(support, float(q[under, 2].max()))
+    return max(0.0, bottom - support)
+
+
+def supported_movements(ep: Episode, oid: int, found: list[Movement], max_gap: float) -> list[Movement]:
+    """``found`` with every rest in which the object hangs in the air (`support_gap` above ``max_gap``:
+    still in the gripper) joined to the movement after it; a movement ending so at the end of the episode
+    is left out."""
+    out: list[Movement] = []
+    held = False
+    for mv in found:
+        if held:
+            out[-1] = Movement(out[-1].before, mv.after)
+        else:
+            out.append(mv)
+        held = support_gap(ep, oid, mv.after) > max_gap
+    return out[:-1] if held else out
+
+
 def _centroid_shift(ep: Episode, oid: int, mv: Movement) -> float:
     p0, p1 = ep.object_points(mv.before, oid), ep.object_points(mv.after, oid)
     if len(p0) == 0 or len(p1) == 0:
@@ -401,7 +441,8 @@ def analyse_episode(ep: Episode, config: ExtractConfig | None = None) -> Analysi
     found: list[ExtractedMove] = []
     for oid in sorted(ep.objects):
         speeds[oid] = speed = object_speed(ep, oid, tracks[oid])
-        for mv in movements(speed, ep.rig.fps, config.periods):
+        found_here = movements(speed, ep.rig.fps, config.periods)
+        for mv in supported_movements(ep, oid, found_here, config.max_support_gap):
             still, n = unchanged_depth_fraction(
                 ep, oid, mv.before, mv.after, config.static_depth_tolerance_mm
             )
