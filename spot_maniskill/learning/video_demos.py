@@ -36,7 +36,7 @@ from spot_maniskill.parallel import (
 )
 from spot_maniskill.suites import parse_kwarg
 
-EXTRACTOR = "spot-maniskill video extraction v1 (LK tracks, RANSAC + SVD, point-to-plane ICP)"
+EXTRACTOR = "spot-maniskill video extraction v2 (LK tracks, RANSAC + SVD, point-to-plane ICP, rests judged by depth and support)"
 
 
 def episode_folder(out: Path, env_id: str, seed: int) -> Path:
