@@ -43,8 +43,8 @@ class PlannerConfig:
     """Wall-time budget of one planning call (None: expansions only). A search out of time stops with
     reason "time_budget"; off by default, since a time limit makes results depend on the machine."""
     max_depth: int | None = None
-    """Moves in a plan at most. None: max(6, 2 (M - 1)) for M movable objects: the paper's 6 up to four
-    objects, and room for block stacking's longest optimal plans (2 (M - 1) moves) beyond."""
+    """Moves in a plan at most. None: the paper's 6 up to four movable objects, 2 M for M beyond: block
+    stacking's longest optimal plans (2 (M - 1) moves) and two moves of detour."""
     heuristic_weight: float = 1.0
     """f = g + heuristic_weight * move_cost * h; > 1 is weighted A* (fewer nodes, plans may be longer)."""
     move_cost: float | None = 1.0
@@ -80,7 +80,9 @@ class PlannerConfig:
 
     def depth_limit(self, n_objects: int) -> int:
         """`max_depth` for a problem of ``n_objects`` movable objects."""
-        return self.max_depth if self.max_depth is not None else max(6, 2 * (n_objects - 1))
+        if self.max_depth is not None:
+            return self.max_depth
+        return 6 if n_objects <= 4 else 2 * n_objects
 
 
 SPOT = PlannerConfig(heuristic_weight=1.5, move_cost=None, object_prune_ratio=0.2)

@@ -90,7 +90,7 @@ def test_last_moved_object_is_not_moved_again_and_depth_limit():
 def test_the_default_depth_limit_grows_with_the_objects_past_four():
     from spot_maniskill.planners.configs import SPOT
 
-    assert [SPOT.depth_limit(m) for m in (3, 4, 5, 6)] == [6, 6, 8, 10]  # the paper's 6, then 2 (M - 1)
+    assert [SPOT.depth_limit(m) for m in (3, 4, 5, 6)] == [6, 6, 10, 12]  # the paper's 6, then 2 M
     assert SPOT.with_(max_depth=6).depth_limit(6) == 6
 
 
