@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from spot_maniskill.benchmark import plan_fields
+from spot_maniskill.learning.loading import MODEL_SETS
 from spot_maniskill.parallel import add_parallel_arguments, config_from_args, run_parallel
 from spot_maniskill.planners.collision import disc_host
 from spot_maniskill.suites import SCENES_DIR
@@ -209,7 +210,7 @@ def run_one(job: dict) -> dict:
     try:
         obs, _ = env.reset(seed=job["seed"], options={"scene": scene, "reconfigure": True})
         cloud = observe(env, obs)
-        planner = build_planner(scene.env_id, scene.goal)
+        planner = build_planner(scene.env_id, scene.goal, models=job["models"])
         search = planner.search(cloud, np.random.default_rng(job["seed"]))
         search.state.trace = []
         t0 = time.perf_counter()
@@ -309,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--suite", nargs="+", required=True, help="scene folders (searched recursively) or files")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--models", choices=MODEL_SETS, default="sim", help="model set (default: %(default)s)")
     add_parallel_arguments(p)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
@@ -317,7 +319,10 @@ def main(argv: list[str] | None = None) -> int:
     if not files:
         p.error("no scene files found")
     args.out.mkdir(parents=True, exist_ok=True)
-    jobs = [{"key": k, "scene_data": json.loads(f.read_text()), "seed": args.seed} for k, f in files]
+    jobs = [
+        {"key": k, "scene_data": json.loads(f.read_text()), "seed": args.seed, "models": args.models}
+        for k, f in files
+    ]
     t0 = time.perf_counter()
     rows = []
     with (args.out / "rows.jsonl").open("w") as fh:
@@ -336,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     info = {
         "suites": args.suite,
         "seed": args.seed,
+        "models": args.models,
         "workers": args.workers,
         "backend": args.backend,
         "wall_s": time.perf_counter() - t0,

@@ -5,9 +5,9 @@ or images, by restoring every recorded env state and rendering the cameras.
 ``pointcloud`` stores, per step, the segmented cloud the planner sees (the task's objects, and the table
 and shelf cropped to the workspace; robot and background dropped) at a fixed ``--num-points`` by
 farthest-point sampling: ``obs/pointcloud/xyz`` (T, N, 3) float32 and ``obs/pointcloud/segment`` (T, N)
-int16 (object ids 0..M-1, -1 table, -2 shelf). ManiSkill's own conversion keeps every camera pixel,
+int16 (object ids 0..M-1, -1 table, -2 shelf; ``--objects-only``: the objects' points alone). ManiSkill's own conversion keeps every camera pixel,
 about 131k points a step. ``rgb`` stores each camera's image (``obs/sensor_data/<camera>/rgb``, (T, H, W, 3)
-uint8). Both keep ``obs/agent`` (joints, velocities), the actions, env states and success flags, and write
+uint8). Both keep ``obs/agent`` (joints, velocities), ``obs/extra/tcp_pose`` (the end effector's pose), the actions, env states and success flags, and write
 ``T.<mode>.h5`` and ``.json`` beside the input (``--out`` to choose), with the obs mode and point count
 in the JSON's ``env_info``.
 """
@@ -32,6 +32,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--traj-path", type=Path, required=True, help="a trajectory .h5 (its .json beside it)")
     p.add_argument("--obs-mode", choices=MODES, required=True)
     p.add_argument("--num-points", type=int, default=1024, help="points per frame (pointcloud)")
+    p.add_argument(
+        "--objects-only", action="store_true", help="pointcloud: the task's objects alone (no table or shelf)"
+    )
     p.add_argument("--out", type=Path, default=None, help="output .h5 (default: beside the input)")
     return p.parse_args(argv)
 
@@ -50,8 +53,15 @@ def fixed_size_cloud(xyz: np.ndarray, segment: np.ndarray, n: int) -> tuple[np.n
     return xyz[idx].astype(np.float32), segment[idx].astype(np.int16)
 
 
-def convert(traj_path: Path, obs_mode: str, num_points: int = 1024, out: Path | None = None) -> Path:
-    """Write the converted dataset; returns its .h5 path."""
+def convert(
+    traj_path: Path,
+    obs_mode: str,
+    num_points: int = 1024,
+    out: Path | None = None,
+    objects_only: bool = False,
+) -> Path:
+    """Write the converted dataset; returns its .h5 path. ``objects_only``: point clouds of the task's
+    objects alone (no table or shelf points)."""
     import h5py
     from mani_skill.trajectory.utils import dict_to_list_of_dicts
 
@@ -85,6 +95,8 @@ def convert(traj_path: Path, obs_mode: str, num_points: int = 1024, out: Path | 
                         obs = base.get_obs()
                     if obs_mode == "pointcloud":
                         cloud = cloud_from_observation(obs, base.segmentation_map(), base.object_class_names)
+                        if objects_only:
+                            cloud = cloud.select(cloud.object_ids >= 0)
                         frames.append(fixed_size_cloud(cloud.points, cloud.object_ids, num_points))
                     else:
                         frames.append(
@@ -97,6 +109,8 @@ def convert(traj_path: Path, obs_mode: str, num_points: int = 1024, out: Path | 
                 group.copy("env_states", g)
                 o = g.create_group("obs")
                 group["obs"].copy("agent", o)
+                if "extra/tcp_pose" in group["obs"]:  # the robot's own state
+                    group["obs"].copy("extra/tcp_pose", o, name="extra/tcp_pose")
                 if obs_mode == "pointcloud":
                     o.create_dataset(
                         "pointcloud/xyz", data=np.stack([f[0] for f in frames]), compression="gzip"
@@ -123,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
 
     def body() -> int:
-        path = convert(args.traj_path, args.obs_mode, args.num_points, args.out)
+        path = convert(args.traj_path, args.obs_mode, args.num_points, args.out, args.objects_only)
         print(f"wrote {path} and {path.with_suffix('.json')}")
         return 0
 

@@ -243,6 +243,39 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         target = torch.where((support[b, obj] < 0)[:, None], on_table, onto)
         return NextMove(obj, target, placed.sum(dim=1), placed.shape[1])
 
+    def symbolic_state(self, env_index: int = 0) -> frozenset[tuple[str, ...]] | None:
+        """The blocks' piles (class names, bottom -> top) read from the simulator poses, for judging an
+        episode (e.g. a policy's progress in moves, with `samplers.plan_lengths`); None while a block rests
+        neither on the table nor on one block (held, tilted, fallen between two)."""
+        cfg, s = self.cfg, self.cfg.block_size
+        pos = self.object_poses()[env_index, :, :3].cpu().numpy()
+        classes = [o.cls for o in self._geometry]
+        below: dict[int, int | None] = {}
+        for i, p in enumerate(pos):
+            if abs(p[2] - s / 2) < cfg.z_tolerance:
+                below[i] = None
+                continue
+            under = [
+                j
+                for j, q in enumerate(pos)
+                if j != i and abs(p[2] - q[2] - s) < cfg.z_tolerance and np.linalg.norm(p[:2] - q[:2]) < s / 2
+            ]
+            if len(under) != 1:
+                return None
+            below[i] = under[0]
+        above = {j: i for i, j in below.items() if j is not None}
+        if len(above) != sum(j is not None for j in below.values()):
+            return None  # two blocks on one
+        piles = []
+        for i in (i for i, j in below.items() if j is None):
+            pile = [i]
+            while pile[-1] in above:
+                pile.append(above[pile[-1]])
+            piles.append(tuple(classes[k] for k in pile))
+        if sum(map(len, piles)) != len(pos):
+            return None
+        return frozenset(piles)
+
     def evaluate(self):
         placed = self._placed()
         static = self.objects_static()

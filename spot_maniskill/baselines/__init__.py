@@ -1,0 +1,1 @@
+"""Baselines SPOT is compared with: end-to-end policies trained on expert demonstrations."""

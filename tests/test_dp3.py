@@ -1,0 +1,160 @@
+"""The DP3 baseline: network shapes, a training step, data windows, checkpoints and acting in the env."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from spot_maniskill.baselines.dp3.data import Demo, WindowDataset, point_features, robot_state
+from spot_maniskill.baselines.dp3.model import Batch, DP3Config, DP3Policy, Normalizer
+from spot_maniskill.baselines.dp3.train import PolicyCheckpointError, load_policy, save_policy
+
+SMALL = DP3Config(
+    encoder_widths=(16, 32), encoder_dim=16, state_widths=(16, 16), down_dims=(16, 32), step_embed_dim=16
+)
+
+
+def small_policy(config: DP3Config = SMALL) -> DP3Policy:
+    torch.manual_seed(0)
+    return DP3Policy(
+        config,
+        Normalizer(torch.zeros(config.state_dim), torch.ones(config.state_dim)),
+        Normalizer(-2 * torch.ones(config.action_dim), 2 * torch.ones(config.action_dim)),
+    )
+
+
+def random_batch(config: DP3Config, b: int = 4, n: int = 64) -> Batch:
+    g = torch.Generator().manual_seed(1)
+    return Batch(
+        torch.randn((b, config.n_obs_steps, n, config.point_channels), generator=g),
+        torch.rand((b, config.n_obs_steps, config.state_dim), generator=g),
+        4 * torch.rand((b, config.horizon, config.action_dim), generator=g) - 2,
+    )
+
+
+def test_forward_and_sampling_shapes():
+    policy = small_policy()
+    b = random_batch(SMALL)
+    noisy = torch.randn(4, SMALL.horizon, SMALL.action_dim)
+    out = policy.unet(noisy, torch.tensor([0, 5, 50, 99]), policy.obs_features(b.points, b.state))
+    assert out.shape == noisy.shape
+    actions = policy.predict(b.points[:2], b.state[:2], torch.Generator().manual_seed(0))
+    assert actions.shape == (2, SMALL.horizon, SMALL.action_dim)
+    # DDIM with clipped samples stays inside the action range the normaliser was fitted on
+    assert float(actions.abs().max()) <= 2.0 + 1e-5
+
+
+def test_a_training_step_lowers_the_loss_on_a_fixed_batch():
+    policy = small_policy()
+    batch = random_batch(SMALL)
+    opt = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+
+    def loss():
+        return policy.loss(batch, torch.Generator().manual_seed(0))  # the same noise and steps each time
+
+    before = loss()
+    opt.zero_grad()
+    before.backward()
+    opt.step()
+    assert float(loss().detach()) < float(before.detach())
+
+
+def test_normalizer_round_trip_and_constant_dimensions():
+    x = torch.tensor([[0.0, 5.0, 1.0], [2.0, 5.0, 3.0]])
+    n = Normalizer.fit(x)
+    y = n.normalize(x)
+    assert torch.allclose(y[:, 0], torch.tensor([-1.0, 1.0])) and torch.all(y[:, 1] == 0)
+    assert torch.allclose(n.unnormalize(y), x)
+
+
+def test_windows_pad_the_episode_start_and_end():
+    T, N = 5, 8
+    demo = Demo(
+        points=np.arange(T + 1, dtype=np.float32)[:, None, None] * np.ones((1, N, 3), np.float32),
+        segment=np.zeros((T + 1, N), dtype=np.int64),
+        state=np.arange(T + 1, dtype=np.float32)[:, None] * np.ones((1, 9), np.float32),
+        actions=np.arange(T, dtype=np.float32)[:, None] * np.ones((1, 8), np.float32),
+    )
+    ds = WindowDataset([demo], DP3Config(horizon=4, n_obs_steps=2))
+    assert len(ds) == T
+    pts, state, act = ds.window(0)
+    assert pts.shape == (2, N, 6) and state[:, 0].tolist() == [0, 0] and act[:, 0].tolist() == [0, 0, 1, 2]
+    _, state, act = ds.window(4)
+    assert state[:, 0].tolist() == [3, 4] and act[:, 0].tolist() == [3, 4, 4, 4]
+    feats = point_features(np.zeros((2, 3)), np.array([0, 2]), 6)
+    assert feats[:, 3:].tolist() == [[1, 0, 0], [0, 0, 1]]
+    assert robot_state(np.arange(7.0), np.arange(9.0)).tolist() == [0, 1, 2, 3, 4, 5, 6, 7, 8]
+
+
+def test_checkpoint_round_trip_and_missing_checkpoint_names_the_command(tmp_path):
+    policy = small_policy()
+    save_policy(policy, tmp_path / "dp3.pt", {"kind": "dp3"})
+    loaded = load_policy(tmp_path / "dp3.pt")
+    b = random_batch(SMALL)
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    torch.testing.assert_close(
+        loaded.predict(b.points, b.state, g()), policy.eval().predict(b.points, b.state, g())
+    )
+    with pytest.raises(PolicyCheckpointError, match="python -m spot_maniskill.baselines.dp3 train"):
+        load_policy(tmp_path / "missing.pt")
+
+
+def test_cli_missing_checkpoint_and_demos_exit_2(tmp_path, capsys):
+    from spot_maniskill.baselines.dp3.__main__ import main
+
+    code = main(
+        [
+            "evaluate",
+            "--checkpoint",
+            str(tmp_path / "none.pt"),
+            "--suite",
+            "block_stacking/len2",
+            "--out",
+            str(tmp_path / "e"),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "none.pt does not exist" in err and "dp3 train" in err
+    code = main(["train", "--data", str(tmp_path / "nodemos"), "--out", str(tmp_path / "m.pt")])
+    err = capsys.readouterr().err
+    assert code == 2 and "collect.json does not exist" in err
+
+
+def test_a_loaded_policy_acts_in_the_env(tmp_path):
+    """DP3Agent in a plain ManiSkill loop: a prediction at the first step and one every n_action_steps."""
+    from spot_maniskill.baselines.dp3.agent import DP3Agent
+    from spot_maniskill.envs import make_env
+    from spot_maniskill.execution.observe import cheap_steps
+
+    save_policy(small_policy(), tmp_path / "dp3.pt", {"kind": "dp3"})
+    policy = load_policy(tmp_path / "dp3.pt")
+    env = make_env("SpotBlockStacking", obs_mode="pointcloud", control_mode="pd_joint_pos")
+    try:
+        agent = DP3Agent(env, policy, num_points=64)
+        with cheap_steps(env):
+            obs, _ = env.reset(seed=0)
+            q0 = obs["agent"]["qpos"].clone()
+            for _ in range(SMALL.n_action_steps + 1):
+                action = agent(obs)
+                assert action.shape == (8,) and np.isfinite(action).all()
+                obs, *_ = env.step(action)
+        assert agent.n_predictions == 2
+        assert not torch.allclose(obs["agent"]["qpos"], q0)  # the arm moved
+    finally:
+        env.close()
+
+
+def test_symbolic_state_reads_the_piles_of_a_scene():
+    from spot_maniskill.envs import make_env
+    from spot_maniskill.suites import load_suite
+
+    scene = load_suite("block_stacking/piles")[0]
+    env = make_env("SpotBlockStacking", obs_mode="state", render_backend="none")
+    try:
+        env.reset(seed=0, options={"scene": scene, "reconfigure": True})
+        state = env.unwrapped.symbolic_state()
+    finally:
+        env.close()
+    assert state == frozenset(tuple(p) for p in scene.meta["piles"])
+    assert json.dumps(sorted(map(list, state)))
