@@ -158,3 +158,22 @@ def test_symbolic_state_reads_the_piles_of_a_scene():
         env.close()
     assert state == frozenset(tuple(p) for p in scene.meta["piles"])
     assert json.dumps(sorted(map(list, state)))
+
+
+def test_evaluate_writes_benchmark_rows_and_resumes(tmp_path):
+    from spot_maniskill.baselines.dp3.evaluate import EvalConfig, evaluate
+    from spot_maniskill.benchmark import read_rows
+
+    save_policy(small_policy(), tmp_path / "dp3.pt", {"kind": "dp3"})
+    cfg = EvalConfig(max_steps_per_move=3, num_points=64)
+    args = (tmp_path / "dp3.pt", ["block_stacking/len1/000.json"], [0], tmp_path / "eval", cfg)
+    agg = evaluate(*args, progress=False)
+    (row,) = read_rows(tmp_path / "eval" / "rows.jsonl")
+    assert row["planner"] == "dp3" and row["plan_length_optimal"] == 1 and "error" not in row, row
+    assert row["exec_closed"] is False and row["completion"] == 0.0 and row["env_steps"] == 3
+    assert agg["by_planner"]["dp3"]["exec_closed"]["n_runs"] == 1 and agg["completion_by_length"] == {
+        1: (1, 0.0)
+    }
+    evaluate(*args, progress=False)  # everything has a row: nothing runs again
+    assert len(read_rows(tmp_path / "eval" / "rows.jsonl")) == 1
+    assert "Task completion rate" in (tmp_path / "eval" / "results.md").read_text()

@@ -56,6 +56,7 @@ ENV_ACCESSORS = (
     "objects_static",
     "any_grasped",
     "geometry_key",
+    "symbolic_state",
     "_object_states",
     "get_state",
     "get_state_dict",
@@ -506,6 +507,32 @@ def test_block_stacking_learned_models_read_no_simulator_state(stacking):
         plan, result = _run_episode(stacking, scene, trap)  # the shipped learned models (the defaults)
     assert result.success, result.to_dict()
     _assert_clean(trap, result)
+
+
+@pytest.mark.sim
+def test_the_dp3_agent_reads_no_simulator_state(stacking):
+    """DP3 in a ManiSkill loop: its clouds and the robot's own state from ``obs``, nothing else."""
+    import torch
+
+    from spot_maniskill.baselines.dp3.agent import DP3Agent
+    from spot_maniskill.baselines.dp3.model import DP3Config, DP3Policy, Normalizer
+
+    c = DP3Config(
+        encoder_widths=(16,), encoder_dim=16, state_widths=(16,), down_dims=(16, 32), step_embed_dim=16
+    )
+    torch.manual_seed(0)
+    policy = DP3Policy(
+        c, Normalizer(torch.zeros(9), torch.ones(9)), Normalizer(-torch.ones(8), torch.ones(8))
+    )
+    agent = DP3Agent(stacking, policy.eval(), num_points=64)
+    with PrivilegedStateTrap(stacking) as trap:
+        obs, _ = stacking.reset(
+            seed=0, options={"scene": Scene.load(SCENES_DIR / "block_stacking" / "len1" / "000.json")}
+        )
+        for _ in range(c.n_action_steps + 1):
+            obs, *_ = stacking.step(agent(obs))
+    assert not trap.reads, "simulator state read outside step/reset/evaluate:\n" + trap.report()
+    assert agent.n_predictions == 2 and trap.blinded_observations >= 3
 
 
 @pytest.mark.sim

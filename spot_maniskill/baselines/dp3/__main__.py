@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 from spot_maniskill.cli import EXIT_CODES, UsageError, run_cli
+from spot_maniskill.parallel import add_parallel_arguments, config_from_args
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -55,12 +56,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--suite", nargs="+", required=True, help="scene folders or files (under assets/scenes or paths)"
     )
     e.add_argument("--seeds", type=int, nargs="+", default=[0])
-    e.add_argument("--max-steps", type=int, default=EvalConfig.max_steps)
+    e.add_argument(
+        "--max-steps-per-move",
+        type=int,
+        default=EvalConfig.max_steps_per_move,
+        help="control steps per episode at most, per move of the optimal plan (default %(default)s)",
+    )
+    add_parallel_arguments(e, workers=1)
     e.add_argument("--video", type=Path, default=None, help="write one mp4 per episode into this folder")
     e.add_argument("--out", type=Path, required=True)
     for q in (c, t, e):
         q.add_argument("--no-progress", action="store_true")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    args._parser = e
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,10 +109,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         from spot_maniskill.baselines.dp3.evaluate import EvalConfig, evaluate
 
-        if args.max_steps < 1:
-            raise UsageError("--max-steps must be at least 1")
-        cfg = EvalConfig(max_steps=args.max_steps, video_dir=args.video)
-        evaluate(args.checkpoint, args.suite, args.seeds, args.out, cfg, not args.no_progress)
+        if args.max_steps_per_move < 1:
+            raise UsageError("--max-steps-per-move must be at least 1")
+        cfg = EvalConfig(max_steps_per_move=args.max_steps_per_move, video_dir=args.video)
+        parallel = config_from_args(args._parser, args)
+        evaluate(args.checkpoint, args.suite, args.seeds, args.out, cfg, parallel, not args.no_progress)
         return 0
 
     return run_cli(body, out=getattr(args, "out", None))
