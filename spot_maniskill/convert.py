@@ -36,6 +36,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--objects-only", action="store_true", help="pointcloud: the task's objects alone (no table or shelf)"
     )
     p.add_argument("--out", type=Path, default=None, help="output .h5 (default: beside the input)")
+    p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
 
@@ -59,11 +60,13 @@ def convert(
     num_points: int = 1024,
     out: Path | None = None,
     objects_only: bool = False,
+    progress: bool = False,
 ) -> Path:
     """Write the converted dataset; returns its .h5 path. ``objects_only``: point clouds of the task's
-    objects alone (no table or shelf points)."""
+    objects alone (no table or shelf points); ``progress``: a bar over the rendered frames."""
     import h5py
     from mani_skill.trajectory.utils import dict_to_list_of_dicts
+    from tqdm import tqdm
 
     from spot_maniskill.envs import make_env
     from spot_maniskill.execution.observe import step_obs_mode
@@ -81,6 +84,8 @@ def convert(
     kwargs = {k: v for k, v in info["env_kwargs"].items() if k not in ("obs_mode", "render_mode")}
     env = make_env(info["env_id"].split(":")[-1], obs_mode=obs_mode, **kwargs)
     base = env.unwrapped
+    n_states = sum(int(e.get("elapsed_steps", 0)) + 1 for e in meta["episodes"])
+    bar = tqdm(total=n_states, desc=f"render {obs_mode}", unit="frame", disable=not progress)
     try:
         with h5py.File(traj_path) as src, h5py.File(out.with_suffix(".h5.tmp"), "w") as dst:
             for episode in meta["episodes"]:
@@ -90,6 +95,7 @@ def convert(
                 env.reset(**reset)
                 frames = []
                 for state in dict_to_list_of_dicts(group["env_states"]):
+                    bar.update()
                     base.set_state_dict(state)
                     with step_obs_mode(env, obs_mode):
                         obs = base.get_obs()
@@ -124,6 +130,7 @@ def convert(
                             compression="gzip",
                         )
     finally:
+        bar.close()
         env.close()
     out.with_suffix(".h5.tmp").replace(out)
     info = {**info, "env_kwargs": {**info["env_kwargs"], "obs_mode": obs_mode}}
@@ -137,7 +144,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
 
     def body() -> int:
-        path = convert(args.traj_path, args.obs_mode, args.num_points, args.out, args.objects_only)
+        path = convert(
+            args.traj_path,
+            args.obs_mode,
+            args.num_points,
+            args.out,
+            args.objects_only,
+            progress=not args.no_progress,
+        )
         print(f"wrote {path} and {path.with_suffix('.json')}")
         return 0
 

@@ -177,3 +177,15 @@ def test_evaluate_writes_benchmark_rows_and_resumes(tmp_path):
     evaluate(*args, progress=False)  # everything has a row: nothing runs again
     assert len(read_rows(tmp_path / "eval" / "rows.jsonl")) == 1
     assert "Task completion rate" in (tmp_path / "eval" / "results.md").read_text()
+
+
+def test_collect_refuses_a_folder_collected_with_other_settings(tmp_path):
+    from dataclasses import asdict
+
+    from spot_maniskill.baselines.dp3.collect import CollectConfig, collect
+    from spot_maniskill.cli import UsageError
+
+    other = asdict(CollectConfig(n_demos=5))
+    (tmp_path / "collect.json").write_text(json.dumps({"config": other, "dataset": None, "demos": []}))
+    with pytest.raises(UsageError, match="collected with"):
+        collect(tmp_path, CollectConfig(n_demos=6), progress=False)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spot_maniskill.cli import UsageError
 from spot_maniskill.scene import Scene
 
 ENV = "SpotBlockStacking-v1"
@@ -32,40 +33,23 @@ class CollectConfig:
     num_points: int = 512
 
 
-def draw_scenes(config: CollectConfig) -> list[tuple[int, Scene]]:
-    """(seed, scene) of the first ``n_demos`` seeds from ``config.seed`` on whose pile configuration is not
-    already the goal."""
-    from spot_maniskill.envs import make_env
-
-    env = make_env(ENV, obs_mode="state", render_backend="none", sampler="piles")
-    out, seed = [], config.seed
-    try:
-        while len(out) < config.n_demos:
-            env.reset(seed=seed)
-            scene = env.unwrapped.episode_scene()
-            if scene.meta["plan_length"] > 0:
-                out.append(
-                    (seed, Scene(scene.env_id, scene.objects, scene.goal, {**scene.meta, "seed": seed}))
-                )
-            seed += 1
-    finally:
-        env.close()
-    return out
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
 
 
-def collect(out: Path, config: CollectConfig = CollectConfig(), progress: bool = True) -> dict:
-    """Record ``config.n_demos`` demonstrations into ``out``; returns (and writes) ``collect.json``."""
+def _record(out: Path, config: CollectConfig, progress: bool) -> list[dict]:
+    """Solve and record every demonstration (``demos.h5``); one summary per demonstration."""
     from mani_skill.utils.wrappers.record import RecordEpisode
     from tqdm import tqdm
 
-    from spot_maniskill.convert import convert
     from spot_maniskill.envs import make_env
     from spot_maniskill.execution.closed_loop import execute_plan
     from spot_maniskill.execution.observe import cheap_steps, render_cloud
     from spot_maniskill.pipeline import build_planner
     from spot_maniskill.recording import label_trajectory
 
-    out.mkdir(parents=True, exist_ok=True)
     scenes = draw_scenes(config)
     planner = build_planner(
         ENV, scenes[0][1].goal, "unweighted", placement="oracle", object_suggester="uniform", deviation="none"
@@ -101,14 +85,54 @@ def collect(out: Path, config: CollectConfig = CollectConfig(), progress: bool =
     finally:
         env.close()
     label_trajectory(out / "demos.json", stored_obs_mode="state_dict")
-    converted = convert(out / "demos.h5", "pointcloud", config.num_points, objects_only=True)
-    report = {
-        "env_id": ENV,
-        "config": asdict(config),
-        "demos": demos,
-        "n_used": sum(d["used"] for d in demos),
-        "n_frames_used": sum(d["env_steps"] for d in demos if d["used"]),
-        "dataset": converted.name,
-    }
-    (out / "collect.json").write_text(json.dumps(report, indent=1))
+    return demos
+
+
+def draw_scenes(config: CollectConfig) -> list[tuple[int, Scene]]:
+    """(seed, scene) of the first ``n_demos`` seeds from ``config.seed`` on whose pile configuration is not
+    already the goal."""
+    from spot_maniskill.envs import make_env
+
+    env = make_env(ENV, obs_mode="state", render_backend="none", sampler="piles")
+    out, seed = [], config.seed
+    try:
+        while len(out) < config.n_demos:
+            env.reset(seed=seed)
+            scene = env.unwrapped.episode_scene()
+            if scene.meta["plan_length"] > 0:
+                out.append(
+                    (seed, Scene(scene.env_id, scene.objects, scene.goal, {**scene.meta, "seed": seed}))
+                )
+            seed += 1
+    finally:
+        env.close()
+    return out
+
+
+def collect(out: Path, config: CollectConfig = CollectConfig(), progress: bool = True) -> dict:
+    """Record ``config.n_demos`` demonstrations into ``out`` and convert them; returns (and writes)
+    ``collect.json``. A folder recorded but not converted yet (an interrupted run) is converted only."""
+    from spot_maniskill.convert import convert
+
+    out.mkdir(parents=True, exist_ok=True)
+    report_path = out / "collect.json"
+    report = json.loads(report_path.read_text()) if report_path.is_file() else None
+    if report is not None and report["config"] != asdict(config):
+        raise UsageError(
+            f"--out: {report_path} holds demonstrations collected with {report['config']}, not {asdict(config)}: "
+            "give another --out, or the same settings to finish that collection"
+        )
+    if report is not None and report["dataset"] and (out / report["dataset"]).is_file():
+        return report  # collected and converted
+    if report is None or not (out / "demos.h5").is_file():
+        demos = _record(out, config, progress)
+        report = {"env_id": ENV, "config": asdict(config), "demos": demos, "dataset": None}
+        report["n_used"] = sum(d["used"] for d in demos)
+        report["n_frames_used"] = sum(d["env_steps"] for d in demos if d["used"])
+        _write_json(report_path, report)  # recorded: a rerun converts without recording again
+    converted = convert(
+        out / "demos.h5", "pointcloud", config.num_points, objects_only=True, progress=progress
+    )
+    report["dataset"] = converted.name
+    _write_json(report_path, report)
     return report
