@@ -9,13 +9,15 @@ int16 (object ids 0..M-1, -1 table, -2 shelf; ``--objects-only``: the objects' p
 about 131k points a step. ``rgb`` stores each camera's image (``obs/sensor_data/<camera>/rgb``, (T, H, W, 3)
 uint8). Both keep ``obs/agent`` (joints, velocities), ``obs/extra/tcp_pose`` (the end effector's pose), the actions, env states and success flags, and write
 ``T.<mode>.h5`` and ``.json`` beside the input (``--out`` to choose), with the obs mode and point count
-in the JSON's ``env_info``.
+in the JSON's ``env_info``. Episodes are converted one by one into ``T.<mode>.parts/`` and joined at the
+end, so an interrupted conversion resumes after the last whole episode.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +56,34 @@ def fixed_size_cloud(xyz: np.ndarray, segment: np.ndarray, n: int) -> tuple[np.n
     return xyz[idx].astype(np.float32), segment[idx].astype(np.int16)
 
 
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _write_episode(dst, name: str, group, obs_mode: str, frames: list) -> None:
+    """One converted episode: the source's actions, flags, env states and robot state, the rendered frames."""
+    g = dst.create_group(name)
+    for key in ("actions", "success", "terminated", "truncated"):
+        if key in group:
+            group.copy(key, g)
+    group.copy("env_states", g)
+    o = g.create_group("obs")
+    group["obs"].copy("agent", o)
+    if "extra/tcp_pose" in group["obs"]:  # the robot's own state
+        group["obs"].copy("extra/tcp_pose", o, name="extra/tcp_pose")
+    if obs_mode == "pointcloud":
+        o.create_dataset("pointcloud/xyz", data=np.stack([f[0] for f in frames]), compression="gzip")
+        o.create_dataset("pointcloud/segment", data=np.stack([f[1] for f in frames]))
+    else:
+        for cam in frames[0]:
+            o.create_dataset(
+                f"sensor_data/{cam}/rgb", data=np.stack([f[cam] for f in frames]), compression="gzip"
+            )
+
+
 def convert(
     traj_path: Path,
     obs_mode: str,
@@ -84,11 +114,23 @@ def convert(
     kwargs = {k: v for k, v in info["env_kwargs"].items() if k not in ("obs_mode", "render_mode")}
     env = make_env(info["env_id"].split(":")[-1], obs_mode=obs_mode, **kwargs)
     base = env.unwrapped
-    n_states = sum(int(e.get("elapsed_steps", 0)) + 1 for e in meta["episodes"])
+    parts = out.with_suffix(".parts")
+    settings = {
+        "source": str(traj_path),
+        "obs_mode": obs_mode,
+        "num_points": num_points,
+        "objects_only": objects_only,
+    }
+    if parts.is_dir() and _read_json(parts / "settings.json") != settings:
+        shutil.rmtree(parts)  # converted with other settings: not reusable
+    parts.mkdir(parents=True, exist_ok=True)
+    (parts / "settings.json").write_text(json.dumps(settings))
+    todo = [e for e in meta["episodes"] if not (parts / f"traj_{e['episode_id']}.h5").is_file()]
+    n_states = sum(int(e.get("elapsed_steps", 0)) + 1 for e in todo)
     bar = tqdm(total=n_states, desc=f"render {obs_mode}", unit="frame", disable=not progress)
     try:
-        with h5py.File(traj_path) as src, h5py.File(out.with_suffix(".h5.tmp"), "w") as dst:
-            for episode in meta["episodes"]:
+        with h5py.File(traj_path) as src:
+            for episode in todo:
                 name = f"traj_{episode['episode_id']}"
                 group = src[name]
                 reset = dict(episode.get("reset_kwargs", {}))
@@ -108,31 +150,20 @@ def convert(
                         frames.append(
                             {c: np.asarray(d["rgb"][0].cpu()) for c, d in obs["sensor_data"].items()}
                         )
-                g = dst.create_group(name)
-                for key in ("actions", "success", "terminated", "truncated"):
-                    if key in group:
-                        group.copy(key, g)
-                group.copy("env_states", g)
-                o = g.create_group("obs")
-                group["obs"].copy("agent", o)
-                if "extra/tcp_pose" in group["obs"]:  # the robot's own state
-                    group["obs"].copy("extra/tcp_pose", o, name="extra/tcp_pose")
-                if obs_mode == "pointcloud":
-                    o.create_dataset(
-                        "pointcloud/xyz", data=np.stack([f[0] for f in frames]), compression="gzip"
-                    )
-                    o.create_dataset("pointcloud/segment", data=np.stack([f[1] for f in frames]))
-                else:
-                    for cam in frames[0]:
-                        o.create_dataset(
-                            f"sensor_data/{cam}/rgb",
-                            data=np.stack([f[cam] for f in frames]),
-                            compression="gzip",
-                        )
+                tmp = parts / f"{name}.h5.tmp"
+                with h5py.File(tmp, "w") as dst:
+                    _write_episode(dst, name, group, obs_mode, frames)
+                tmp.replace(parts / f"{name}.h5")  # an interrupted run resumes after the last whole episode
     finally:
         bar.close()
         env.close()
+    with h5py.File(out.with_suffix(".h5.tmp"), "w") as dst:
+        for episode in meta["episodes"]:
+            name = f"traj_{episode['episode_id']}"
+            with h5py.File(parts / f"{name}.h5") as part:
+                part.copy(name, dst)
     out.with_suffix(".h5.tmp").replace(out)
+    shutil.rmtree(parts)
     info = {**info, "env_kwargs": {**info["env_kwargs"], "obs_mode": obs_mode}}
     if obs_mode == "pointcloud":
         info["num_points"] = num_points
