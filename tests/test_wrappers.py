@@ -98,3 +98,27 @@ def test_convert_stores_a_fixed_size_segmented_cloud_per_step(tmp_path):
         cams = f["traj_0/obs/sensor_data"]
         assert len(cams) == len(base.cameras) and all(cams[c]["rgb"].shape == (4, 256, 256, 3) for c in cams)
     assert convert_main(["--traj-path", str(tmp_path / "missing.h5"), "--obs-mode", "rgb"]) == 2
+    # the objects alone, with the end effector's pose; an interrupted conversion reuses its finished episodes
+    from spot_maniskill.convert import convert
+
+    out = convert(tmp_path / "t.h5", "pointcloud", 64, tmp_path / "o.h5", objects_only=True)
+    with h5py.File(out) as f:
+        assert set(np.unique(f["traj_0/obs/pointcloud/segment"][:])) == set(range(M))
+        assert f["traj_0/obs/extra/tcp_pose"].shape == (4, 7)
+    settings = {
+        "source": str(tmp_path / "t.h5"),
+        "obs_mode": "pointcloud",
+        "num_points": 64,
+        "objects_only": True,
+    }
+    for stored, kept in ((settings, True), ({**settings, "num_points": 32}, False)):
+        parts = tmp_path / "o.parts"
+        parts.mkdir()
+        (parts / "settings.json").write_text(json.dumps(stored))
+        with h5py.File(out) as f, h5py.File(parts / "traj_0.h5", "w") as part:
+            f.copy("traj_0", part)
+            part["traj_0"].attrs["finished_before"] = True
+        convert(tmp_path / "t.h5", "pointcloud", 64, tmp_path / "o.h5", objects_only=True)
+        assert not parts.exists()
+        with h5py.File(out) as f:
+            assert ("finished_before" in f["traj_0"].attrs) == kept  # other settings: rendered again
