@@ -19,7 +19,7 @@ the ``n_action_steps`` from the present on are executed.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
@@ -202,9 +202,6 @@ class Normalizer:
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x + 1.0) / 2.0 * (self.high - self.low) + self.low
 
-    def state_dict(self) -> dict:
-        return {"low": self.low, "high": self.high}
-
 
 @dataclass
 class Batch:
@@ -214,7 +211,6 @@ class Batch:
     points: torch.Tensor
     state: torch.Tensor
     actions: torch.Tensor | None = None
-    extra: dict = field(default_factory=dict)
 
 
 class DP3Policy(nn.Module):
