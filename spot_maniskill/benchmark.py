@@ -103,6 +103,7 @@ def run_one(job: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
+    from spot_maniskill.completion import TaskCompletion
     from spot_maniskill.envs import worker_env
     from spot_maniskill.execution.closed_loop import execute_plan
     from spot_maniskill.observation import observe, require_visible
@@ -147,6 +148,7 @@ def run_one(job: dict) -> dict:
                 row[f"exec_{mode}"] = False
                 continue
             obs, _ = env.reset(**reset)
+            completion = TaskCompletion.of(env)
             t0 = time.perf_counter()
             result = execute_plan(
                 env,
@@ -155,8 +157,12 @@ def run_one(job: dict) -> dict:
                 closed_loop=mode == "closed",
                 cloud=cloud,
                 max_replans=job["max_replans"],
+                after_step=None if completion is None else completion.update,
             )
             row[f"exec_{mode}"] = result.success
+            if completion is not None:
+                completion.update()
+                row[f"exec_{mode}_completion"] = completion.rate
             if task.judge_episode is not None:  # the task's extra rules, on the executed steps
                 rules = task.judge_episode(cloud, plan, result, scene)
                 row[f"exec_{mode}_rules"] = rules
@@ -395,6 +401,10 @@ def aggregate(rows: list[dict], metrics: list[str]) -> dict:
         for L, lr in sorted(lengths.items(), key=lambda kv: (kv[0] is None, kv[0])):
             ok = [r for r in lr if r.get("found")]
             e = {m: float(np.mean([bool(r.get(m, False)) for r in lr])) for m in metrics}
+            for m in metrics:  # the task completion rate, where the env measures it (`TaskCompletion`)
+                rates = [r[f"{m}_completion"] for r in lr if f"{m}_completion" in r]
+                if rates:
+                    e[f"{m}_completion"] = float(np.mean(rates))
             e.update(
                 n=len(lr),
                 planning_s_median=float(np.median([r["planning_s"] for r in ok])) if ok else None,
@@ -423,7 +433,12 @@ def markdown(agg: dict, metrics: list[str], header: str) -> str:
         ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "By optimal plan length:", ""]
-    cols = metrics + ["median planning s", "mean generated", "mean expanded", "mean path length"]
+    rated = [
+        f"{m}_completion"
+        for m in metrics
+        if any(f"{m}_completion" in e for b in agg["by_length"].values() for e in b.values())
+    ]
+    cols = metrics + rated + ["median planning s", "mean generated", "mean expanded", "mean path length"]
     lines += ["| planner | length | n | " + " | ".join(cols) + " |", "|---|---|---|" + "---|" * len(cols)]
     for name, by_len in agg["by_length"].items():
         for L, e in by_len.items():
@@ -431,12 +446,16 @@ def markdown(agg: dict, metrics: list[str], header: str) -> str:
             def f(v, fmt):
                 return "–" if v is None else format(v, fmt)
 
-            cells = [f"{100 * e[m]:.0f} %" for m in metrics] + [
-                f(e["planning_s_median"], ".2f"),
-                f(e["generated_mean"], ".0f"),
-                f(e["expanded_mean"], ".0f"),
-                f(e["path_length_mean"], ".2f"),
-            ]
+            cells = (
+                [f"{100 * e[m]:.0f} %" for m in metrics]
+                + ["–" if m not in e else f"{100 * e[m]:.0f} %" for m in rated]
+                + [
+                    f(e["planning_s_median"], ".2f"),
+                    f(e["generated_mean"], ".0f"),
+                    f(e["expanded_mean"], ".0f"),
+                    f(e["path_length_mean"], ".2f"),
+                ]
+            )
             lines.append(f"| {name} | {L} | {e['n']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -145,19 +145,19 @@ def test_a_loaded_policy_acts_in_the_env(tmp_path):
         env.close()
 
 
-def test_symbolic_state_reads_the_piles_of_a_scene():
+def test_symbolic_state_and_moves_to_goal_read_a_scene():
     from spot_maniskill.envs import make_env
     from spot_maniskill.suites import load_suite
 
-    scene = load_suite("block_stacking/piles")[0]
+    scenes = [load_suite(f"block_stacking/{s}")[0] for s in ("piles", "len2", "len3", "len4")]
     env = make_env("SpotBlockStacking", obs_mode="state", render_backend="none")
     try:
-        env.reset(seed=0, options={"scene": scene, "reconfigure": True})
-        state = env.unwrapped.symbolic_state()
+        for scene in scenes:
+            env.reset(seed=0, options={"scene": scene, "reconfigure": True})
+            assert env.unwrapped.symbolic_state() == frozenset(tuple(p) for p in scene.meta["piles"])
+            assert env.unwrapped.moves_to_goal() == scene.meta["plan_length"], scene.meta
     finally:
         env.close()
-    assert state == frozenset(tuple(p) for p in scene.meta["piles"])
-    assert json.dumps(sorted(map(list, state)))
 
 
 def test_evaluate_writes_benchmark_rows_and_resumes(tmp_path):
@@ -170,13 +170,12 @@ def test_evaluate_writes_benchmark_rows_and_resumes(tmp_path):
     agg = evaluate(*args, progress=False)
     (row,) = read_rows(tmp_path / "eval" / "rows.jsonl")
     assert row["planner"] == "dp3" and row["plan_length_optimal"] == 1 and "error" not in row, row
-    assert row["exec_closed"] is False and row["completion"] == 0.0 and row["env_steps"] == 3
-    assert agg["by_planner"]["dp3"]["exec_closed"]["n_runs"] == 1 and agg["completion_by_length"] == {
-        1: (1, 0.0)
-    }
+    assert row["exec_closed"] is False and row["exec_closed_completion"] == 0.0 and row["env_steps"] == 3
+    assert agg["by_planner"]["dp3"]["exec_closed"]["n_runs"] == 1
+    assert agg["by_length"]["dp3"]["1"]["exec_closed_completion"] == 0.0
     evaluate(*args, progress=False)  # everything has a row: nothing runs again
     assert len(read_rows(tmp_path / "eval" / "rows.jsonl")) == 1
-    assert "Task completion rate" in (tmp_path / "eval" / "results.md").read_text()
+    assert "exec_closed_completion" in (tmp_path / "eval" / "results.md").read_text()
 
 
 def test_collect_refuses_a_folder_collected_with_other_settings(tmp_path):

@@ -57,6 +57,7 @@ ENV_ACCESSORS = (
     "any_grasped",
     "geometry_key",
     "symbolic_state",
+    "moves_to_goal",
     "_object_states",
     "get_state",
     "get_state_dict",

@@ -193,9 +193,12 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         if not hasattr(self, "_order_idx") or self._order_idx.shape != (self.num_envs, n):
             self._order_idx = torch.zeros((self.num_envs, n), dtype=torch.long, device=self.device)
             self._support_idx = torch.full((self.num_envs, n), -1, dtype=torch.long, device=self.device)
+        if not hasattr(self, "_goal_stacks"):
+            self._goal_stacks: list[tuple[tuple[str, ...], ...]] = [self.cfg.stacks] * self.num_envs
         for i, s in zip(env_idx.tolist(), scenes):
             ids = {o.cls: o.id for o in s.objects}
             stacks = goal_stacks(s.goal, self.cfg.stacks)
+            self._goal_stacks[i] = tuple(tuple(st) for st in stacks)
             self._order_idx[i] = torch.tensor([ids[c] for st in stacks for c in st], device=self.device)
             support = [-1] * n
             for st in stacks:
@@ -245,8 +248,8 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
 
     def symbolic_state(self, env_index: int = 0) -> frozenset[tuple[str, ...]] | None:
         """The blocks' piles (class names, bottom -> top) read from the simulator poses, for judging an
-        episode (e.g. a policy's progress in moves, with `samplers.plan_lengths`); None while a block rests
-        neither on the table nor on one block (held, tilted, fallen between two)."""
+        episode (`moves_to_goal`); None while a block rests neither on the table nor on one block (held,
+        tilted, fallen between two)."""
         cfg, s = self.cfg, self.cfg.block_size
         pos = self.object_poses()[env_index, :, :3].cpu().numpy()
         classes = [o.cls for o in self._geometry]
@@ -275,6 +278,12 @@ class SpotBlockStackingEnv(SpotRearrangementEnv):
         if sum(map(len, piles)) != len(pos):
             return None
         return frozenset(piles)
+
+    def moves_to_goal(self, env_index: int = 0) -> int | None:
+        """The moves an optimal plan needs from the blocks' `symbolic_state` to the episode's goal stacks
+        (for judging an episode's progress: it reads the simulator poses); None while that state is None."""
+        state = self.symbolic_state(env_index)
+        return None if state is None else block_samplers.plan_lengths(self._goal_stacks[env_index])[state]
 
     def evaluate(self):
         placed = self._placed()

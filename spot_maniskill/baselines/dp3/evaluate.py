@@ -3,12 +3,11 @@
 Each (scene, seed) is one episode of ``env.step(agent(obs))`` for at most ``max_steps_per_move`` control
 steps per move of the scene's optimal plan, stopped when the env reports success. A row holds
 ``exec_closed`` (the env's ``evaluate()`` success: DP3 observes before every prediction, so it is closed
-loop by nature), ``completion`` (the task completion rate: the most moves of progress towards the goal
-reached during the episode, over the optimal plan length, from the blocks' symbolic state read from the
-simulator for judging only), the control steps, the predictions made and the wall time. Episodes run over
+loop by nature), ``exec_closed_completion`` (the task completion rate, `spot_maniskill.completion`, sampled
+every 10 control steps), the control steps, the predictions made and the wall time. Episodes run over
 worker processes (`spot_maniskill.parallel`); ``rows.jsonl`` resumes as the benchmark's does;
 ``results.json``, ``results.md`` and ``success_by_length.png`` come from
-`spot_maniskill.benchmark.write_results`, with the completion rates by plan length added.
+`spot_maniskill.benchmark.write_results`, as the planners' do.
 """
 
 from __future__ import annotations
@@ -17,11 +16,8 @@ import json
 import os
 import platform
 import time
-from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from spot_maniskill.cli import UsageError
 
@@ -40,35 +36,30 @@ class EvalConfig:
 
 def run_episode(env, agent, scene, seed: int, config: EvalConfig) -> dict:
     """One episode of ``agent`` from ``scene``; the row's result fields."""
+    from spot_maniskill.completion import TaskCompletion
     from spot_maniskill.execution.observe import cheap_steps
-    from spot_maniskill.tasks.block_stacking.config import goal_stacks
-    from spot_maniskill.tasks.block_stacking.samplers import plan_lengths
 
-    base = env.unwrapped
     t0 = time.perf_counter()
     with cheap_steps(env):
         obs, _ = env.reset(seed=seed, options={"scene": scene, "reconfigure": True})
         agent.reset()
-        dist = plan_lengths(tuple(tuple(s) for s in goal_stacks(scene.goal, base.cfg.stacks)))
-        optimal = dist[base.symbolic_state()]
-        progress, success, steps = 0, False, 0
+        completion = TaskCompletion(env)
+        success, steps = False, 0
         n0 = agent.n_predictions
-        for steps in range(1, config.max_steps_per_move * max(optimal, 1) + 1):
+        for steps in range(1, config.max_steps_per_move * max(completion.required, 1) + 1):
             obs, _, _, truncated, info = env.step(agent(obs))
             done = bool(info["success"])
             if steps % 10 == 0 or done:
-                state = base.symbolic_state()
-                if state is not None:
-                    progress = max(progress, optimal - dist[state])
+                completion.update()
             if done:
                 success = True
                 break
             if bool(truncated):
                 break
     return {
-        "plan_length_optimal": scene.meta.get("plan_length", optimal),
+        "plan_length_optimal": scene.meta.get("plan_length", completion.required),
         "exec_closed": success,
-        "completion": progress / optimal if optimal else 1.0,
+        "exec_closed_completion": completion.rate,
         "env_steps": steps,
         "predictions": agent.n_predictions - n0,
         "exec_closed_s": time.perf_counter() - t0,
@@ -202,26 +193,4 @@ def evaluate(
         f"{machine}; {parallel.workers} workers; wall {info['wall_s'] / 60:.1f} min (this invocation)\n\n"
         f"{len(covered)} of {len(wanted)} episodes have rows"
     )
-    agg = write_results(out, covered, info, ["exec_closed"], header, echo=False)
-    completion = completion_by_length(covered)
-    md = (out / "results.md").read_text()
-    md += "\nTask completion rate (moves of progress over optimal moves):\n\n| length | n | completion |\n"
-    md += "|---|---|---|\n" + "".join(
-        f"| {L} | {n} | {100 * c:.0f} % |\n" for L, (n, c) in completion.items()
-    )
-    (out / "results.md").write_text(md)
-    data = json.loads((out / "results.json").read_text())
-    data["completion_by_length"] = {str(L): {"n": n, "completion": c} for L, (n, c) in completion.items()}
-    (out / "results.json").write_text(json.dumps(data, indent=1, default=str))
-    if progress:
-        print(md)
-    return {**agg, "completion_by_length": completion}
-
-
-def completion_by_length(rows: list[dict]) -> dict[int, tuple[int, float]]:
-    """Optimal plan length -> (episodes, mean task completion rate), error rows left out."""
-    by = defaultdict(list)
-    for r in rows:
-        if "error" not in r:
-            by[r["plan_length_optimal"]].append(r["completion"])
-    return {L: (len(v), float(np.mean(v))) for L, v in sorted(by.items())}
+    return write_results(out, covered, info, ["exec_closed"], header, echo=progress)
