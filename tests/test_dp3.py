@@ -93,9 +93,14 @@ def test_checkpoint_round_trip_and_missing_checkpoint_names_the_command(tmp_path
     loaded = load_policy(tmp_path / "dp3.pt")
     b = random_batch(SMALL)
     g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    # float16 weights on disk: close actions (a random net's to 0.01; the trained policy's joints to 2 mrad)
     torch.testing.assert_close(
-        loaded.predict(b.points, b.state, g()), policy.eval().predict(b.points, b.state, g())
+        loaded.predict(b.points, b.state, g()),
+        policy.eval().predict(b.points, b.state, g()),
+        rtol=0,
+        atol=2e-2,
     )
+    assert all(p.dtype == torch.float32 for p in loaded.parameters())
     with pytest.raises(PolicyCheckpointError, match="python -m spot_maniskill.baselines.dp3 train"):
         load_policy(tmp_path / "missing.pt")
 

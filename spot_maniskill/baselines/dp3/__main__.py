@@ -3,8 +3,10 @@ block stacking.
 
     python -m spot_maniskill.baselines.dp3 collect --out data/dp3/demos
     python -m spot_maniskill.baselines.dp3 train --data data/dp3/demos --out out/dp3/dp3.pt
-    python -m spot_maniskill.baselines.dp3 evaluate --checkpoint out/dp3/dp3.pt \\
-        --suite block_stacking/len2 block_stacking/len3 block_stacking/len4 --seeds 0 1 2 --out DIR
+    python -m spot_maniskill.baselines.dp3 evaluate \\
+        --suite block_stacking/len2 block_stacking/len3 block_stacking/len4 --seeds 0 --out DIR
+
+``evaluate`` runs the shipped checkpoint unless ``--checkpoint`` names another.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from spot_maniskill.parallel import add_parallel_arguments, config_from_args
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     from spot_maniskill.baselines.dp3.collect import CollectConfig
     from spot_maniskill.baselines.dp3.evaluate import EvalConfig
-    from spot_maniskill.baselines.dp3.train import TrainConfig
+    from spot_maniskill.baselines.dp3.train import SHIPPED_CHECKPOINT, TrainConfig
 
     p = argparse.ArgumentParser(
         prog="python -m spot_maniskill.baselines.dp3", description=__doc__.splitlines()[0], epilog=EXIT_CODES
@@ -51,7 +53,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     t.add_argument("--xyz-only", action="store_true", help="points without the block-class channel")
     t.add_argument("--resume", action="store_true")
     e = sub.add_parser("evaluate", help="run DP3 in the env on scene suites; benchmark rows and tables")
-    e.add_argument("--checkpoint", type=Path, required=True)
+    e.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=SHIPPED_CHECKPOINT,
+        help="a trained policy (default: the shipped one)",
+    )
     e.add_argument(
         "--suite", nargs="+", required=True, help="scene folders or files (under assets/scenes or paths)"
     )

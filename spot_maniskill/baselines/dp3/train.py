@@ -21,11 +21,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import spot_maniskill.assets
 from spot_maniskill.baselines.dp3.data import WindowDataset, load_demos
 from spot_maniskill.baselines.dp3.model import DP3Config, DP3Policy, Normalizer
 from spot_maniskill.cli import UsageError
 
 TRAIN_COMMAND = "python -m spot_maniskill.baselines.dp3 train"
+SHIPPED_CHECKPOINT = (
+    Path(spot_maniskill.assets.__file__).parent / "checkpoints" / "dp3" / "SpotBlockStacking-v1" / "dp3.pt"
+)
+"""The trained policy shipped with the package (`evaluate`'s default)."""
 
 
 class PolicyCheckpointError(UsageError):
@@ -63,9 +68,13 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, step: int, decay: 
 
 
 def save_policy(policy: DP3Policy, out: Path, manifest: dict) -> None:
+    """Write the policy for acting: its weights as float16 (half the size; they load back as float32), its
+    normalizers' statistics as they are, and ``manifest`` beside it."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".pt.tmp")
-    torch.save({"kind": "dp3", "config": policy.config.to_dict(), "state_dict": policy.state_dict()}, tmp)
+    weights = {name for name, _ in policy.named_parameters()}
+    sd = {k: v.half() if k in weights else v for k, v in policy.state_dict().items()}
+    torch.save({"kind": "dp3", "config": policy.config.to_dict(), "state_dict": sd}, tmp)
     tmp.replace(out)
     manifest_path(out).write_text(json.dumps(manifest, indent=1))
 
