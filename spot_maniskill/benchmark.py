@@ -146,6 +146,8 @@ def run_one(job: dict) -> dict:
         ):
             if not plan.found:
                 row[f"exec_{mode}"] = False
+                if hasattr(env.unwrapped, "moves_to_goal"):
+                    row[f"exec_{mode}_completion"] = 0.0  # nothing executed: no move made
                 continue
             obs, _ = env.reset(**reset)
             completion = TaskCompletion.of(env)
