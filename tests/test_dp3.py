@@ -193,3 +193,14 @@ def test_collect_refuses_a_folder_collected_with_other_settings(tmp_path):
     (tmp_path / "collect.json").write_text(json.dumps({"config": other, "dataset": None, "demos": []}))
     with pytest.raises(UsageError, match="collected with"):
         collect(tmp_path, CollectConfig(n_demos=6), progress=False)
+
+
+def test_the_shipped_checkpoint_is_the_paper_setting_and_its_manifest_describes_it():
+    from spot_maniskill.baselines.dp3.train import SHIPPED_CHECKPOINT, manifest_path
+
+    policy = load_policy(SHIPPED_CHECKPOINT)
+    manifest = json.loads(manifest_path(SHIPPED_CHECKPOINT).read_text())
+    c = policy.config
+    assert (c.n_obs_steps, c.n_action_steps, c.inference_steps) == (2, 4, 10)
+    assert manifest["n_parameters"] == policy.n_parameters()
+    assert manifest["data"]["n_demos"] >= 23 and manifest["steps"] == manifest["train_config"]["steps"]
