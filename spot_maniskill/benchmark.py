@@ -435,11 +435,7 @@ def markdown(agg: dict, metrics: list[str], header: str) -> str:
         ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "By optimal plan length:", ""]
-    rated = [
-        f"{m}_completion"
-        for m in metrics
-        if any(f"{m}_completion" in e for b in agg["by_length"].values() for e in b.values())
-    ]
+    rated = completion_metrics(agg, metrics)
     cols = metrics + rated + ["median planning s", "mean generated", "mean expanded", "mean path length"]
     lines += ["| planner | length | n | " + " | ".join(cols) + " |", "|---|---|---|" + "---|" * len(cols)]
     for name, by_len in agg["by_length"].items():
@@ -462,12 +458,22 @@ def markdown(agg: dict, metrics: list[str], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def completion_metrics(agg: dict, metrics: list[str]) -> list[str]:
+    """``<metric>_completion`` for each executed metric whose rows carry the task completion rate."""
+    return [
+        f"{m}_completion"
+        for m in metrics
+        if any(f"{m}_completion" in e for b in agg["by_length"].values() for e in b.values())
+    ]
+
+
 def plot(agg: dict, metrics: list[str], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    metrics = metrics + completion_metrics(agg, metrics)
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.5 * len(metrics), 3.4), squeeze=False)
     for ax, m in zip(axes[0], metrics):
         names = list(agg["by_length"])
