@@ -41,7 +41,7 @@ from spot_maniskill.observation import CloudConfig, segmented_cloud, voxel_subsa
 from spot_maniskill.symmetry import symmetry_order, yaw_period
 from spot_maniskill.video.periods import Movement, PeriodConfig, movements
 from spot_maniskill.video.rig import CommandedMove, Rig, RigError, lift_depth_image, lift_pixels, sample_depth
-from spot_maniskill.video.rigid import icp_refine, icp_yaw, ransac_rigid
+from spot_maniskill.video.rigid import fit_quality, icp_refine, icp_yaw, ransac_rigid
 from spot_maniskill.video.tracking import TrackConfig, Tracks, track_object
 
 
@@ -73,6 +73,10 @@ class ExtractConfig:
     cube_fitness_margin: float = 0.1
     """Cubes: ICP fits within this fitness of the best count as equally good (`estimate_transform`)."""
     icp_distances: tuple[float, ...] = (0.02, 0.01, 0.005)
+    refine_margin: float = 0.03
+    """ICP from the tracks' fit is redone without its coarsest stage when it ends with a fitness lower than
+    the tracks' fit by more than this (at the finest distance), and the tracks' fit kept when that is
+    lower by more than this too."""
     icp_voxel: float = 0.004
     min_fitness: float = 0.5
     """Quality bar: fraction of the object's points before the move that land within the finest ICP
@@ -319,6 +323,12 @@ def estimate_transform(
     d = dst[voxel_subsample(dst, config.icp_voxel)]
     if init is not None:
         icp = icp_refine(s, d, init, config.icp_distances)
+        start = fit_quality(s, d, init, config.icp_distances[-1])
+        if start.fitness > icp.fitness + config.refine_margin and len(config.icp_distances) > 1:
+            # the coarsest stage slid a good track fit along a face of a partial view: refine it with
+            # the finer stages alone, and keep the tracks' own fit if that fits worse too
+            fine = icp_refine(s, d, init, config.icp_distances[1:])
+            icp = fine if fine.fitness >= start.fitness - config.refine_margin else start
     else:  # the centroid shift, from each of `start_rotations`
         c0, c1 = src.mean(0), dst.mean(0)
         tries = []

@@ -77,6 +77,20 @@ class IcpResult:
     rmse: float
 
 
+def fit_quality(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> IcpResult:
+    """``T``'s fit of ``source`` onto ``target`` as ICP scores it: the fraction of transformed source points
+    with a target point within ``distance`` (m), and their residual."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(np.asarray(target, np.float64)).query(se3.apply(T, np.asarray(source, np.float64)))
+    near = d < distance
+    return IcpResult(
+        np.asarray(T, np.float64),
+        float(near.mean()),
+        float(np.sqrt(np.mean(d[near] ** 2))) if near.any() else 0.0,
+    )
+
+
 def icp_refine(
     source: np.ndarray,
     target: np.ndarray,
