@@ -463,7 +463,8 @@ def test_unreachable_step_is_reported_not_raised(env, executor):
     T = se3.make_transform(translation=[2.0, 0.0, 0.0])
     r = execute_step(env, cloud, RED, T, executor=executor)
     assert not r.ok and r.reason == "unreachable" and r.env_steps == 0
-    assert r.candidates_tried == 4
+    passes = executor.config.dry_run_passes
+    assert r.candidates_tried == 4 * passes and len(r.grasp["failed_segments"]) == 4 * passes
     r = execute_step(env, cloud.select(cloud.object_ids != RED), RED, T, executor=executor)
     assert not r.ok and r.reason == "no_points"
 

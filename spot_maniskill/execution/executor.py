@@ -118,6 +118,11 @@ class ExecutorConfig:
     On for constrained packing (its task definition's ``executor`` fields)."""
     attach_held: bool = True
     """Model the held object as an attached box during the transit."""
+    dry_run_passes: int = 3
+    """Passes over the grasp candidates before a step is "unreachable": the motion planner's IK restarts
+    and RRT are random, so a candidate that failed to plan can plan on the next pass (a grasp beside a
+    tall tower, where few arm configurations are collision-free). Later passes run only when every
+    candidate failed the one before."""
     rrt_planning_time: float = 1.0
     ik_restarts: int = 10
     """Random restarts of the IK reachability check run before every pose plan."""
@@ -403,8 +408,8 @@ class StepExecutor:
         has_obstacles = self.motion.set_obstacles(others.points)
 
         chosen, segments = None, None
-        last_fail = "unreachable"
-        for g in candidates:
+        failed_segments: list[str] = []
+        for g in [g for _ in range(max(cfg.dry_run_passes, 1)) for g in candidates]:
             result.candidates_tried += 1
             if cfg.attach_held:
                 self.attach_held(g)
@@ -413,9 +418,9 @@ class StepExecutor:
             if failed is None:
                 chosen, segments = g, segs
                 break
-            last_fail = failed
+            failed_segments.append(failed)
         if chosen is None:
-            result.grasp = {"last_failed_segment": last_fail}
+            result.grasp = {"failed_segments": failed_segments}
             return finish(False, "unreachable")
         result.grasp = {
             "kind": chosen.kind,
