@@ -39,6 +39,9 @@ class PlannerConfig:
     k: int = 10
     """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 4 bussing)."""
     max_expansions: int = 200
+    unreachable_goal_expansions: int = 50
+    """Each goal dropped by the robot's reachability check (`Planner.reachability`) extends the node budget
+    by this many expansions: the dropped goal spent its path's, and the way around it is often longer."""
     max_seconds: float | None = None
     """Wall-time budget of one planning call (None: expansions only). A search out of time stops with
     reason "time_budget"; off by default, since a time limit makes results depend on the machine."""

@@ -44,6 +44,14 @@ class DeviationEstimator(Protocol):
         ...
 
 
+@runtime_checkable
+class StepReachability(Protocol):
+    def reachable(self, cloud: SegmentedCloud, object_id: int, T: np.ndarray) -> bool:
+        """Whether the robot can carry out the action (``object_id``, ``T``) from ``cloud`` (a node's
+        predicted cloud): some grasp of the object and its place pose have collision-free joint solutions."""
+        ...
+
+
 class UniformObjectSuggester:
     """p(x | o) = 1/M over visible movable objects (the paper's no-object-suggester ablation)."""
 

@@ -43,7 +43,7 @@ class SearchStats:
     path_length: int = -1
     planning_time: float = 0.0
     timing: dict[str, float] = field(default_factory=dict)
-    """Seconds spent in: suggester, object_suggester, deviation, collision, heuristic, overhead."""
+    """Seconds spent in: suggester, object_suggester, deviation, collision, heuristic, reachability, overhead."""
     suggester_calls: int = 0
     deviation_calls: int = 0
     objects_pruned: int = 0
@@ -59,6 +59,9 @@ class SearchStats:
     deviations_scored: int = 0
     """Children whose deviation the MDE predicted (lazy scoring leaves most generated children unscored)."""
     rollouts: int = 0
+    unreachable_goals: int = 0
+    """Goals dropped because an action on their path failed the robot's reachability check."""
+    reachability_checks: int = 0
 
 
 @dataclass

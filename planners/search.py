@@ -40,7 +40,12 @@ from spot_maniskill.planners.candidates import CandidateGenerator, Children, pre
 from spot_maniskill.planners.collision import VoxelCollision
 from spot_maniskill.planners.configs import PlannerConfig
 from spot_maniskill.planners.goal import GoalSpec
-from spot_maniskill.planners.interfaces import DeviationEstimator, ObjectSuggester, PlacementSuggester
+from spot_maniskill.planners.interfaces import (
+    DeviationEstimator,
+    ObjectSuggester,
+    PlacementSuggester,
+    StepReachability,
+)
 from spot_maniskill.planners.plan import Plan, PlanStep, SearchStats
 from spot_maniskill.planners.search_state import TIMERS, Node, SearchProblem, SearchState
 
@@ -66,6 +71,9 @@ class Planner:
         self.task, self.config, self.name, self.task_name = goal, config, name, task_name
         self.placement, self.object_suggester, self.deviation = placement, object_suggester, deviation
         self.collision = VoxelCollision(config.collision)
+        self.reachability: StepReachability | None = None
+        """The robot's check of an action (set where a plan will be executed, `pipeline.with_reachability`):
+        a goal is accepted only when every action on its path passes it, checked lazily at the goal."""
 
     def search(self, cloud: SegmentedCloud, rng: np.random.Generator | None = None) -> Search:
         """A new search from ``cloud`` (its root generated, nothing expanded); ``rng`` defaults to one
@@ -106,7 +114,10 @@ class Search:
     def _exhausted(self) -> str | None:
         """Why the search must stop now ("budget": expansions, "time_budget": wall time), or None."""
         cfg = self.config
-        if self.stats.expanded >= cfg.max_expansions:
+        if (
+            self.stats.expanded
+            >= cfg.max_expansions + cfg.unreachable_goal_expansions * self.stats.unreachable_goals
+        ):
             return "budget"
         if cfg.max_seconds is not None and time.perf_counter() - self.t_start > cfg.max_seconds:
             return "time_budget"
@@ -266,8 +277,14 @@ class Search:
                 break
             _, _, nid = heapq.heappop(open_list)
             node = self.nodes[nid]
+            if self._under_unreachable(node):
+                continue
             best_g = self.state.best_g
-            if node.key is not None and cfg.duplicate_detection and node.g > best_g[node.key] + 1e-12:
+            if (
+                node.key is not None
+                and cfg.duplicate_detection
+                and node.g > best_g.get(node.key, np.inf) + 1e-12
+            ):
                 st.stale_skipped += 1
                 continue
             if node.pending_deviation:
@@ -278,6 +295,8 @@ class Search:
             st.expanded += 1
             if node.goal:  # goal test at pop; a popped goal counts as an expansion, as in SPOT's original
                 node.expanded = True
+                if not self._path_reachable(node):
+                    continue
                 goals.append(node)
                 if len(goals) >= cfg.max_goals:
                     st.reason = "max_goals"
@@ -297,6 +316,9 @@ class Search:
             st.expanded += 1
             if node.goal:
                 node.expanded = True
+                if not self._path_reachable(node):
+                    st.reason = "unreachable"
+                    return []
                 st.reason = "max_goals"
                 return [node]
             kids = self.expand(node)
@@ -316,7 +338,8 @@ class Search:
                 st.expanded += 1
                 if node.goal:
                     node.expanded = True
-                    goals.append(node)
+                    if self._path_reachable(node):
+                        goals.append(node)
                     break
                 kids = self.expand(node, choose_one=True)
                 if not kids:
@@ -324,6 +347,45 @@ class Search:
                 node = kids[0]
         st.reason = "max_goals" if len(goals) >= cfg.max_goals else (self._exhausted() or "budget")
         return goals
+
+    # --- the robot's reachability ---------------------------------------------------------------------
+    def _path_reachable(self, goal: Node) -> bool:
+        """Check the actions on the path to ``goal`` not yet checked (`Planner.reachability`, each from its
+        parent's predicted cloud), root first; False (the goal dropped) at the first the robot cannot do."""
+        check = self.planner.reachability
+        if check is None:
+            return True
+        for n in self._path(goal):
+            if n.reachable is None:
+                self.stats.reachability_checks += 1
+                with self.state.timed("reachability"):
+                    n.reachable = bool(
+                        check.reachable(self.node_cloud(self.nodes[n.parent]), int(n.moved), n.T)
+                    )
+            if not n.reachable:
+                self.stats.unreachable_goals += 1
+                self._forget_subtree(n)
+                return False
+        return True
+
+    def _forget_subtree(self, node: Node) -> None:
+        """Release the arrangements ``node`` and its descendants hold in duplicate detection, so that a
+        path the robot can do may reach them again (the goal arrangement above all)."""
+        best_g, stack = self.state.best_g, [node]
+        while stack:
+            n = stack.pop()
+            if n.key is not None and best_g.get(n.key, np.inf) >= n.g - 1e-12:
+                del best_g[n.key]
+            stack.extend(self.nodes[c] for c in n.children)
+
+    def _under_unreachable(self, node: Node) -> bool:
+        """Whether an action on the path to ``node`` failed the reachability check (its subtree is dead)."""
+        n = node
+        while n.parent is not None:
+            if n.reachable is False:
+                return True
+            n = self.nodes[n.parent]
+        return False
 
     # --- result --------------------------------------------------------------------------------------
     def run(self) -> Plan:

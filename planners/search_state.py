@@ -23,7 +23,7 @@ from spot_maniskill.planners.goal import GoalSpec
 from spot_maniskill.planners.plan import SearchStats
 from spot_maniskill.shapes import corner_bounds, object_corners
 
-TIMERS = ("suggester", "object_suggester", "deviation", "collision", "heuristic")
+TIMERS = ("suggester", "object_suggester", "deviation", "collision", "heuristic", "reachability")
 """The parts of a search whose seconds `SearchStats.timing` reports (plus "overhead", the rest)."""
 
 
@@ -48,6 +48,9 @@ class Node:
     expanded: bool = False
     in_plan: bool = False
     children: list[int] = field(default_factory=list)
+    reachable: bool | None = None
+    """Whether the robot can carry out the action that produced this node (`Planner.reachability`), once a
+    goal path through it was checked; None: not checked."""
 
     h_weight: float = 1.0
 

@@ -43,6 +43,7 @@ import numpy as np
 from spot_maniskill.cli import (
     EXIT_CODES,
     add_models_argument,
+    add_reachability_argument,
     add_verify_argument,
     apply_verify_argument,
     nonnegative_int,
@@ -63,9 +64,10 @@ SETTINGS = (
     "disabled_priors",
     "execute",
     "max_replans",
+    "reachability",
 )
 """The run settings every row stores (``row["settings"]``): rows of one folder must agree on them."""
-SETTING_DEFAULTS = {"models": "sim"}
+SETTING_DEFAULTS = {"models": "sim", "reachability": False}
 """What a row written before a setting existed ran with."""
 
 
@@ -77,6 +79,12 @@ def scene_key(path: str | Path) -> str:
     """How rows name a scene: its path under ``assets/scenes`` when it lies there, else its absolute path."""
     p, root = Path(path).resolve(), SCENES_DIR.resolve()
     return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
+
+
+def reachability_checked(task, execute: str, disabled: bool) -> bool:
+    """Whether the runs' plans pass the robot's reachability check (`pipeline.with_reachability`): plans
+    that are executed, of a task that checks it, unless ``--no-reachability``."""
+    return execute != "none" and task.checks_reachability and not disabled
 
 
 def row_key(row: dict) -> tuple:
@@ -107,7 +115,7 @@ def run_one(job: dict) -> dict:
     from spot_maniskill.envs import worker_env
     from spot_maniskill.execution.closed_loop import execute_plan
     from spot_maniskill.observation import observe, require_visible
-    from spot_maniskill.pipeline import build_planner
+    from spot_maniskill.pipeline import build_planner, with_reachability
     from spot_maniskill.scene import Scene
     from spot_maniskill.task import get_task
 
@@ -135,6 +143,7 @@ def run_one(job: dict) -> dict:
             disabled_priors=job["disabled_priors"],
             models=job["models"],
         )
+        with_reachability(planner, env, job["reachability"])
         rng = np.random.default_rng(job["seed"])
         t0 = time.perf_counter()
         plan = planner.plan(cloud, rng)
@@ -510,6 +519,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--object-suggester", default="learned")
     p.add_argument("--deviation", default="learned")
     add_prior_arguments(p)
+    add_reachability_argument(p)
     add_verify_argument(p)
     p.add_argument("--seeds", nargs="+", type=nonnegative_int, default=[0, 1, 2, 3, 4])
     p.add_argument("--execute", choices=["none", "open", "closed", "both"], default="none")
@@ -582,6 +592,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         disabled_priors=off,
         execute=args.execute,
         max_replans=args.max_replans,
+        reachability=reachability_checked(task, args.execute, args.no_reachability),
     )
     rows_path = args.out / ROWS
     try:

@@ -84,6 +84,15 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
     add_verify_argument(p)
 
 
+def add_reachability_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-reachability",
+        action="store_true",
+        help="plans that are executed skip the robot's reachability check of each step (IK of its grasp "
+        "and place poses against the predicted cloud; block stacking applies it)",
+    )
+
+
 def add_models_argument(p: argparse.ArgumentParser) -> None:
     from spot_maniskill.learning.loading import MODEL_SETS
 

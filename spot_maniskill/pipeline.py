@@ -135,6 +135,17 @@ def build_planner(
     )
 
 
+def with_reachability(planner: Planner, env, enabled: bool = True) -> Planner:
+    """``planner`` with the robot's reachability check in ``env`` (`StepExecutor.reachable`: IK of every
+    step's poses against the predicted cloud, from the robot's model alone) where its task asks for one
+    (`TaskDefinition.checks_reachability`) and ``enabled``; for planners whose plans will be executed."""
+    if enabled and get_task(planner.task_name).checks_reachability:
+        from spot_maniskill.execution.executor import StepExecutor
+
+        planner.reachability = StepExecutor(env)
+    return planner
+
+
 def write_plan_outputs(plan: Plan, out: Path, pictures: bool = True) -> dict[str, str]:
     """plan.json (+ clouds npz), stats.json, and pictures: search graph, plan graph, predicted-cloud strip."""
     out.mkdir(parents=True, exist_ok=True)

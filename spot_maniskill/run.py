@@ -32,6 +32,7 @@ from spot_maniskill.cli import (
     EXIT_FAILED,
     EXIT_OK,
     add_planner_arguments,
+    add_reachability_argument,
     nonnegative_int,
     planner_from_args,
     prepare_out,
@@ -77,6 +78,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--scene", type=Path, help="scene JSON file")
     add_planner_arguments(p)
+    add_reachability_argument(p)
     p.add_argument("--open-loop", action="store_true", help="execute the first plan without replanning")
     p.add_argument("--max-replans", type=nonnegative_int, default=DEFAULT_MAX_REPLANS)
     p.add_argument(
@@ -133,6 +135,7 @@ def run(args: argparse.Namespace) -> dict:
 def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner) -> dict[str, Any]:
     from spot_maniskill.execution.closed_loop import ExecutionResult, execute_plan
     from spot_maniskill.execution.observe import cheap_steps, render_cloud
+    from spot_maniskill.pipeline import with_reachability
 
     _log(f"creating {env_id} (CPU simulation and rendering)")
     t0 = time.perf_counter()
@@ -156,6 +159,7 @@ def _episode(args: argparse.Namespace, env_id: str, scene: Scene | None, planner
         save_video_trigger=(lambda n: n % VIDEO_EVERY == 0) if video else None,
     )
     times = {"make_env": time.perf_counter() - t0}
+    with_reachability(planner, env, not args.no_reachability)
     cheap = cheap_steps(env)
     cheap.__enter__()
     try:

@@ -75,6 +75,10 @@ class TaskDefinition:
     episode_rules: tuple[str, ...] = ()
     """The bool entries of `judge_episode`; the benchmark reports each ``name`` as ``exec_<mode>_<name>``
     (success and the rule) beside plain success."""
+    checks_reachability: bool = False
+    """Whether a plan that will be executed must pass the robot's reachability check at every step
+    (`StepExecutor.reachable`, `pipeline.with_reachability`): block stacking, whose towers of five or six
+    blocks can block the arm from a block beside them."""
 
     @property
     def short_name(self) -> str:

@@ -56,6 +56,7 @@ def test_astar_finds_optimal_length_plans(length):
             "deviation",
             "collision",
             "heuristic",
+            "reachability",
             "overhead",
         }
 
@@ -442,3 +443,51 @@ def test_one_planner_plans_two_clouds_at_once_as_one_after_the_other(name):
     switches = sum(a != b for a, b in zip(placement.calls, placement.calls[1:]))
     assert switches > 1  # the calls of the two searches alternated
     assert alone[0] != alone[1] and together == alone
+
+
+class RefusesFromSpot:
+    """Reachability fixture: the robot cannot pick ``cls`` where it stands at ``xy`` and put it on a block
+    (it can move it to the table from there, and stack it from anywhere else)."""
+
+    def __init__(self, cls: str, xy) -> None:
+        self.cls, self.xy, self.calls = cls, np.asarray(xy, dtype=float), 0
+
+    def reachable(self, cloud, object_id, T):
+        self.calls += 1
+        if cloud.classes[object_id] != self.cls:
+            return True
+        pts = cloud.object_points(object_id)
+        at_spot = np.linalg.norm(pts[:, :2].mean(0) - self.xy) < 0.01
+        onto_block = se3.apply(T, pts)[:, 2].min() > 0.02
+        return not (at_spot and onto_block)
+
+
+def test_goals_whose_path_the_robot_cannot_do_are_dropped_and_the_search_goes_around():
+    cloud = scene_of_length(2)  # blue, green and red on the table: green onto blue, red onto green
+    p = planner()
+    plain = p.plan(cloud)
+    assert plain.found and [s.object_class for s in plain.steps] == ["green_block", "red_block"]
+    check = RefusesFromSpot("green_block", (0.1, 0.0))
+    p.reachability = check
+    plan = p.plan(cloud)
+    assert plan.found and plan.stats.unreachable_goals >= 1 and plan.stats.reachability_checks == check.calls
+    assert plan.stats.path_length >= 3 and plan.steps[-1].object_class == "red_block"
+    clouds = [cloud, *(SegmentedCloud(pts, cloud.object_ids, cloud.classes) for pts in plan.predicted)]
+    assert all(check.reachable(c, s.object_id, s.transform) for c, s in zip(clouds[:-1], plan.steps, strict=True))
+
+
+def test_a_robot_that_can_do_nothing_gets_no_plan_and_a_longer_budget():
+    class Nothing:
+        def reachable(self, cloud, object_id, T):
+            return False
+
+    p = planner(max_expansions=30)
+    p.reachability = Nothing()
+    plan = p.plan(scene_of_length(2))
+    st = plan.stats
+    assert not plan.found and st.unreachable_goals >= 1
+    assert st.reason == "budget" or st.reason == "open_list_empty"
+    assert st.expanded <= 30 + p.config.unreachable_goal_expansions * st.unreachable_goals
+    beam = planner("beam")
+    beam.reachability = Nothing()
+    assert beam.plan(scene_of_length(2)).stats.reason == "unreachable"

@@ -341,6 +341,37 @@ class StepExecutor:
             if res is not None:
                 yield from self.follow(res)
 
+    # --- reachability (for the planner) ---------------------------------------------------------------
+    def reachable(self, cloud: SegmentedCloud, object_id: int, T: np.ndarray) -> bool:
+        """`planners.interfaces.StepReachability` from the robot's model and ``cloud`` alone: some grasp
+        candidate of the object has collision-free joint solutions (IK, no path) at every pose target of
+        its step (`_segments`: pre-grasp, grasp, lift, transit, place, retreat), the other objects' points
+        as obstacles. A necessary condition for the
+        step to plan: it catches the arm blocked by a tall stack beside the object or its target. An
+        object without enough points to grasp is not judged (True)."""
+        cfg = self.config
+        pts = cloud.object_points(object_id)
+        if len(pts) < cfg.grasp.min_points:
+            return True
+        try:
+            candidates = grasp_candidates(cloud.classes.get(object_id, "?"), pts, self.tcp(), cfg.grasp)
+        except GraspError:
+            return False
+        others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
+        has_obstacles = self.motion.set_obstacles(others.points)
+        q = self.qpos()
+        T = np.asarray(T, dtype=np.float64)
+        placed = se3.apply(T, pts.astype(np.float64))
+        for g in candidates:
+            segs = self._segments(g, T, pts, placed, others.points)
+            if all(
+                self.motion.reachable(s.target, q, has_obstacles and s.check_obstacles)
+                for s in segs
+                if s.kind == "pose"
+            ):
+                return True
+        return False
+
     # --- one step -----------------------------------------------------------------------------------------
     def step_actions(
         self, cloud: SegmentedCloud, object_id: int, T: np.ndarray, step_index: int = 0

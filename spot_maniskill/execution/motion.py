@@ -114,6 +114,15 @@ class MotionPlanner:
             return None
         return res
 
+    def reachable(self, target: np.ndarray, qpos: np.ndarray, obstacles: bool) -> bool:
+        """Whether the TCP pose ``target`` (world 4x4) has a joint solution clear of the obstacle points
+        (IK with ``ik_restarts`` random restarts, seeded at ``qpos``); no path is planned."""
+        t0 = time.perf_counter()
+        with self._quiet():
+            ok = self._reachable(se3.matrix_to_pose(target), qpos, obstacles, False)
+        self.planning_time += time.perf_counter() - t0
+        return ok
+
     def _reachable(self, goal7: np.ndarray, qpos: np.ndarray, obstacles: bool, attach: bool) -> bool:
         world = self.mp.planning_world
         world.set_use_point_cloud(obstacles)

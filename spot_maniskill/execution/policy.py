@@ -99,7 +99,7 @@ class SpotPolicy:
         episode gets the planner of its goal (the scene's goal: stack order, reference plate), seeded with
         ``seed``; ``plan_budget`` bounds each planning call in seconds. ``options``: the other
         `SpotPolicy` arguments (``closed_loop``, ``max_replans``, ...)."""
-        from spot_maniskill.pipeline import build_planner
+        from spot_maniskill.pipeline import build_planner, with_reachability
 
         base = env.unwrapped
         if not base.obs_mode_struct.visual.position:
@@ -116,10 +116,10 @@ class SpotPolicy:
             goal = env.unwrapped.episode_scene().goal  # the task's goal, not the scene's poses
             key = json.dumps(goal, sort_keys=True)
             if key not in planners:
-                planners[key] = build_planner(
+                planners[key] = with_reachability(build_planner(
                     base.env_id, goal, planner, placement, object_suggester, deviation, off,
                     max_seconds=plan_budget,
-                )  # fmt: skip
+                ), env)  # fmt: skip
             rng = np.random.default_rng(seed)
             return lambda cloud: planners[key].plan(cloud, rng)
 

@@ -22,6 +22,7 @@ TASK = TaskDefinition(
     mode_sampling=ModeSampling(table_radius=0.08),
     mde_labels=MDELabels(eps=1.0, clip_max=3.2),  # the paper's
     snaps=("support_snap", "yaw_snap"),
+    checks_reachability=True,
 )
 
 __all__ = ["TASK", "BlockStackingConfig", "BlockStackingGoal", "SpotBlockStackingEnv"]
