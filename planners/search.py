@@ -374,7 +374,7 @@ class Search:
         best_g, stack = self.state.best_g, [node]
         while stack:
             n = stack.pop()
-            if n.key is not None and best_g.get(n.key, np.inf) >= n.g - 1e-12:
+            if n.key is not None and n.key in best_g and best_g[n.key] >= n.g - 1e-12:
                 del best_g[n.key]
             stack.extend(self.nodes[c] for c in n.children)
 
