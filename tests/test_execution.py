@@ -440,6 +440,7 @@ def test_one_step_plan_executes_with_rotation(env, executor):
     cloud = render_cloud(env)
     T = stack_transform(cloud, extra_yaw=EXTRA_YAW)
     goal = T @ _pose(env, RED)
+    assert executor.reachable(cloud, RED, T)  # the planner's check agrees with the step that follows
     result = execute_plan(
         env, plan_from_actions(cloud, [(RED, T)]), closed_loop=False, cloud=cloud, executor=executor
     )
@@ -461,6 +462,7 @@ def test_unreachable_step_is_reported_not_raised(env, executor):
     env.reset(seed=1)
     cloud = render_cloud(env)
     T = se3.make_transform(translation=[2.0, 0.0, 0.0])
+    assert not executor.reachable(cloud, RED, T)
     r = execute_step(env, cloud, RED, T, executor=executor)
     assert not r.ok and r.reason == "unreachable" and r.env_steps == 0
     passes = executor.config.dry_run_passes
