@@ -103,6 +103,7 @@ def plan_fields(plan, seconds: float) -> dict:
         "expanded": s.expanded,
         "reason": s.reason,
         "timing": s.timing,
+        "unreachable_goals": s.unreachable_goals,
     }
 
 
