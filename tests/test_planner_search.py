@@ -473,7 +473,9 @@ def test_goals_whose_path_the_robot_cannot_do_are_dropped_and_the_search_goes_ar
     assert plan.found and plan.stats.unreachable_goals >= 1 and plan.stats.reachability_checks == check.calls
     assert plan.stats.path_length >= 3 and plan.steps[-1].object_class == "red_block"
     clouds = [cloud, *(SegmentedCloud(pts, cloud.object_ids, cloud.classes) for pts in plan.predicted)]
-    assert all(check.reachable(c, s.object_id, s.transform) for c, s in zip(clouds[:-1], plan.steps, strict=True))
+    assert all(
+        check.reachable(c, s.object_id, s.transform) for c, s in zip(clouds[:-1], plan.steps, strict=True)
+    )
 
 
 def test_a_robot_that_can_do_nothing_gets_no_plan_and_a_longer_budget():
