@@ -75,10 +75,17 @@ class SetupError(ValueError):
     """The run cannot start: a scene file, a scene of another env, a planner or a checkpoint."""
 
 
+def portable_path(path: str | Path) -> str:
+    """How result files name a file: relative to the working directory when it lies under it (the
+    checkout's own files, so results do not name this machine's paths), else absolute."""
+    p, cwd = Path(path).resolve(), Path.cwd().resolve()
+    return str(p.relative_to(cwd)) if p.is_relative_to(cwd) else str(p)
+
+
 def scene_key(path: str | Path) -> str:
-    """How rows name a scene: its path under ``assets/scenes`` when it lies there, else its absolute path."""
+    """How rows name a scene: its path under ``assets/scenes`` when it lies there, else `portable_path`."""
     p, root = Path(path).resolve(), SCENES_DIR.resolve()
-    return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
+    return str(p.relative_to(root)) if p.is_relative_to(root) else portable_path(p)
 
 
 def reachability_checked(task, execute: str, disabled: bool) -> bool:

@@ -134,7 +134,7 @@ def evaluate(
     """Run every (scene, seed) of ``suites`` that ``out/rows.jsonl`` has no row for, over the workers of
     ``parallel`` (a `ParallelConfig`; default one), and write the results of all of them."""
     from spot_maniskill.baselines.dp3.train import load_policy
-    from spot_maniskill.benchmark import append_row, read_rows, scene_key, write_results
+    from spot_maniskill.benchmark import append_row, portable_path, read_rows, scene_key, write_results
     from spot_maniskill.parallel import ParallelConfig, progress_bar, run_parallel
 
     policy = load_policy(checkpoint)  # a missing one fails here, naming the command that trains it
@@ -157,7 +157,7 @@ def evaluate(
         if (k, s) not in have
     ]
     parallel = parallel or ParallelConfig(workers=1)
-    settings = {"checkpoint": str(checkpoint), "max_steps_per_move": config.max_steps_per_move}
+    settings = {"checkpoint": portable_path(checkpoint), "max_steps_per_move": config.max_steps_per_move}
     t_start = time.perf_counter()
     with rows_path.open("a") as fh, progress_bar(len(jobs), "evaluate DP3", disable=not progress) as bar:
         for r in run_parallel(run_job, jobs, parallel):
@@ -176,7 +176,7 @@ def evaluate(
         "env_id": ENV,
         "suites": suites,
         "planners": ["dp3"],
-        "checkpoint": str(checkpoint),
+        "checkpoint": settings["checkpoint"],
         "n_parameters": policy.n_parameters(),
         "seeds": seeds,
         "max_steps_per_move": config.max_steps_per_move,
@@ -188,7 +188,7 @@ def evaluate(
         "completed": len(covered) == len(wanted),
     }
     header = (
-        f"## DP3 on {ENV}: {', '.join(suites)}\n\ncheckpoint {checkpoint} ({policy.n_parameters() / 1e6:.1f} M "
+        f"## DP3 on {ENV}: {', '.join(suites)}\n\ncheckpoint {settings['checkpoint']} ({policy.n_parameters() / 1e6:.1f} M "
         f"parameters); seeds {seeds}; at most {config.max_steps_per_move} control steps per optimal move; "
         f"{machine}; {parallel.workers} workers; wall {info['wall_s'] / 60:.1f} min (this invocation)\n\n"
         f"{len(covered)} of {len(wanted)} episodes have rows"
