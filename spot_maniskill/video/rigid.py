@@ -156,10 +156,7 @@ def icp_yaw(
             T = step @ T
             if abs(yaw) < 1e-6 and np.linalg.norm(cb - ca) < 1e-6:
                 break
-    dist, _ = tree.query(se3.apply(T, source), distance_upper_bound=distances[-1])
-    ok = np.isfinite(dist)
-    rmse = float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else 0.0
-    return IcpResult(T, float(ok.mean()), rmse)
+    return fit_quality(source, target, T, distances[-1])
 
 
 def transform_error(
