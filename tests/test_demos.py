@@ -81,3 +81,29 @@ def test_bussing_deviation_labels_carry_the_load_of_a_moved_plate():
     finally:
         env.close()
     assert labels[False] < 3.5 < 10 < labels[True]
+
+
+def test_mixed_object_counts_take_their_values_in_turn(tmp_path):
+    from spot_maniskill.learning.data import load_demos
+    from spot_maniskill.learning.demos import episode_kwargs, generate
+
+    mix = {"num_blocks": [3, 4]}
+    assert [episode_kwargs({"sampler": "piles"}, mix, e) for e in range(3)] == [
+        {"sampler": "piles", "num_blocks": 3},
+        {"sampler": "piles", "num_blocks": 4},
+        {"sampler": "piles", "num_blocks": 3},
+    ]
+    generate("SpotBlockStacking", tmp_path, episodes=2, moves=1, seed=5, progress=False, mix=mix)
+    counts = sorted(len(t.before.movable_ids) for t in load_demos(tmp_path, "SpotBlockStacking-v1"))
+    assert counts == [3, 4]
+
+
+@pytest.mark.parametrize("flag", ["num_blocks", "num_blocks=", "=3,4", "num_blocks=3,,4"])
+def test_a_malformed_mix_exits_2_naming_the_flag(flag, tmp_path, capsys):
+    from spot_maniskill.learning.demos import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--env", "SpotBlockStacking", "--out", str(tmp_path), "--mix", flag])
+    assert e.value.code == 2
+    assert "--mix" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())

@@ -411,3 +411,24 @@ def test_pipeline_selects_either_placement_model_and_names_a_missing_one(tmp_pat
         placement_model("taxposed")
     save_checkpoint(env_dir / "taxposed.pt", small_taxposed(), {"steps": 1, "env": scene.env_id})
     assert placement_model("taxposed") is TAXPoseD and placement_model("learned") is DenseHead
+
+
+def test_per_object_labels_do_not_grow_with_the_object_count():
+    """The summed label of a perfect move is about the object count; averaged, it is about 1 for any
+    count, and on a fixed count averaging is the sum up to a factor (the same clipped, scaled labels)."""
+    from dataclasses import replace
+
+    from spot_maniskill.learning.mde import MDELabels
+
+    s = make_deviation_sample("SynthStacking", 0)
+    n = len(s.start.movable_ids)
+    labels = MDELabels(eps=1.0, clip_max=3.2, objects=3)
+    mean = labels.per_object()
+    assert mean.clip_max == pytest.approx(3.2 / 3) and mean.reduction == "mean"
+    assert labels.reduce(s) is s
+    assert mean.reduce(s).deviation == pytest.approx(s.deviation / n)
+    perfect = replace(s, deviation=deviation_label(s.predicted, s.predicted, s.start, eps=1.0))
+    assert perfect.deviation == pytest.approx(n, abs=0.1)
+    assert mean.reduce(perfect).deviation == pytest.approx(1.0, abs=0.1 / n)
+    with pytest.raises(ValueError, match="objects"):
+        MDELabels(eps=1.0).per_object()

@@ -10,6 +10,9 @@ freshly built simulator scene, so the files are the same for any worker count.
 
     python -m spot_maniskill.learning.demos --env SpotBlockStacking --episodes 100 --moves 4 \
         --seed 0 --workers 2 --out data/demos/SpotBlockStacking-v1
+
+``--kwarg KEY=VALUE`` sets an env kwarg of every episode; ``--mix num_blocks=3,4,5`` varies one over the
+episodes in turn (mixed object counts in one dataset).
 """
 
 from __future__ import annotations
@@ -86,11 +89,49 @@ def episode_seed(seed: int, e: int) -> int:
     return seed * 100_000 + e
 
 
-def _write_one(env_id: str, env_kwargs: dict, out: Path, moves: int, seed: int, e: int) -> Path:
-    env = worker_env(env_id, **env_kwargs)
+def episode_kwargs(env_kwargs: dict, mix: dict[str, list] | None, e: int) -> dict:
+    """The env kwargs of a run's ``e``-th episode: ``env_kwargs`` with each key of ``mix`` taking its
+    values in turn (episode ``e`` the ``e mod k``-th of k), so a run of ``k * n`` episodes holds ``n`` of
+    each (``{"num_blocks": [3, 4, 5]}``: mixed object counts)."""
+    return {**env_kwargs, **{key: values[e % len(values)] for key, values in (mix or {}).items()}}
+
+
+def parse_mix(text: str) -> tuple[str, list]:
+    """``KEY=V1,V2,...`` (JSON values) -> ``(KEY, [V1, V2, ...])``; raises ValueError on a malformed one."""
+    key, sep, values = text.partition("=")
+    items = [v.strip() for v in values.split(",")] if sep else []
+    if not key or not items or "" in items:
+        raise ValueError(f"--mix {text!r}: expected KEY=V1,V2,... (e.g. num_blocks=3,4,5)")
+    return key, [parse_kwarg(f"{key}={v}")[1] for v in items]
+
+
+def add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--kwarg`` (an env kwarg of every episode) and ``--mix`` (one that varies over episodes)."""
+    parser.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
+    parser.add_argument(
+        "--mix", action="append", default=[], metavar="KEY=V1,V2,...",
+        help="env kwarg that varies over episodes: episode e takes the (e mod k)-th of the k values "
+             "(e.g. num_blocks=3,4,5 for mixed object counts); repeatable",
+    )  # fmt: skip
+
+
+def env_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[dict, dict]:
+    """The ``(env_kwargs, mix)`` of `add_env_arguments`'s flags; a malformed ``--mix`` exits 2."""
+    try:
+        mix = dict(map(parse_mix, args.mix))
+    except ValueError as e:
+        parser.error(str(e))
+    return dict(map(parse_kwarg, args.kwarg)), mix
+
+
+def _write_one(
+    env_id: str, env_kwargs: dict, mix: dict | None, out: Path, moves: int, seed: int, e: int
+) -> Path:
+    kwargs = episode_kwargs(env_kwargs, mix, e)
+    env = worker_env(env_id, **kwargs)
     ep_seed = episode_seed(seed, e)
     transitions = generate_episode(env, ep_seed, moves, np.random.default_rng(ep_seed))
-    meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed, "env_kwargs": env_kwargs}
+    meta = {"generator": GENERATOR, "moves": moves, "base_seed": seed, "env_kwargs": kwargs}
     return write_episode(episode_path(out, env_id, ep_seed), transitions, meta)
 
 
@@ -102,13 +143,15 @@ def generate(
     seed: int,
     progress: bool = True,
     parallel: ParallelConfig | None = None,
+    mix: dict[str, list] | None = None,
     **env_kwargs,
 ) -> list[Path]:
     """Write ``episodes`` episode files of ``moves`` transitions each, on ``parallel``'s workers; the files
-    depend on ``seed`` only (not on the worker count or backend). Raises `GenerationError` naming the
-    episodes that failed, after the others are written."""
+    depend on ``seed`` only (not on the worker count or backend). ``mix`` varies env kwargs over the
+    episodes (`episode_kwargs`). Raises `GenerationError` naming the episodes that failed, after the others
+    are written."""
     env_id = resolve_env_id(env_name)
-    fn = partial(_write_one, env_id, env_kwargs, Path(out).resolve(), moves, seed)
+    fn = partial(_write_one, env_id, env_kwargs, mix, Path(out).resolve(), moves, seed)
     return run_episodes(fn, episodes, parallel or ParallelConfig(workers=1), f"demos {env_id}", progress)
 
 
@@ -121,14 +164,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--moves", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
+    add_env_arguments(p)
     add_parallel_arguments(p, workers=1)
     args = p.parse_args(argv)
-    env_kwargs = dict(map(parse_kwarg, args.kwarg))
+    env_kwargs, mix = env_arguments(p, args)
     parallel = config_from_args(p, args)
     try:
         paths = generate(
-            args.env, args.out, args.episodes, args.moves, args.seed, parallel=parallel, **env_kwargs
+            args.env, args.out, args.episodes, args.moves, args.seed, parallel=parallel, mix=mix, **env_kwargs
         )
     except GenerationError as e:
         raise SystemExit(f"{p.prog}: {e}") from None

@@ -12,7 +12,7 @@ nearest-neighbour distances); then clipped to [clip_min, clip_max] and min-max s
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -32,6 +32,28 @@ class MDELabels:
     eps: float = 1e-4
     clip_min: float | None = None
     clip_max: float | None = 50.0
+    objects: int | None = None
+    """The object count the clip bounds are set for (`per_object` divides them by it)."""
+    reduction: str = "sum"
+    """``sum`` over objects (the paper's label), or ``mean``: the sum divided by the sample's movable
+    objects, so that the label of a move does not grow with the object count (mixed-count data). On a
+    fixed count the two differ by a constant factor, which min-max scaling removes."""
+
+    def per_object(self) -> MDELabels:
+        """These labels averaged over objects, the clip bounds divided by `objects`."""
+        if self.objects is None:
+            raise ValueError(
+                "per-object labels need MDELabels.objects (the count the clip bounds are set for)"
+            )
+        per = lambda c: None if c is None else c / self.objects  # noqa: E731
+        return replace(self, clip_min=per(self.clip_min), clip_max=per(self.clip_max), reduction="mean")
+
+    def reduce(self, sample: DeviationSample) -> DeviationSample:
+        """``sample`` with its raw summed label reduced as `reduction` says."""
+        if self.reduction == "sum":
+            return sample
+        n = len(set(sample.start.movable_ids) | set(sample.executed.movable_ids))
+        return replace(sample, deviation=sample.deviation / max(n, 1))
 
 
 SYNTHETIC_LABELS = MDELabels()

@@ -39,7 +39,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.learning.data import DeviationSample, episode_path, write_mde_episode
-from spot_maniskill.learning.demos import episode_seed
+from spot_maniskill.learning.demos import add_env_arguments, env_arguments, episode_kwargs, episode_seed
 from spot_maniskill.learning.mde import labelled_sample, mde_labels_for
 from spot_maniskill.parallel import (
     GenerationError,
@@ -155,7 +155,8 @@ def _write_one(env_id: str, out: Path, settings: dict, seed: int, e: int) -> Pat
     from spot_maniskill.envs import worker_env
 
     s = settings
-    env = worker_env(env_id)
+    kwargs = episode_kwargs(s["env_kwargs"], s["mix"], e)
+    env = worker_env(env_id, **kwargs)
     eps = mde_labels_for(env_id).eps
     ep_seed = episode_seed(seed, e)
     rng = np.random.default_rng(ep_seed)
@@ -177,6 +178,7 @@ def _write_one(env_id: str, out: Path, settings: dict, seed: int, e: int) -> Pat
         "p_any": s["p_any"] if random_moves else None,
         "p_loaded": s["p_loaded"] if random_moves else None,
         "carry": s["carry"],
+        "env_kwargs": kwargs,
     }
     return write_mde_episode(episode_path(out, env_id, ep_seed, "mde"), samples, meta)
 
@@ -184,9 +186,11 @@ def _write_one(env_id: str, out: Path, settings: dict, seed: int, e: int) -> Pat
 def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p_perturb: float = 0.5,
              max_offset: float = 0.04, progress: bool = True, proposals: str = "random",
              k: int = 5, p_any: float = 0.3, carry: bool = False,
-             p_loaded: float = 0.0, parallel: ParallelConfig | None = None) -> list[Path]:  # fmt: skip
+             p_loaded: float = 0.0, parallel: ParallelConfig | None = None,
+             env_kwargs: dict | None = None, mix: dict[str, list] | None = None) -> list[Path]:  # fmt: skip
     """Write ``episodes`` sample files on ``parallel``'s workers (default: this process); the files depend
-    on the arguments only, not on the worker count or backend."""
+    on the arguments only, not on the worker count or backend. ``env_kwargs`` go to every episode's env,
+    ``mix`` varies env kwargs over the episodes (`demos.episode_kwargs`)."""
     from spot_maniskill.envs import resolve_env_id
 
     env_id = resolve_env_id(env_name)
@@ -194,7 +198,7 @@ def generate(env_name: str, out: Path, episodes: int, actions: int, seed: int, p
         raise ValueError(f"proposals must be 'random' or 'learned', got {proposals!r}")
     settings = dict(
         proposals=proposals, actions=actions, k=k, p_perturb=p_perturb, max_offset=max_offset, p_any=p_any,
-        carry=carry, p_loaded=p_loaded,
+        carry=carry, p_loaded=p_loaded, env_kwargs=env_kwargs or {}, mix=mix or {},
     )  # fmt: skip
     fn = partial(_write_one, env_id, Path(out).resolve(), settings, seed)
     config = parallel or ParallelConfig(workers=1)
@@ -222,13 +226,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--p-loaded", type=float, default=0.0,
                    help="random moves: probability of moving an object that carries others, when there is one")  # fmt: skip
     p.add_argument("--out", type=Path, required=True)
+    add_env_arguments(p)
     add_parallel_arguments(p, workers=1)
     a = p.parse_args(argv)
+    env_kwargs, mix = env_arguments(p, a)
     parallel = config_from_args(p, a)
     try:
         paths = generate(a.env, a.out, a.episodes, a.actions, a.seed, a.p_perturb, a.max_offset,
                          proposals=a.proposals, k=a.k, p_any=a.p_any, carry=a.carry_load,
-                         p_loaded=a.p_loaded, parallel=parallel)  # fmt: skip
+                         p_loaded=a.p_loaded, parallel=parallel, env_kwargs=env_kwargs, mix=mix)  # fmt: skip
     except GenerationError as e:
         raise SystemExit(f"{p.prog}: {e}") from None
     print(json.dumps({"episodes": len(paths), "out": str(a.out)}))

@@ -58,6 +58,7 @@ class TrainArgs:
     n_val: int = 64
     threads: int = 0
     progress: bool = True
+    per_object_labels: bool = False  # MDE: labels averaged over objects (`MDELabels.per_object`)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -209,8 +210,12 @@ def run_training(args: TrainArgs) -> dict:
             ]
         else:
             samples = load_mde_samples(args.data, args.env)
+        labels = mde_labels_for(args.env)
+        if args.per_object_labels:
+            labels = labels.per_object()
+        samples = [labels.reduce(s) for s in samples]
         train_s, val_s = split_by_seed(samples, args.val_fraction, args.split_seed)
-        lab = asdict(mde_labels_for(args.env))
+        lab = asdict(labels)
         scaler = LabelScaler(lab["clip_min"], lab["clip_max"]).fit([s.deviation for s in train_s])
         source, val, desc = (
             train_s,
@@ -365,7 +370,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--n-val", type=int, default=64)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--per-object-labels", action="store_true",
+        help="mde: average each label over the scene's objects instead of summing (for data of mixed "
+             "object counts; the clip bounds are scaled to match)",
+    )  # fmt: skip
     a = p.parse_args(argv)
+    if a.per_object_labels and a.model != "mde":
+        p.error("--per-object-labels applies to the mde model only")
     args = TrainArgs(
         model=a.model,
         env=a.env,
@@ -383,6 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         n_val=a.n_val,
         threads=a.threads,
         progress=not a.no_progress,
+        per_object_labels=a.per_object_labels,
     )
     m = run_training(args)
     print(json.dumps({"out": args.out, "steps": m["steps"], "metrics": m["metrics"]}, default=str))

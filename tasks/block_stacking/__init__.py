@@ -20,7 +20,7 @@ TASK = TaskDefinition(
     # Table picks at least 8 cm apart (the demos' block spacing, 1.6 block widths), picks on blocks 3 cm
     # as trained.
     mode_sampling=ModeSampling(table_radius=0.08),
-    mde_labels=MDELabels(eps=1.0, clip_max=3.2),  # the paper's
+    mde_labels=MDELabels(eps=1.0, clip_max=3.2, objects=3),  # the paper's, for three blocks
     snaps=("support_snap", "yaw_snap"),
     checks_reachability=True,
 )

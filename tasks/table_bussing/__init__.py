@@ -40,7 +40,7 @@ TASK = TaskDefinition(
     mode_sampling=ModeSampling(min_segment_mass=0.02, radius_scale=1.0),
     # 4 objects: 3 is a clean move. With carried loads the raw labels reach 70, and scaled over that range
     # a dish that falls off its host (raw 4-5) would score only ~0.03.
-    mde_labels=MDELabels(eps=0.01, clip_max=8.0),
+    mde_labels=MDELabels(eps=0.01, clip_max=8.0, objects=4),
     snaps=("support_snap",),
     feasibility={
         "class_rules": {"accepts": ACCEPTS},
