@@ -93,15 +93,32 @@ def add_reachability_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def model_set_argument(text: str) -> str:
+    """A ``--models`` value: a shipped set's name, or a folder of ``<env_id>/<model>.pt`` checkpoints (named
+    as result files name files: `benchmark.portable_path`)."""
+    from spot_maniskill.benchmark import portable_path
+    from spot_maniskill.learning.loading import MODEL_SETS
+
+    if text in MODEL_SETS:
+        return text
+    if Path(text).is_dir():
+        return portable_path(text)
+    raise argparse.ArgumentTypeError(
+        f"{text!r} is neither a shipped model set ({', '.join(MODEL_SETS)}) nor a folder of checkpoints"
+    )
+
+
 def add_models_argument(p: argparse.ArgumentParser) -> None:
     from spot_maniskill.learning.loading import MODEL_SETS
 
     p.add_argument(
         "--models",
         default="sim",
-        choices=list(MODEL_SETS),
+        type=model_set_argument,
+        metavar="{" + ",".join(MODEL_SETS) + "} or DIR",
         help="the learned model set; --placement and --deviation choose within it: "
-        + "; ".join(f"{k}: {v}" for k, v in MODEL_SETS.items()),
+        + "; ".join(f"{k}: {v}" for k, v in MODEL_SETS.items())
+        + "; DIR: a folder of DIR/<env_id>/<model>.pt checkpoints (models you trained)",
     )
 
 

@@ -217,8 +217,15 @@ def test_each_model_set_loads_from_its_own_folder(tmp_path, monkeypatch):
 
     monkeypatch.setenv("SPOT_CHECKPOINT_DIR", str(tmp_path))
     assert model_set_dir("sim") == tmp_path and model_set_dir("video") == tmp_path / "video"
-    with pytest.raises(UnknownModelSetError, match="unknown model set 'phone'; choose from sim, video"):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    assert model_set_dir(str(mine)) == mine  # a folder of checkpoints you trained
+    with pytest.raises(
+        UnknownModelSetError, match="unknown model set 'phone'; choose from sim, video or a folder"
+    ):
         build_planner(STACK, planner="spot", models="phone")
+    with pytest.raises(MissingCheckpointError, match=r"mine/SpotBlockStacking-v1/dense_head\.pt"):
+        build_planner(STACK, planner="spot", models=str(mine))
     with pytest.raises(
         MissingCheckpointError,
         match=r"video/SpotBlockStacking-v1/dense_head\.pt: record and extract video with `python -m "

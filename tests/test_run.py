@@ -60,8 +60,15 @@ def test_run_rejects_bad_input(argv, message, tmp_path, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_run_rejects_bad_flag(capsys):
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--placement", "psychic"], "invalid choice: 'psychic'"),
+        (["--models", "no/such/folder"], "argument --models: 'no/such/folder' is neither a shipped model set"),
+    ],
+)
+def test_run_rejects_bad_flag(argv, message, capsys):
     with pytest.raises(SystemExit) as e:
-        run.main(["--env", "SpotBlockStacking", "--placement", "psychic"])
+        run.main(["--env", "SpotBlockStacking", *argv])
     assert e.value.code == 2
-    assert "invalid choice: 'psychic'" in capsys.readouterr().err
+    assert message in capsys.readouterr().err

@@ -54,9 +54,14 @@ def default_checkpoint_dir() -> Path:
 
 
 def model_set_dir(models: str = "sim") -> Path:
-    """The checkpoint folder of the model set ``models`` (`MODEL_SETS`)."""
+    """The checkpoint folder of the model set ``models``: a shipped set (`MODEL_SETS`) or a folder that
+    holds ``<env_id>/<model>.pt``."""
     if models not in MODEL_SETS:
-        raise UnknownModelSetError(f"unknown model set {models!r}; choose from {', '.join(MODEL_SETS)}")
+        if Path(models).is_dir():
+            return Path(models)
+        raise UnknownModelSetError(
+            f"unknown model set {models!r}; choose from {', '.join(MODEL_SETS)} or a folder of checkpoints"
+        )
     root = default_checkpoint_dir()
     return root if models == "sim" else root / models
 
