@@ -64,7 +64,10 @@ def test_run_rejects_bad_input(argv, message, tmp_path, capsys):
     "argv, message",
     [
         (["--placement", "psychic"], "invalid choice: 'psychic'"),
-        (["--models", "no/such/folder"], "argument --models: 'no/such/folder' is neither a shipped model set"),
+        (
+            ["--models", "no/such/folder"],
+            "argument --models: 'no/such/folder' is neither a shipped model set",
+        ),
     ],
 )
 def test_run_rejects_bad_flag(argv, message, capsys):

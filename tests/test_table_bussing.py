@@ -16,8 +16,8 @@ from spot_maniskill.observation import observe
 from spot_maniskill.scene import Scene, SceneError, SceneObject
 from spot_maniskill.tasks.table_bussing import samplers as bussing_samplers
 from spot_maniskill.tasks.table_bussing import tableware
-from spot_maniskill.tasks.table_bussing.config import ENV_ID, VARIANTS
-from spot_maniskill.tasks.table_bussing.rules import ACCEPTS_NO_LID
+from spot_maniskill.tasks.table_bussing.config import ENV_ID, PLAN_LENGTHS, VARIANTS
+from spot_maniskill.tasks.table_bussing.rules import ACCEPTS, ACCEPTS_NO_LID
 
 SUITES = Path(spot_maniskill.assets.__file__).parent / "scenes" / "table_bussing"
 MIN_POINTS = 100
@@ -41,6 +41,13 @@ def env_state():
 @pytest.fixture(scope="module")
 def env_bowls():
     e = gym.make(ENV_ID, variant="two_bowls", obs_mode="state", sim_backend="cpu", render_backend="none")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def env_seven():
+    e = gym.make(ENV_ID, variant="seven_dishes", obs_mode="state", sim_backend="cpu", render_backend="none")
     yield e
     e.close()
 
@@ -206,10 +213,10 @@ def test_bad_scenes_rejected(env):
 
 @pytest.mark.sim
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_plan_length_sampler(env, env_bowls, variant):
-    base = (env if variant == "two_plates" else env_bowls).unwrapped
+def test_plan_length_sampler(env, env_bowls, env_seven, variant):
+    base = {"two_plates": env, "two_bowls": env_bowls, "seven_dishes": env_seven}[variant].unwrapped
     classes = VARIANTS[variant]
-    for length in (2, 3, 4, 5):
+    for length in (2, 3, 4, 5) if len(classes) == 4 else (2, 7, 12):
         for k in range(3):
             scene = base.sample_scene(np.random.default_rng([k, length]), plan_length=length)
             towers = frozenset(tuple(t) for t in scene.meta["towers"])
@@ -228,6 +235,16 @@ def test_symbolic_model():
     # without the plate-on-bowl "lid" the two-bowl variant has no 5-step state
     no_lid = bussing_samplers.plan_lengths(VARIANTS["two_bowls"], 0, ACCEPTS_NO_LID)
     assert max(no_lid.values()) == 4
+    for variant, lengths in PLAN_LENGTHS.items():
+        assert set(lengths) <= set(bussing_samplers.plan_lengths(VARIANTS[variant], 0).values())
+    # seven dishes: only stacked cups let both onto the reference (a cup carries nothing else)
+    seven = VARIANTS["seven_dishes"]
+    assert max(bussing_samplers.plan_lengths(seven, 0).values()) == 12
+    assert all(
+        t[-2:] == (5, 6) or t[-2:] == (6, 5) for g in bussing_samplers.goal_states(seven, 0) for t in g
+    )
+    with pytest.raises(ValueError, match="no goal tower"):
+        bussing_samplers.plan_lengths(seven, 0, ACCEPTS - {("cup", "cup")})
 
 
 @pytest.mark.sim
@@ -265,9 +282,27 @@ def test_two_bowls_variant(env_bowls):
         env_bowls.reset(options={"scene": bad})
 
 
+@pytest.mark.sim
+def test_seven_dishes_rest_still_and_their_goal_tower_succeeds(env_seven):
+    """Three plates, two bowls and two stacked cups: every dish at its rest height, nothing drops at reset,
+    and the seven-high tower on the reference plate (the cups one on the other) is a success."""
+    base = env_seven.unwrapped
+    for towers in ([(0, 1, 2, 3, 4, 5, 6)], [(0, 3, 5, 6), (1,), (2, 4)]):
+        env_seven.reset(seed=0, options={"scene": scene_from_towers(env_seven, towers)})
+        p0 = base.object_poses().clone()
+        for _ in range(50):
+            env_seven.step(None)
+        assert torch.max(torch.abs(base.object_poses()[..., :3] - p0[..., :3])).item() < 0.005
+        ev = base.evaluate()
+        assert int(ev["objects_on_reference"]) == (6 if len(towers) == 1 else 3)
+        assert bool(ev["success"]) == (len(towers) == 1)
+    cup_on_cup = base.object_poses()[0, 6, 2] - base.object_poses()[0, 5, 2]
+    assert abs(cup_on_cup.item() - tableware.rest_offset(tableware.CUP, tableware.CUP)) < 0.003
+
+
 def test_suites_complete():
     for variant in VARIANTS:
-        for length in (2, 3, 4, 5):
+        for length in PLAN_LENGTHS[variant]:
             files = sorted((SUITES / variant / f"len{length}").glob("*.json"))
             assert len(files) == 5
             assert all(Scene.load(f).meta["plan_length"] == length for f in files)

@@ -10,10 +10,17 @@ ENV_ID = "SpotTableBussing-v1"
 VARIANTS: dict[str, tuple[str, ...]] = {
     "two_plates": ("plate", "plate", "bowl", "cup"),
     "two_bowls": ("plate", "bowl", "bowl", "cup"),
+    "seven_dishes": ("plate", "plate", "plate", "bowl", "bowl", "cup", "cup"),
 }
-"""Object classes of each variant in id order (the paper's two real-world versions)."""
+"""Object classes of each variant in id order: the paper's two real-world versions, and a larger set."""
 SAMPLERS = ("random", "plan_length")
-PLAN_LENGTHS = (2, 3, 4, 5)
+PLAN_LENGTHS: dict[str, tuple[int, ...]] = {
+    "two_plates": (2, 3, 4, 5),
+    "two_bowls": (2, 3, 4, 5),
+    "seven_dishes": tuple(range(2, 13)),
+}
+"""Optimal plan lengths the samplers offer per variant (seven dishes: 2 up to its longest, 12; the four-dish
+sets also have two 6-step states each, not offered)."""
 GOAL_TYPE = "stack_on_reference"
 
 
@@ -35,8 +42,9 @@ class TableBussingConfig:
     """Gap between the rims of neighbouring towers."""
     rest_gap: float = 0.0005
     """Objects are placed this far above their computed rest height (per level)."""
-    random_lengths: tuple[int, ...] = PLAN_LENGTHS
-    """Optimal plan lengths the default sampler draws from (uniformly over states)."""
+    random_lengths: tuple[int, ...] | None = None
+    """Optimal plan lengths the default sampler draws from (uniformly over states); None: the variant's
+    `PLAN_LENGTHS`."""
     overlap_slack: float = 0.002
     upright_tolerance: float = np.deg2rad(10.0)
     """Tilt below which the column model is used for overlaps and support checks."""

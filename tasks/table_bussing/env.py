@@ -48,15 +48,17 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
     **Task Description:**
     Bus the table: stack all tableware on one reference plate (default: the lowest-id plate; the scene's
     ``goal.reference`` names it). Two variants as in SPOT's real-world experiments:
-    ``variant="two_plates"`` (2 plates, a bowl, a cup) and ``variant="two_bowls"`` (a plate, 2 bowls, a cup).
+    ``variant="two_plates"`` (2 plates, a bowl, a cup) and ``variant="two_bowls"`` (a plate, 2 bowls, a cup),
+    and a larger set, ``variant="seven_dishes"`` (3 plates, 2 bowls, 2 cups; the cups stack, one resting on
+    the other's rim).
     Dishes are procedural revolved solids with a 2-2.5 cm vertical lip for top-down rim grasps
     (`spot_maniskill.tasks.tableware`).
 
     **Randomizations:**
     - a symbolic state (towers of nested/stacked dishes: cup in bowl, bowl in bowl, bowl/cup/plate on plate,
-      plate lying on a bowl) is drawn from `bussing_samplers`: ``sampler="random"`` (default) uniformly among
-      states whose optimal plan length is 2..5, ``sampler="plan_length"`` with ``plan_length=2..5`` among
-      states of exactly that length (exact BFS; one move = pick a free object, put it on the table or on/in
+      plate lying on a bowl, cup on cup) is drawn from `bussing_samplers`: ``sampler="random"`` (default)
+      uniformly among states whose optimal plan length is 2..5 (2..12 for seven dishes),
+      ``sampler="plan_length"`` with ``plan_length`` in that range among states of exactly that length (exact BFS; one move = pick a free object, put it on the table or on/in
       an object that accepts it);
     - tower axes uniform in x in [-0.25, 0.15], |y| <= 0.25 with 1 cm between rims; every object gets a
       random yaw; heights are the computed rest heights, so nothing drops at reset.
@@ -77,8 +79,10 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
             raise ValueError(f"unknown variant {variant!r} (choose from {', '.join(VARIANTS)})")
         if sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {sampler!r} (choose from {', '.join(SAMPLERS)})")
-        if sampler == "plan_length" and plan_length not in PLAN_LENGTHS:
-            raise ValueError(f"sampler='plan_length' needs plan_length in {PLAN_LENGTHS}")
+        if sampler == "plan_length" and plan_length not in PLAN_LENGTHS[variant]:
+            raise ValueError(
+                f"sampler='plan_length' needs plan_length in {list(PLAN_LENGTHS[variant])} for variant {variant!r}"
+            )
         self.variant = variant
         self.sampler = sampler
         self.plan_length = plan_length
@@ -110,7 +114,10 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         reference = classes.index("plate")
         if plan_length is None and self.sampler == "plan_length":
             plan_length = self.plan_length
-        lengths = (plan_length,) if plan_length is not None else self.cfg.random_lengths
+        variant = next(v for v, want in VARIANTS.items() if Counter(want) == Counter(classes))
+        lengths = (
+            (plan_length,) if plan_length is not None else self.cfg.random_lengths or PLAN_LENGTHS[variant]
+        )
         towers, length = bussing_samplers.sample_state(classes, reference, lengths, rng)
         towers = sorted(towers, key=lambda t: rng.random())
         poses = self.layout_towers(towers, classes, rng)
@@ -306,12 +313,14 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
 
 
 def write_suite(
-    env, out_dir: str | Path, n: int, seed: int, lengths: tuple[int, ...] = PLAN_LENGTHS
+    env, out_dir: str | Path, n: int, seed: int, lengths: tuple[int, ...] | None = None
 ) -> list[Path]:
-    """Write ``out_dir/len{L}/NNN.json``: ``n`` scenes per optimal plan length, scene k drawn from
-    ``default_rng([seed, variant index, L, k])`` (reproducible), validated against the env."""
+    """Write ``out_dir/len{L}/NNN.json``: ``n`` scenes per optimal plan length (default: each of the
+    variant's `PLAN_LENGTHS`), scene k drawn from ``default_rng([seed, variant index, L, k])``
+    (reproducible), validated against the env."""
     base = env.unwrapped
     v = list(VARIANTS).index(base.variant)
+    lengths = lengths or PLAN_LENGTHS[base.variant]
     paths = []
     for length in lengths:
         for k in range(n):
@@ -334,8 +343,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=default_out)
     parser.add_argument("-n", type=int, default=5, help="scenes per plan length")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--variant", choices=list(VARIANTS), action="append", help="default: every variant")
     args = parser.parse_args()
-    for variant in VARIANTS:
+    for variant in args.variant or VARIANTS:
         env = gym.make(ENV_ID, variant=variant, obs_mode="state", render_backend="none")
         paths = write_suite(env, args.out / variant, args.n, args.seed)
         env.close()
