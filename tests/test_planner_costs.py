@@ -224,6 +224,24 @@ def test_table_bussing_moves_heuristic_counts_what_lies_on_a_reference_off_the_t
     assert int(task.heuristic(cup_off)) == 4
 
 
+def test_table_bussing_moves_heuristic_counts_a_cup_that_blocks_what_is_still_to_come():
+    """A cup on the reference with the bowl still on the table: by the stacking rule nothing but a cup goes
+    on a cup, so the cup leaves and comes back around the bowl's move (3 moves, not 1)."""
+    task = get_task("SpotTableBussing-v1").make_goal()
+    cup_first = make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0)),
+            ("plate", tableware("plate", 0.0, 0.0, z0=0.02)),
+            ("bowl", tableware("bowl", 0.3, 0.0)),
+            ("cup", tableware("cup", 0.0, 0.0, z0=0.04)),
+        ]
+    )
+    assert int(task.heuristic(cup_first)) == 3
+    assert int(get_task("SpotTableBussing-v1").make_goal(rule_blockers=False).heuristic(cup_first)) == 1
+    assert int(task.heuristic(bussing(cup_xy=(0.3, 0.2), bowl_xy=(-0.3, 0.0)))) == 2  # both off: no blocker
+    assert int(task.heuristic(bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.3, 0.0)))) == 3  # the cup above the plate
+
+
 def test_table_bussing_reference_plate_and_override():
     cloud = bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.0, 0.0), plate2_xy=(0.05, 0.0))
     assert TableBussingGoal().goal(cloud)  # reference = plate #0, plate #1 is 5 cm off

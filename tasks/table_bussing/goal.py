@@ -12,6 +12,7 @@ import numpy as np
 from spot_maniskill.cloud import CloudError, SegmentedCloud
 from spot_maniskill.planners.goal import GoalSpec, GoalValues, box_centres, class_matches, column_of
 from spot_maniskill.tasks.table_bussing.config import TableBussingConfig
+from spot_maniskill.tasks.table_bussing.rules import ACCEPTS, Accepts
 
 BUSSING = TableBussingConfig()
 
@@ -25,8 +26,10 @@ class TableBussingGoal(GoalSpec):
     reference centre (continuous, metres). ``"moves"`` (default): h counts moves, like the block-stacking
     heuristic — objects not yet on the reference (outside tolerance or not above it); if the reference
     is not on the table, one for it and two for each object on it (each leaves before the reference can
-    move and comes back); plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A lower bound
-    on the moves left, exact for a single tower with the reference in it. A move
+    move and comes back); with ``rule_blockers``, two for each object on the reference that by the stacking
+    rule nothing still to come may go above (a cup, while a plate or bowl is not on it: it leaves and
+    comes back); plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A lower bound on the
+    moves left under the stacking rule, exact for a single tower with the reference in it. A move
     costs about 1 in SPOT's g, while it shortens the distance sum by only 0.1-0.3 m, so the distance
     heuristic leaves A* close to uniform-cost search.
     Goal iff every plate and bowl is within ``stack_tol`` and every cup within ``cup_tol`` of it (with a
@@ -47,6 +50,10 @@ class TableBussingGoal(GoalSpec):
     the plate's rim edge, its foot hidden inside; a 3 mm minimum would rule every such state out of the goal)."""
     heuristic_kind: str = "moves"
     """"moves" (objects still to move, in move units) or "distance" (the paper's Σ xy distances)."""
+    rule_blockers: bool = True
+    """"moves": count the moves of dishes on the reference that block what is still to come (above)."""
+    accepts: Accepts = ACCEPTS
+    """The stacking rule ``rule_blockers`` reads: (lower class, upper class) pairs."""
     heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "distance")
 
     def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
@@ -63,16 +70,21 @@ class TableBussingGoal(GoalSpec):
         if ref is None:
             raise CloudError(f"no plate or bowl to bus onto (classes: {cloud.classes})")
         rcol = column_of(cloud, ids, ref, "it is the table-bussing reference")
-        cols, tols = [], []
+        cols, tols, kinds = [], [], []
         for i in known:
             if i == ref or kind[i] is None:
                 continue
             cols.append(column_of(cloud, ids, i, why))
             tols.append(self.cup_tol if kind[i] == "cup" and kind[ref] == "plate" else self.stack_tol)
-        return rcol, np.array(cols, dtype=int), np.array(tols)
+            kinds.append(kind[i])
+        above = _above(self.accepts, self.kinds)
+        blocks = np.array([[b not in above[a] for b in kinds] for a in kinds], dtype=bool).reshape(
+            len(kinds), -1
+        )
+        return rcol, np.array(cols, dtype=int), np.array(tols), blocks
 
-    def evaluate(self, boxes: np.ndarray, context: tuple[int, np.ndarray, np.ndarray]) -> GoalValues:
-        rcol, cols, tols = context
+    def evaluate(self, boxes: np.ndarray, context: tuple) -> GoalValues:
+        rcol, cols, tols, blocks = context
         c = box_centres(boxes)[..., :2]
         d = np.linalg.norm(c[:, cols] - c[:, rcol : rcol + 1], axis=2)  # (B, n)
         dist = d.sum(axis=1)
@@ -90,7 +102,25 @@ class TableBussingGoal(GoalSpec):
             # a reference off the table moves once, and whatever is on it leaves first and comes back
             buried = ~ref_on_table * (1 + 2 * on.sum(axis=1))
             h = (~on).sum(axis=1) + buried + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
+            if self.rule_blockers and blocks.any():
+                # object a on the reference blocks if some object b still to come may not go above it
+                blocking = on & ((~on).astype(np.int64) @ blocks.T.astype(np.int64) > 0)
+                h = h + 2 * (blocking & ref_on_table[:, None]).sum(axis=1)
         return GoalValues(h, goal, -dist)
+
+
+def _above(accepts: Accepts, kinds: tuple[str, ...]) -> dict[str, set[str]]:
+    """For each class, the classes that may end up anywhere above it in a tower (closure of ``accepts``)."""
+    above = {k: {u for lo, u in accepts if lo == k} for k in kinds}
+    changed = True
+    while changed:
+        changed = False
+        for k in kinds:
+            more = set().union(*(above.get(u, set()) for u in above[k])) - above[k]
+            if more:
+                above[k] |= more
+                changed = True
+    return above
 
 
 def make_goal(scene_goal: Mapping[str, Any] | None = None, **params: Any) -> TableBussingGoal:
