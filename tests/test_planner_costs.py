@@ -226,7 +226,8 @@ def test_table_bussing_moves_heuristic_counts_what_lies_on_a_reference_off_the_t
 
 def test_table_bussing_moves_heuristic_counts_a_cup_that_blocks_what_is_still_to_come():
     """A cup on the reference with the bowl still on the table: by the stacking rule nothing but a cup goes
-    on a cup, so the cup leaves and comes back around the bowl's move (3 moves, not 1)."""
+    on a cup, so the cup leaves and comes back around the bowl's move (3 moves, not 1); a cup in the bowl
+    off the reference must leave it first (3, not 2)."""
     task = get_task("SpotTableBussing-v1").make_goal()
     cup_first = make_cloud(
         [
@@ -240,6 +241,16 @@ def test_table_bussing_moves_heuristic_counts_a_cup_that_blocks_what_is_still_to
     assert int(get_task("SpotTableBussing-v1").make_goal(rule_blockers=False).heuristic(cup_first)) == 1
     assert int(task.heuristic(bussing(cup_xy=(0.3, 0.2), bowl_xy=(-0.3, 0.0)))) == 2  # both off: no blocker
     assert int(task.heuristic(bussing(cup_xy=(0.0, 0.0), bowl_xy=(0.3, 0.0)))) == 3  # the cup above the plate
+    # the cup in the bowl, both off the reference: the cup leaves the bowl, the bowl goes on, the cup follows
+    cup_in_bowl = make_cloud(
+        [
+            ("plate", tableware("plate", 0.0, 0.0)),
+            ("plate", tableware("plate", 0.0, 0.0, z0=0.02)),
+            ("bowl", tableware("bowl", 0.3, 0.0)),
+            ("cup", tableware("cup", 0.3, 0.0, z0=0.01)),
+        ]
+    )
+    assert int(task.heuristic(cup_in_bowl)) == 3
 
 
 def test_table_bussing_reference_plate_and_override():

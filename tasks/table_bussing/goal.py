@@ -26,9 +26,9 @@ class TableBussingGoal(GoalSpec):
     reference centre (continuous, metres). ``"moves"`` (default): h counts moves, like the block-stacking
     heuristic — objects not yet on the reference (outside tolerance or not above it); if the reference
     is not on the table, one for it and two for each object on it (each leaves before the reference can
-    move and comes back); with ``rule_blockers``, two for each object on the reference that by the stacking
-    rule nothing still to come may go above (a cup, while a plate or bowl is not on it: it leaves and
-    comes back); plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A lower bound on the
+    move and comes back); with ``rule_blockers``, the moves the stacking rule adds (`_rule_moves`: a cup on
+    the reference while a plate or bowl is not leaves and comes back; a cup in a bowl off the reference
+    leaves it before the bowl can move and joins the tower after it); plus a tie-breaker < 0.1 (mean distance, capped at 1 m, × 0.1). A lower bound on the
     moves left under the stacking rule, exact for a single tower with the reference in it. A move
     costs about 1 in SPOT's g, while it shortens the distance sum by only 0.1-0.3 m, so the distance
     heuristic leaves A* close to uniform-cost search.
@@ -51,7 +51,7 @@ class TableBussingGoal(GoalSpec):
     heuristic_kind: str = "moves"
     """"moves" (objects still to move, in move units) or "distance" (the paper's Σ xy distances)."""
     rule_blockers: bool = True
-    """"moves": count the moves of dishes on the reference that block what is still to come (above)."""
+    """"moves": count the moves the stacking rule adds (dishes blocking others that must go above them)."""
     accepts: Accepts = ACCEPTS
     """The stacking rule ``rule_blockers`` reads: (lower class, upper class) pairs."""
     heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "distance")
@@ -103,10 +103,24 @@ class TableBussingGoal(GoalSpec):
             buried = ~ref_on_table * (1 + 2 * on.sum(axis=1))
             h = (~on).sum(axis=1) + buried + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
             if self.rule_blockers and blocks.any():
-                # object a on the reference blocks if some object b still to come may not go above it
-                blocking = on & ((~on).astype(np.int64) @ blocks.T.astype(np.int64) > 0)
-                h = h + 2 * (blocking & ref_on_table[:, None]).sum(axis=1)
+                h = h + self._rule_moves(boxes[:, cols], on, ref_on_table, blocks)
         return GoalValues(h, goal, -dist)
+
+    def _rule_moves(
+        self, boxes: np.ndarray, on: np.ndarray, ref_on_table: np.ndarray, blocks: np.ndarray
+    ) -> np.ndarray:
+        """Moves the stacking rule adds (``blocks[a, b]``: b may not go anywhere above a): two for an object
+        on the reference that blocks one still to come (it leaves and comes back), one for an object off the
+        reference resting above one it blocks (it leaves that pile first and joins the tower after it)."""
+        off = ~on
+        blocking = on & (off.astype(np.int64) @ blocks.T.astype(np.int64) > 0) & ref_on_table[:, None]
+        c = box_centres(boxes)[..., :2]
+        bottoms = boxes[..., 0, 2]
+        over = (np.linalg.norm(c[:, :, None] - c[:, None, :], axis=3) < self.stack_tol) & (
+            bottoms[:, :, None] > bottoms[:, None, :] + 0.005
+        )  # over[x, j]: x rests above j
+        resting = (over & blocks[None] & off[:, :, None] & off[:, None, :]).any(axis=2)
+        return 2 * blocking.sum(axis=1) + resting.sum(axis=1)
 
 
 def _above(accepts: Accepts, kinds: tuple[str, ...]) -> dict[str, set[str]]:
