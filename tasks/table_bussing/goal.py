@@ -56,7 +56,9 @@ class TableBussingGoal(GoalSpec):
     """The stacking rule ``rule_blockers`` reads: (lower class, upper class) pairs."""
     heuristic_kinds: ClassVar[tuple[str, ...]] = ("moves", "distance")
 
-    def prepare(self, cloud: SegmentedCloud, ids: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
+    def prepare(
+        self, cloud: SegmentedCloud, ids: list[int]
+    ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         why = "the table-bussing goal needs it"
         known = cloud.known_movable_ids
         kind = {i: next((k for k in self.kinds if class_matches(cloud.classes[i], k)), None) for i in known}
@@ -78,6 +80,7 @@ class TableBussingGoal(GoalSpec):
             tols.append(self.cup_tol if kind[i] == "cup" and kind[ref] == "plate" else self.stack_tol)
             kinds.append(kind[i])
         above = _above(self.accepts, self.kinds)
+        # blocks[a, b]: object b may not go anywhere above object a
         blocks = np.array([[b not in above[a] for b in kinds] for a in kinds], dtype=bool).reshape(
             len(kinds), -1
         )
