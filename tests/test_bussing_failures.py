@@ -204,3 +204,25 @@ def test_a_bowl_pinched_beside_a_cup_leaves_the_cup_standing():
     assert result.ok, result.to_dict()
     assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 0.005  # the cup stayed where it stood
     assert after[2, 2] > np.cos(np.deg2rad(5.0))  # upright
+
+
+@pytest.mark.sim
+def test_seven_dishes_plan_with_the_stacking_rule_in_the_heuristic(bussing_env):
+    """Seven dishes at six optimal moves, where the cup in a bowl and a cup put on the tower too early are
+    dead ends a count of dishes still to move does not see: with the rule's moves in the heuristic the
+    four-dish models plan it in a few expansions, ending with one cup in the other."""
+    from spot_maniskill.observation import observe
+    from spot_maniskill.scene import Scene
+    from spot_maniskill.suites import SCENES_DIR
+
+    s = Scene.load(SCENES_DIR / "table_bussing/seven_dishes/len6/002.json")
+    assert s.meta["towers"] == [
+        [4, 6],
+        [1],
+        [0, 3, 2, 5],
+    ]  # a cup in bowl 4, the other on the reference's tower
+    obs, _ = bussing_env.reset(seed=0, options={"scene": s})
+    plan = build_planner(BUSSING, s.goal).plan(observe(bussing_env, obs), np.random.default_rng(0))
+    assert plan.found and len(plan.steps) <= 7 and plan.stats.expanded < 50, plan.describe()
+    last = [step.object_id for step in plan.steps[-2:]]
+    assert sorted(last) == [5, 6]  # the cups come last, one onto the other
