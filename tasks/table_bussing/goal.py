@@ -106,20 +106,24 @@ class TableBussingGoal(GoalSpec):
             buried = ~ref_on_table * (1 + 2 * on.sum(axis=1))
             h = (~on).sum(axis=1) + buried + 0.1 * np.minimum(dist / max(len(cols), 1), 1.0)
             if self.rule_blockers and blocks.any():
-                h = h + self._rule_moves(boxes[:, cols], on, ref_on_table, blocks)
+                h = h + self._rule_moves(c[:, cols], bottoms[:, cols], on, ref_on_table, blocks)
         return GoalValues(h, goal, -dist)
 
     def _rule_moves(
-        self, boxes: np.ndarray, on: np.ndarray, ref_on_table: np.ndarray, blocks: np.ndarray
+        self,
+        centres: np.ndarray,
+        bottoms: np.ndarray,
+        on: np.ndarray,
+        ref_on_table: np.ndarray,
+        blocks: np.ndarray,
     ) -> np.ndarray:
         """Moves the stacking rule adds (``blocks[a, b]``: b may not go anywhere above a): two for an object
         on the reference that blocks one still to come (it leaves and comes back), one for an object off the
-        reference resting above one it blocks (it leaves that pile first and joins the tower after it)."""
+        reference resting above one it blocks (it leaves that pile first and joins the tower after it).
+        ``centres`` (B, n, 2) and ``bottoms`` (B, n) are the other objects' box centres and bottoms."""
         off = ~on
         blocking = on & (off.astype(np.int64) @ blocks.T.astype(np.int64) > 0) & ref_on_table[:, None]
-        c = box_centres(boxes)[..., :2]
-        bottoms = boxes[..., 0, 2]
-        over = (np.linalg.norm(c[:, :, None] - c[:, None, :], axis=3) < self.stack_tol) & (
+        over = (np.linalg.norm(centres[:, :, None] - centres[:, None, :], axis=3) < self.stack_tol) & (
             bottoms[:, :, None] > bottoms[:, None, :] + 0.005
         )  # over[x, j]: x rests above j
         resting = (over & blocks[None] & off[:, :, None] & off[:, None, :]).any(axis=2)
