@@ -207,7 +207,8 @@ class SpotRearrangementEnv(BaseEnv):
         success gives the maximum, ``MOVE_REWARD`` × moves + 4. Objects standing on the next object are not
         accounted for: the shaping ignores what must be cleared first. Leaves this step's stages of the
         next move in ``reward_stages`` (reached: TCP within 2.5 cm; grasped; lifted 2 cm above where it
-        started; placed: centre within 2 cm of the target), per env, for training logs."""
+        started; placed: centre within 2 cm of the target), per env, for training logs, and the TCP-to-object
+        and object-to-target distances (m) in ``reward_distances``."""
         return self._dense_reward(info)[0]
 
     def compute_normalized_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
@@ -222,7 +223,8 @@ class SpotRearrangementEnv(BaseEnv):
         pos = self.object_poses()[b, move.obj, :3]
         to_object = torch.linalg.norm(self.agent.tcp.pose.p - pos, dim=1)
         to_target = torch.linalg.norm(pos - move.target, dim=1)
-        grasped = torch.stack([self.agent.is_grasping(a) for a in self.objects], 1)[b, move.obj]
+        grasped = self.grasped_objects()[b, move.obj]
+        self.reward_distances = {"tcp_to_object": to_object, "object_to_target": to_target}
         self.reward_stages = {
             "reached": to_object < 0.025,
             "grasped": grasped,
@@ -372,7 +374,42 @@ class SpotRearrangementEnv(BaseEnv):
 
     def any_grasped(self) -> torch.Tensor:
         """(num_envs,) True where the robot holds any object."""
-        return torch.stack([self.agent.is_grasping(a) for a in self.objects], 1).any(1)
+        return self.grasped_objects().any(1)
+
+    def grasped_objects(self, min_force: float = 0.5, max_angle: float = 85.0) -> torch.Tensor:
+        """(num_envs, M) True where the robot grasps the object: ManiSkill's ``Panda.is_grasping`` of every
+        object (both fingers pressing on it with at least ``min_force`` N, within ``max_angle`` deg of
+        their closing direction). On the CPU from one pass over the scene's contacts: ``is_grasping``
+        scans them all for each finger and object, which with the dishes' convex pieces costs more than
+        the physics step."""
+        if self.gpu_sim_enabled:
+            return torch.stack([self.agent.is_grasping(a, min_force, max_angle) for a in self.objects], 1)
+        links = (self.agent.finger1_link, self.agent.finger2_link)
+        fingers = [link._bodies[0].entity for link in links]
+        entities = [a._bodies[0].entity for a in self.objects]
+        impulse = np.zeros((2, len(entities), 3))
+        for contact in self.scene.px.get_contacts():
+            e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
+            for f, finger in enumerate(fingers):
+                if e0 == finger and e1 in entities:
+                    sign, j = 1.0, entities.index(e1)
+                elif e1 == finger and e0 in entities:
+                    sign, j = -1.0, entities.index(e0)
+                else:
+                    continue
+                impulse[f, j] += sign * np.sum([point.impulse for point in contact.points], axis=0)
+        force = torch.as_tensor(impulse / self.scene.px.timestep, dtype=torch.float32, device=self.device)
+        opening = torch.stack(  # each finger's direction of opening, as in `is_grasping`
+            [
+                links[0].pose.to_transformation_matrix()[0, :3, 1],
+                -links[1].pose.to_transformation_matrix()[0, :3, 1],
+            ]
+        )
+        angle = common.compute_angle_between(
+            opening[:, None].expand_as(force).reshape(-1, 3), force.reshape(-1, 3)
+        ).reshape(force.shape[:2])
+        ok = (torch.linalg.norm(force, dim=-1) >= min_force) & (torch.rad2deg(angle) <= max_angle)
+        return (ok[0] & ok[1])[None]
 
     def _get_obs_extra(self, info: dict):
         """The TCP pose always; with a state obs mode also every object's pose (M x 7, flattened in id

@@ -128,3 +128,26 @@ def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path):
     assert rows[-1]["episodes"] == 2 and rows[-1]["success_once"] is not None
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["last"] == rows[-1] and results["info"]["completed"] is True
+
+
+def test_grasped_objects_agrees_with_maniskills_is_grasping_through_a_grasp():
+    """The one-pass contact scan gives `Panda.is_grasping` of every object at every step of a scripted
+    reach, close and lift of the next block (with steps where it holds the block and where it does not)."""
+    env = make_env("SpotBlockStacking", obs_mode="state", reward_mode="normalized_dense",
+                   control_mode="pd_ee_delta_pos", sampler="plan_length", plan_length=1, render_backend="none")  # fmt: skip
+    env.reset(seed=0)
+    base = env.unwrapped
+    held = []
+    for t in range(40):
+        move = base._next_move(base.get_info())
+        offset = base.object_poses()[0, move.obj[0], :3] - base.agent.tcp.pose.p[0]
+        if t < 20:
+            action = torch.cat([torch.clamp(offset * 30, -1, 1), torch.ones(1)])
+        else:
+            action = torch.tensor([0.0, 0.0, 0.0 if t < 28 else 1.0, -1.0])
+        env.step(action.numpy())
+        expected = torch.stack([base.agent.is_grasping(a) for a in base.objects], 1)
+        assert torch.equal(base.grasped_objects(), expected), t
+        held.append(bool(expected.any()))
+    assert any(held) and not all(held)
+    env.close()

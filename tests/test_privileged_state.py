@@ -5,8 +5,8 @@ read made outside ``env.step``, ``env.reset`` and the env's ``evaluate()`` (whic
 success and may read the simulator):
 
 - the env's accessors: ``object_poses``, ``current_scene``, ``episode_scene``, ``load_on``,
-  ``free_object_ids``, ``sample_demo_move``, ``objects_static``, ``any_grasped``, ``geometry_key`` (true
-  sizes), packing's ``_object_states``, ManiSkill's ``get_state`` / ``get_state_dict``, and the private
+  ``free_object_ids``, ``sample_demo_move``, ``objects_static``, ``any_grasped``, ``grasped_objects``,
+  ``geometry_key`` (true sizes), packing's ``_object_states``, ManiSkill's ``get_state`` / ``get_state_dict``, and the private
   ``_scenes`` / ``_geometry`` attributes (the class names in ``object_class_names`` are perception labels:
   allowed);
 - ManiSkill's `Actor` struct (pose, velocities, ``get_state``, ``is_static``, contact forces, collision
@@ -55,6 +55,7 @@ ENV_ACCESSORS = (
     "sample_demo_move",
     "objects_static",
     "any_grasped",
+    "grasped_objects",
     "geometry_key",
     "symbolic_state",
     "moves_to_goal",
@@ -450,6 +451,7 @@ def test_the_trap_catches_reads_outside_step_reset_and_evaluate(stacking):
             "env.free_object_ids": lambda: base.free_object_ids(),
             "env.objects_static": lambda: base.objects_static(),
             "env.any_grasped": lambda: base.any_grasped(),
+            "env.grasped_objects": lambda: base.grasped_objects(),
             "env.geometry_key": lambda: base.geometry_key(),
             "env.get_state": lambda: base.get_state(),
             "env.get_state_dict": lambda: base.get_state_dict(),
