@@ -621,3 +621,18 @@ def test_rim_pick_and_place_of_a_bowl_on_the_bussing_table():
         assert np.rad2deg(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0  # upright
     finally:
         env.close()
+
+
+def test_slowed_paths_keep_their_waypoints_and_bussing_lifts_and_carries_slowly():
+    from types import SimpleNamespace
+
+    from spot_maniskill.execution.executor import executor_config_for, slowed
+
+    path = np.array([[0.0, 1.0], [0.4, 1.0], [1.0, 0.0]])
+    out = slowed({"position": path, "status": "Success"}, 4)
+    assert out["status"] == "Success" and out["position"].shape == (9, 2)
+    np.testing.assert_allclose(out["position"][::4], path)  # every planned waypoint, in order
+    np.testing.assert_allclose(out["position"][2], [0.2, 1.0])  # half-way between the first two
+    assert slowed({"position": path}, 1)["position"] is path
+    bussing = executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace(env_id="SpotTableBussing-v1")))
+    assert bussing.lift_slowdown > 1 and bussing.transit_slowdown > 1

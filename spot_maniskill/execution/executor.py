@@ -70,6 +70,12 @@ class ExecutorConfig:
     """Pre-grasp (and post-place retreat) TCP offset straight up from the grasp (m)."""
     min_lift: float = 0.08
     """The held object is first lifted this far straight up."""
+    lift_slowdown: int = 1
+    """The lift is followed this many times slower than planned (its waypoints interpolated): a dish lifted
+    at full speed off a nested one drags it along (a cup lifted out of a cup tips the lower cup over in
+    its bowl)."""
+    transit_slowdown: int = 1
+    """The same for the transit with the object held (a cup held by its lip slips out when swung fast)."""
     transit_clearance: float = 0.04
     """At the end of the transit the held object's bottom clears the highest other object near the
     pick -> place corridor by this (mplib checks the path against all obstacle points)."""
@@ -202,6 +208,16 @@ def _raise(T: np.ndarray, dz: float) -> np.ndarray:
     return out
 
 
+def slowed(result: dict, factor: int) -> dict:
+    """A planned path followed ``factor`` times slower: joint waypoints linearly interpolated."""
+    path = np.asarray(result["position"], dtype=np.float64)
+    if factor <= 1 or len(path) < 2:
+        return result
+    t = np.linspace(0.0, len(path) - 1, (len(path) - 1) * factor + 1)
+    dense = np.stack([np.interp(t, np.arange(len(path)), path[:, j]) for j in range(path.shape[1])], 1)
+    return {**result, "position": dense}
+
+
 @dataclass
 class _Segment:
     name: str
@@ -214,6 +230,8 @@ class _Segment:
     close_from: float | None = None
     """Ramp the close from this opening (`ExecutorConfig.rim_opening`)."""
     check_obstacles: bool = True
+    slowdown: int = 1
+    """Follow the planned path this many times slower (`ExecutorConfig.lift_slowdown`)."""
     result: dict | None = None
     start: np.ndarray | None = None
 
@@ -292,7 +310,7 @@ class StepExecutor:
         for method in seg.methods:
             res = self.motion.plan_pose(seg.target, qpos, method, obstacles, seg.attach)
             if res is not None:
-                return res
+                return slowed(res, seg.slowdown)
         return None
 
     # --- actions --------------------------------------------------------------------------------------------
@@ -571,9 +589,13 @@ class StepExecutor:
                 check_obstacles=checked,
                 close_from=opening,
             ),
-            _Segment("lift", _raise(g.tcp, lift_z - g.tcp[2, 3])),
+            _Segment("lift", _raise(g.tcp, lift_z - g.tcp[2, 3]), slowdown=cfg.lift_slowdown),
             _Segment(
-                "transit", _raise(place, transit_z - place[2, 3]), methods=("screw", "rrt"), attach=True
+                "transit",
+                _raise(place, transit_z - place[2, 3]),
+                methods=("screw", "rrt"),
+                attach=True,
+                slowdown=cfg.transit_slowdown,
             ),
             _Segment(
                 "place",

@@ -30,7 +30,7 @@ TASK = TaskDefinition(
     # open) and close from there over 8 control steps instead of closing 8 cm in one. Pinches whose outer
     # finger would come down within 5 mm of a neighbour (a cup standing 2 cm from a bowl's lip) are tried
     # last.
-    executor={"rim_opening": 0.9, "finger_clearance": 0.005},
+    executor={"rim_opening": 0.9, "finger_clearance": 0.005, "lift_slowdown": 4, "transit_slowdown": 2},
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
     # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment
     # lose all k picks to the table or the fully visible plate, and without a radius a plate's table
