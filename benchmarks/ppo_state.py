@@ -7,9 +7,14 @@
 A shaping check of `compute_dense_reward`, not a solution of the task: the tasks need several
 pick-and-place moves, far more than a short CPU run learns. ``--num-envs`` CPU envs run in one process
 (gymnasium's `SyncVectorEnv` over `CPUGymWrapper`), episodes of ``--episode-steps`` control steps in
-``--control-mode`` (end-effector translation and gripper by default), ``normalized_dense`` reward. Writes ``log.jsonl`` (one row per rollout: env steps,
-the fraction of steps at each stage, the mean TCP-to-next-object distance, success_once of the episodes
-that ended, losses), ``results.json`` and ``curves.png``.
+``--control-mode`` (end-effector translation and gripper by default), ``normalized_dense`` reward.
+``--progress`` trains on the reward's change from step to step instead (the plateau of the moves already
+done drops out), ``--reward-scale`` scales what is trained on, and ``--normalize-obs`` standardizes the
+observations (the joint velocities vary ten times more than the TCP-to-object offsets). Episodes end by
+time only; their last step is bootstrapped from the value of the final observation. Writes ``log.jsonl``
+(one row per rollout: env steps, the fraction of steps at each stage, the mean TCP-to-next-object
+distance, success_once of the episodes that ended, the environment's mean reward, losses, the policy's
+action std), ``results.json`` and ``curves.png``.
 """
 
 from __future__ import annotations
@@ -58,7 +63,7 @@ def make_envs(
 
 
 class Agent(nn.Module):
-    def __init__(self, n_obs: int, n_act: int, width: int = 256):
+    def __init__(self, n_obs: int, n_act: int, width: int = 256, log_std: float = -0.5):
         super().__init__()
 
         def mlp(out: int, std: float) -> nn.Sequential:
@@ -76,7 +81,7 @@ class Agent(nn.Module):
             return nn.Sequential(*layers)
 
         self.critic, self.actor = mlp(1, 1.0), mlp(n_act, 0.01)
-        self.log_std = nn.Parameter(torch.full((n_act,), -0.5))
+        self.log_std = nn.Parameter(torch.full((n_act,), log_std))
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
         return self.critic(x).squeeze(-1)
@@ -113,13 +118,8 @@ def stages_of(envs) -> np.ndarray:
 
 
 def reach_distance(envs) -> float:
-    """Mean distance (m) from the TCP to the object the dense reward leads to, over the envs."""
-    d = []
-    for e in envs.envs:
-        base = e.unwrapped
-        move = base._next_move(base.get_info())
-        d.append(float((base.object_poses()[0, move.obj[0], :3] - base.agent.tcp.pose.p[0]).norm()))
-    return float(np.mean(d))
+    """Mean distance (m) from the TCP to the object the dense reward leads to, over the envs (this step's)."""
+    return float(np.mean([float(e.unwrapped.reward_distances["tcp_to_object"][0]) for e in envs.envs]))
 
 
 def train(args: argparse.Namespace) -> dict:
@@ -130,21 +130,23 @@ def train(args: argparse.Namespace) -> dict:
     envs = make_envs(args.env, args.num_envs, args.episode_steps, args.control_mode, args.seed, kwargs)
     n_obs, n_act = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     low, high = envs.single_action_space.low, envs.single_action_space.high
-    agent = Agent(n_obs, n_act)
+    agent = Agent(n_obs, n_act, log_std=args.init_log_std)
     opt = torch.optim.Adam(agent.parameters(), lr=args.lr, eps=1e-5)
     T, N = args.rollout, args.num_envs
     obs_buf = torch.zeros(T, N, n_obs)
     act_buf, logp_buf = torch.zeros(T, N, n_act), torch.zeros(T, N)
     rew_buf, done_buf, val_buf = torch.zeros(T, N), torch.zeros(T, N), torch.zeros(T, N)
+    final_val_buf = torch.zeros(T, N)  # V(last observation) of the episodes that were cut off at step t
     obs, _ = envs.reset(seed=args.seed)
     norm = RunningNorm(n_obs) if args.normalize_obs else (lambda x, update=True: x)
     obs = norm(torch.as_tensor(obs, dtype=torch.float32))
     done = torch.zeros(N)
+    previous = torch.full((N,), float("nan"))  # the last step's dense reward of each env's episode
     steps, t0, log = 0, time.perf_counter(), []
     args.out.mkdir(parents=True, exist_ok=True)
     with (args.out / "log.jsonl").open("w") as fh:
         while steps < args.total_steps:
-            stage_counts, successes, distance = np.zeros(len(STAGES)), [], 0.0
+            stage_counts, successes, distance, env_reward = np.zeros(len(STAGES)), [], 0.0, 0.0
             for t in range(T):
                 obs_buf[t], done_buf[t] = obs, done
                 with torch.no_grad():
@@ -154,21 +156,32 @@ def train(args: argparse.Namespace) -> dict:
                 stage_counts += stages_of(envs).sum(0)
                 distance += reach_distance(envs) / T
                 ended = np.logical_or(terminated, truncated)
+                final_val_buf[t] = 0.0
                 if ended.any() and "final_info" in info:
                     for i in np.flatnonzero(ended):
                         successes.append(bool(info["final_info"]["episode"]["success_once"][i]))
-                rew_buf[t] = torch.as_tensor(reward, dtype=torch.float32)
+                    last_obs = np.stack([info["final_obs"][i] for i in np.flatnonzero(ended)])
+                    with torch.no_grad():
+                        last_obs = norm(torch.as_tensor(last_obs, dtype=torch.float32), update=False)
+                        final_val_buf[t, torch.as_tensor(np.flatnonzero(ended))] = agent.value(last_obs)
+                reward = torch.as_tensor(reward, dtype=torch.float32)
+                env_reward += float(reward.mean()) / T
+                if args.progress:
+                    reward, previous = torch.nan_to_num(reward - previous), reward.clone()
+                    previous[torch.as_tensor(ended)] = float("nan")
+                rew_buf[t] = reward * args.reward_scale
                 obs = norm(torch.as_tensor(nxt, dtype=torch.float32))
                 done = torch.as_tensor(ended, dtype=torch.float32)
             steps += T * N
-            with torch.no_grad():  # GAE
+            with torch.no_grad():  # GAE; episodes end by time only, so their last value is bootstrapped
                 next_value = agent.value(obs)
                 adv, last = torch.zeros(T, N), torch.zeros(N)
                 for t in reversed(range(T)):
                     nv = next_value if t == T - 1 else val_buf[t + 1]
-                    nd = 1.0 - (done if t == T - 1 else done_buf[t + 1])
-                    delta = rew_buf[t] + args.gamma * nv * nd - val_buf[t]
-                    last = delta + args.gamma * args.gae_lambda * nd * last
+                    ended_t = done if t == T - 1 else done_buf[t + 1]
+                    nv = torch.where(ended_t > 0, final_val_buf[t], nv)
+                    delta = rew_buf[t] + args.gamma * nv - val_buf[t]
+                    last = delta + args.gamma * args.gae_lambda * (1.0 - ended_t) * last
                     adv[t] = last
                 ret = adv + val_buf
             b_obs, b_act = obs_buf.reshape(-1, n_obs), act_buf.reshape(-1, n_act)
@@ -192,9 +205,11 @@ def train(args: argparse.Namespace) -> dict:
                 "reach_distance": distance,
                 "episodes": len(successes),
                 "success_once": float(np.mean(successes)) if successes else None,
-                "mean_reward": float(rew_buf.mean()),
+                "mean_reward": env_reward,
                 "policy_loss": pg.item(),
                 "value_loss": v_loss.item(),
+                "action_std": float(agent.log_std.detach().exp().mean()),
+                "action_mean_abs": float(act_buf.abs().mean()),
             }
             log.append(row)
             fh.write(json.dumps(row) + "\n")
@@ -268,7 +283,21 @@ def main(argv: list[str] | None = None) -> int:
         default=False,
         help="scale observations by their running mean and std (default off)",
     )
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="train on the dense reward's change from the previous step (0 on an episode's first step) "
+        "instead of its value: the staged reward's plateau (the moves already done) drops out",
+    )
+    p.add_argument(
+        "--reward-scale",
+        type=float,
+        default=1.0,
+        help="multiply the training reward by this: the critic's errors must stay below a step's reward",
+    )
     p.add_argument("--ent-coef", type=float, default=0.0)
+    p.add_argument("--init-log-std", type=float, default=-0.5, help="the policy's initial log std")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--kwarg", action="append", default=[], help="env keyword KEY=VALUE (repeatable)")
     p.add_argument("--out", type=Path, required=True)

@@ -203,7 +203,8 @@ class SpotRearrangementEnv(BaseEnv):
     def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
         """Staged, in the style of ManiSkill's tasks, over the task's next move (`_next_move`, read from
         the simulator): ``MOVE_REWARD`` for every move already done, then within the next one reaching the
-        object (1 − tanh 5d, up to 1), grasping it (2) and carrying its centre to the target (up to 1 more);
+        object (1 − tanh 3d, up to 1: the TCP starts 30-45 cm from the next object, where ManiSkill's
+        1 − tanh 5d is nearly flat), grasping it (2) and carrying its centre to the target (1 − tanh 5d);
         success gives the maximum, ``MOVE_REWARD`` × moves + 4. Objects standing on the next object are not
         accounted for: the shaping ignores what must be cleared first. Leaves this step's stages of the
         next move in ``reward_stages`` (reached: TCP within 2.5 cm; grasped; lifted 2 cm above where it
@@ -231,7 +232,7 @@ class SpotRearrangementEnv(BaseEnv):
             "lifted": grasped & (pos[:, 2] > self._start_z[b, move.obj] + 0.02),
             "placed": to_target < 0.02,
         }
-        reach, place = 1 - torch.tanh(5 * to_object), 1 - torch.tanh(5 * to_target)
+        reach, place = 1 - torch.tanh(3 * to_object), 1 - torch.tanh(5 * to_target)
         reward = MOVE_REWARD * move.done.float() + torch.where(grasped, 2 + place, reach)
         maximum = MOVE_REWARD * move.total + 4.0
         return torch.where(info["success"], torch.full_like(reward, maximum), reward), maximum

@@ -112,7 +112,8 @@ def test_dense_reward_rises_with_progress_and_peaks_at_success():
     env.close()
 
 
-def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path):
+@pytest.mark.parametrize("options", [[], ["--progress", "--reward-scale", "20", "--normalize-obs"]])
+def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path, options):
     import json
     import sys
     from pathlib import Path
@@ -121,10 +122,11 @@ def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path):
     import ppo_state
 
     ppo_state.main(["--total-steps", "200", "--num-envs", "2", "--rollout", "50", "--episode-steps", "40",
-                    "--out", str(tmp_path)])  # fmt: skip
+                    "--out", str(tmp_path), *options])  # fmt: skip
     rows = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == [100, 200]
     assert all(0.0 <= r[s] <= 1.0 for r in rows for s in ppo_state.STAGES)
+    assert all(0.0 < r["reach_distance"] < 1.5 and 0.0 <= r["mean_reward"] <= 1.0 for r in rows)
     assert rows[-1]["episodes"] == 2 and rows[-1]["success_once"] is not None
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["last"] == rows[-1] and results["info"]["completed"] is True
