@@ -14,7 +14,7 @@ observations (the joint velocities vary ten times more than the TCP-to-object of
 time only; their last step is bootstrapped from the value of the final observation. Writes ``log.jsonl``
 (one row per rollout: env steps, the fraction of steps at each stage, the mean TCP-to-next-object
 distance, success_once of the episodes that ended, the environment's mean reward, losses, the policy's
-action std), ``results.json`` and ``curves.png``.
+action std), ``results.json``, ``curves.png`` and, at the end, the policy (``agent.pt``).
 """
 
 from __future__ import annotations
@@ -217,6 +217,8 @@ def train(args: argparse.Namespace) -> dict:
             print(json.dumps(row), flush=True)
             result = write_results(args, log, completed=steps >= args.total_steps)
     envs.close()
+    stats = {"obs_mean": norm.mean, "obs_var": norm.var} if args.normalize_obs else {}
+    torch.save({"agent": agent.state_dict(), **stats}, args.out / "agent.pt")
     return result
 
 

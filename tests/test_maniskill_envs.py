@@ -130,6 +130,8 @@ def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path, options):
     assert rows[-1]["episodes"] == 2 and rows[-1]["success_once"] is not None
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["last"] == rows[-1] and results["info"]["completed"] is True
+    saved = torch.load(tmp_path / "agent.pt")
+    assert "actor.0.weight" in saved["agent"] and ("obs_mean" in saved) == ("--normalize-obs" in options)
 
 
 def test_grasped_objects_agrees_with_maniskills_is_grasping_through_a_grasp():
