@@ -74,13 +74,14 @@ def test_a_worker_that_dies_mid_item_is_replaced_and_the_item_retried(tmp_path, 
 def test_a_hung_item_times_out_into_an_error_and_the_others_finish(tmp_path, local_ray):
     def maybe_hang(x):
         if x == "hang":
-            time.sleep(120)
+            time.sleep(900)
         return x
 
     t0 = time.monotonic()
     config = ParallelConfig("ray", workers=2, item_timeout=2.0)
     results = {r.index: r for r in run_parallel(maybe_hang, ["a", "hang", "b"], config)}
-    assert time.monotonic() - t0 < 60
+    # far below the hang: Ray's start alone took ~2 min with the cores busy
+    assert time.monotonic() - t0 < 400
     assert results[0].value == "a" and results[2].value == "b"
     assert results[1].value is None and "timed out after 2 s on 2 attempts" in results[1].error
     assert results[1].attempts == 2  # retried once, then given up
