@@ -15,6 +15,12 @@ time only; their last step is bootstrapped from the value of the final observati
 (one row per rollout: env steps, the fraction of steps at each stage, the mean TCP-to-next-object
 distance, success_once of the episodes that ended, the environment's mean reward, losses, the policy's
 action std), ``results.json``, ``curves.png`` and, at the end, the policy (``agent.pt``).
+
+Every ``--eval-every`` rollouts the policy's mean action (no sampling noise, as ManiSkill's PPO example
+evaluates) runs ``--eval-episodes`` episodes on separate envs, reset to the same seeds each time; the row's
+``eval`` holds the fraction of those episodes that reached each stage at least once, their success_once and
+their closest TCP-to-object distance. The training rates above are of noisy actions: with a std of 0.25 the
+end-effector target jitters by 2.5 cm a step, the width of the reach stage.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ import torch
 from torch import nn
 
 STAGES = ("reached", "grasped", "lifted", "placed")
+EVAL_SEED = 1_000_000
+"""Reset seeds of the evaluation episodes (EVAL_SEED + k), apart from the training envs' seeds."""
 
 
 def make_envs(
@@ -117,6 +125,39 @@ def stages_of(envs) -> np.ndarray:
     return np.array([[bool(e.unwrapped.reward_stages[s][0]) for s in STAGES] for e in envs.envs])
 
 
+def evaluate_policy(agent: Agent, envs, norm, episodes: int, seed: int) -> dict:
+    """Mean-action episodes on ``envs`` (reset to seeds ``seed``, ``seed + 1``, ...): the fraction that
+    reached each stage at least once, success_once, and the median of each episode's closest TCP-to-object
+    distance."""
+    n, low, high = envs.num_envs, envs.single_action_space.low, envs.single_action_space.high
+    once, successes, closest = np.zeros(len(STAGES)), [], []
+    for start in range(0, episodes, n):
+        obs, _ = envs.reset(seed=[seed + start + i for i in range(n)])
+        seen, best, ended = np.zeros((n, len(STAGES)), bool), np.full(n, np.inf), np.zeros(n, bool)
+        while not ended.all():
+            with torch.no_grad():
+                mean = agent.actor(norm(torch.as_tensor(obs, dtype=torch.float32), update=False))
+            obs, _, terminated, truncated, info = envs.step(np.clip(mean.numpy(), low, high))
+            live = ~ended
+            seen[live] |= stages_of(envs)[live]
+            dist = np.array([float(e.unwrapped.reward_distances["tcp_to_object"][0]) for e in envs.envs])
+            best[live] = np.minimum(best[live], dist[live])
+            now = np.logical_or(terminated, truncated) & live
+            for i in np.flatnonzero(now):
+                successes.append(bool(info["final_info"]["episode"]["success_once"][i]))
+            ended |= now
+        k = min(n, episodes - start)
+        once += seen[:k].sum(0)
+        closest += best[:k].tolist()
+        successes = successes[: start + k]
+    return {
+        "episodes": len(closest),
+        **{f"{s}_once": float(c / len(closest)) for s, c in zip(STAGES, once, strict=True)},
+        "success_once": float(np.mean(successes)),
+        "closest_median": float(np.median(closest)),
+    }
+
+
 def reach_distance(envs) -> float:
     """Mean distance (m) from the TCP to the object the dense reward leads to, over the envs (this step's)."""
     return float(np.mean([float(e.unwrapped.reward_distances["tcp_to_object"][0]) for e in envs.envs]))
@@ -128,6 +169,10 @@ def train(args: argparse.Namespace) -> dict:
     kwargs = dict(kv.split("=", 1) for kv in args.kwarg)
     kwargs = {k: int(v) if v.isdigit() else v for k, v in kwargs.items()}
     envs = make_envs(args.env, args.num_envs, args.episode_steps, args.control_mode, args.seed, kwargs)
+    eval_envs = None
+    if args.eval_every > 0:
+        n_eval = min(args.num_envs, args.eval_episodes)
+        eval_envs = make_envs(args.env, n_eval, args.episode_steps, args.control_mode, EVAL_SEED, kwargs)
     n_obs, n_act = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     low, high = envs.single_action_space.low, envs.single_action_space.high
     agent = Agent(n_obs, n_act, log_std=args.init_log_std)
@@ -211,12 +256,17 @@ def train(args: argparse.Namespace) -> dict:
                 "action_std": float(agent.log_std.detach().exp().mean()),
                 "action_mean_abs": float(act_buf.abs().mean()),
             }
+            n_updates = len(log) + 1
+            if eval_envs is not None and (n_updates % args.eval_every == 0 or steps >= args.total_steps):
+                row["eval"] = evaluate_policy(agent, eval_envs, norm, args.eval_episodes, EVAL_SEED)
             log.append(row)
             fh.write(json.dumps(row) + "\n")
             fh.flush()
             print(json.dumps(row), flush=True)
             result = write_results(args, log, completed=steps >= args.total_steps)
     envs.close()
+    if eval_envs is not None:
+        eval_envs.close()
     stats = {"obs_mean": norm.mean, "obs_var": norm.var} if args.normalize_obs else {}
     torch.save({"agent": agent.state_dict(), **stats}, args.out / "agent.pt")
     return result
@@ -235,7 +285,8 @@ def plot_curves(log: list[dict], path: Path) -> None:
         v = np.asarray(v, dtype=float)
         return np.convolve(v, np.ones(w) / w, mode="valid") if len(v) >= w else v
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    evals = [r for r in log if "eval" in r]
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 3.6))
     for s in (*STAGES, "success_once"):
         v = smooth([r[s] if r[s] is not None else 0.0 for r in log])
         a.plot(steps[len(steps) - len(v) :], v, label=s)
@@ -246,6 +297,18 @@ def plot_curves(log: list[dict], path: Path) -> None:
     v = smooth([r["reach_distance"] for r in log])
     b.plot(steps[len(steps) - len(v) :], v)
     b.set(xlabel="env steps", ylabel="m", title="TCP to the next object, 10-rollout mean")
+    if evals:
+        x = [r["env_steps"] for r in evals]
+        for s in (*STAGES, "success"):
+            c.plot(x, [r["eval"][f"{s}_once"] for r in evals], marker=".", label=s)
+    c.set(
+        xlabel="env steps",
+        ylabel="fraction of episodes",
+        title="mean action: stage reached once",
+        ylim=(-0.02, 1.02),
+    )
+    if evals:
+        c.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -259,6 +322,10 @@ def write_results(args: argparse.Namespace, log: list[dict], completed: bool) ->
         "first": log[0],
         "last": log[-1],
     }
+    evals = [r for r in log if "eval" in r]
+    if evals:
+        result["eval_first"] = {"env_steps": evals[0]["env_steps"], **evals[0]["eval"]}
+        result["eval_last"] = {"env_steps": evals[-1]["env_steps"], **evals[-1]["eval"]}
     (args.out / "results.json").write_text(json.dumps(result, indent=1))
     if completed or len(log) % 10 == 0:
         plot_curves(log, args.out / "curves.png")
@@ -301,6 +368,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--init-log-std", type=float, default=-0.5, help="the policy's initial log std")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=10,
+        help="rollouts between mean-action evaluations (and one at the end); 0: none",
+    )
+    p.add_argument("--eval-episodes", type=int, default=16, help="episodes per evaluation")
     p.add_argument("--kwarg", action="append", default=[], help="env keyword KEY=VALUE (repeatable)")
     p.add_argument("--out", type=Path, required=True)
     train(p.parse_args(argv))

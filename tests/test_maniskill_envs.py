@@ -122,9 +122,11 @@ def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path, options):
     import ppo_state
 
     ppo_state.main(["--total-steps", "200", "--num-envs", "2", "--rollout", "50", "--episode-steps", "40",
-                    "--out", str(tmp_path), *options])  # fmt: skip
+                    "--eval-every", "5", "--eval-episodes", "3", "--out", str(tmp_path), *options])  # fmt: skip
     rows = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == [100, 200]
+    assert "eval" not in rows[0] and rows[1]["eval"]["episodes"] == 3  # every 5th rollout and the last
+    assert all(0.0 <= v <= 1.0 for k, v in rows[1]["eval"].items() if k.endswith("_once"))
     assert all(0.0 <= r[s] <= 1.0 for r in rows for s in ppo_state.STAGES)
     assert all(0.0 < r["reach_distance"] < 1.5 and 0.0 <= r["mean_reward"] <= 1.0 for r in rows)
     assert rows[-1]["episodes"] == 2 and rows[-1]["success_once"] is not None
@@ -132,6 +134,25 @@ def test_the_ppo_script_logs_stage_rates_per_rollout(tmp_path, options):
     assert results["last"] == rows[-1] and results["info"]["completed"] is True
     saved = torch.load(tmp_path / "agent.pt")
     assert "actor.0.weight" in saved["agent"] and ("obs_mean" in saved) == ("--normalize-obs" in options)
+
+
+def test_the_ppo_scripts_evaluation_repeats_the_same_episodes():
+    """Mean-action evaluation resets to fixed seeds: the same policy scores the same, episode for episode,
+    so a change between evaluations is the policy's."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    import ppo_state
+
+    envs = ppo_state.make_envs("SpotBlockStacking", 2, 15, "pd_ee_delta_pos", 0, {})
+    torch.manual_seed(0)
+    agent = ppo_state.Agent(envs.single_observation_space.shape[0], envs.single_action_space.shape[0])
+    torch.nn.init.normal_(agent.actor[-1].weight, std=0.5)  # a policy that moves, so the episodes differ
+    runs = [ppo_state.evaluate_policy(agent, envs, lambda x, update=False: x, 3, 7) for _ in range(2)]
+    envs.close()
+    assert runs[0] == runs[1] and runs[0]["episodes"] == 3
+    assert 0.0 < runs[0]["closest_median"] < 1.5
 
 
 def test_grasped_objects_agrees_with_maniskills_is_grasping_through_a_grasp():
