@@ -636,3 +636,38 @@ def test_slowed_paths_keep_their_waypoints_and_bussing_lifts_and_carries_slowly(
     assert slowed({"position": path}, 1)["position"] is path
     bussing = executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace(env_id="SpotTableBussing-v1")))
     assert bussing.lift_slowdown > 1 and bussing.transit_slowdown > 1
+
+
+@pytest.mark.sim
+def test_measured_start_segments_are_planned_again_from_the_joints_the_arm_has(env):
+    """`ExecutorConfig.measured_start`: the lift and the retreat are planned from the measured joints when
+    they run (besides the dry run), even where the arm stands within `reuse_tolerance` of the planned start;
+    the other segments are followed as dry-run planned. Table bussing turns it on."""
+    from types import SimpleNamespace
+
+    from spot_maniskill.execution.executor import ExecutorConfig, executor_config_for
+
+    env.reset(seed=0)
+    ex = StepExecutor(env, ExecutorConfig(measured_start=("lift", "retreat")))
+    calls = []
+    plan_segment = ex._plan_segment
+
+    def recording(seg, qpos, obstacles):
+        calls.append((seg.name, np.array(qpos[:7], dtype=float), ex.qpos()[:7].copy()))
+        return plan_segment(seg, qpos, obstacles)
+
+    ex._plan_segment = recording
+    cloud = render_cloud(env)
+    T = stack_transform(cloud)
+    result = execute_plan(
+        env, plan_from_actions(cloud, [(RED, T)]), closed_loop=False, cloud=cloud, executor=ex
+    )
+    assert result.success, result.to_dict()
+    names = [c[0] for c in calls]
+    assert names.count("lift") == 2 and names.count("retreat") == 2, names
+    assert names.count("pregrasp") == names.count("transit") == names.count("place") == 1, names
+    for name in ("lift", "retreat"):
+        _, start, measured = [c for c in calls if c[0] == name][-1]
+        np.testing.assert_allclose(start, measured)  # planned from where the arm was
+    bussing = executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace(env_id="SpotTableBussing-v1")))
+    assert set(bussing.measured_start) == {"lift", "retreat"}

@@ -140,6 +140,11 @@ class ExecutorConfig:
     reuse_tolerance: float = 0.03
     """A dry-run segment is followed as planned when the joints are within this (rad) of its start;
     otherwise it is re-planned from the actual joints."""
+    measured_start: tuple[str, ...] = ()
+    """Segments always re-planned from the measured joints (the dry run's path is the fallback): the arm
+    ends a grasp or a place held up a few mm by the object when the prediction was low, and a path from
+    the planned end first drives the fingers down by that much (into a dish just released). "lift" and
+    "retreat" in table bussing."""
     grasp: GraspConfig = field(default_factory=GraspConfig)
     cloud: CloudConfig = field(default_factory=CloudConfig)
 
@@ -485,12 +490,15 @@ class StepExecutor:
             result.phase = seg.name
             q = self.qpos()
             res = seg.result
-            if seg.start is None or np.max(np.abs(seg.start[:7] - q[:7])) > cfg.reuse_tolerance:
+            moved = seg.start is None or np.max(np.abs(seg.start[:7] - q[:7])) > cfg.reuse_tolerance
+            if moved or seg.name in cfg.measured_start:
                 if seg.name == "return":  # the moved object is an obstacle now (at its prediction)
                     has_obstacles = self.motion.set_obstacles(np.concatenate([others.points, placed]))
                 if seg.attach and cfg.attach_held:
                     self.attach_held(chosen)
                 res = self._plan_segment(seg, q, has_obstacles and seg.check_obstacles)
+                if res is None and not moved:
+                    res = seg.result
                 if res is None:
                     failure = f"plan_failed:{seg.name}"
                     break

@@ -29,8 +29,16 @@ TASK = TaskDefinition(
     # Rim pinches pre-shape the fingers to 0.9 x the rim radius (a cup 3 cm, a bowl 6.5 cm, a plate fully
     # open) and close from there over 8 control steps instead of closing 8 cm in one. Pinches whose outer
     # finger would come down within 5 mm of a neighbour (a cup standing 2 cm from a bowl's lip) are tried
-    # last.
-    executor={"rim_opening": 0.9, "finger_clearance": 0.005, "lift_slowdown": 4, "transit_slowdown": 2},
+    # last. The lift and the retreat start from the measured joints: a dish placed on a support higher
+    # than predicted holds the arm up, and the retreat's planned path would first push the open fingers
+    # down by that much.
+    executor={
+        "rim_opening": 0.9,
+        "finger_clearance": 0.005,
+        "lift_slowdown": 4,
+        "transit_slowdown": 2,
+        "measured_start": ("lift", "retreat"),
+    },
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
     # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment
     # lose all k picks to the table or the fully visible plate, and without a radius a plate's table
