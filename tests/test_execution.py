@@ -152,6 +152,39 @@ def test_rim_grasp_pinches_the_far_side_below_the_rim_top():
     assert abs(g.tcp[2, 3] - (est.top - GraspConfig().rim_depth)) < 1e-9
 
 
+def _revolved_dish(radius, lip, flare_drop, n=3000, seed=0):
+    """Points of a dish's lip wall (5 mm thick, ``lip`` tall, rim top at 0.03 + flare_drop) over a flare
+    that narrows 2 cm per 1 cm down (``flare_drop`` tall)."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 2 * np.pi, n)
+    top = flare_drop + lip
+    z = rng.uniform(0.0, top, n)
+    r = np.where(z >= flare_drop, radius + rng.choice([-0.0025, 0.0025], n), radius - 2 * (flare_drop - z))
+    return np.column_stack([r * np.cos(a), r * np.sin(a), z])
+
+
+def test_rim_pinches_keep_the_fingertips_above_a_short_lip():
+    """A plate's 2 cm lip: the pinch is shallower than `rim_depth`, with the fingertips `lip_clearance`
+    above the lip's lowest point; a bowl's 2.5 cm lip and a wall seen all the way down keep `rim_depth`;
+    a cloud of the top band alone (no lip seen below it) keeps `rim_depth` too."""
+    from spot_maniskill.execution.grasps import FINGER_SPAN, rim_pinch_depth
+
+    cfg = GraspConfig()
+    plate = _revolved_dish(0.1075, 0.02, 0.01)
+    est = estimate_dish(plate)
+    assert est.lip_bottom == pytest.approx(0.01, abs=1.5e-3)
+    depth = rim_pinch_depth(est)
+    assert depth < cfg.rim_depth
+    tip = est.top - depth - FINGER_SPAN[1]
+    assert tip - 0.01 == pytest.approx(cfg.lip_clearance, abs=1.5e-3)
+    g = grasp_candidates("plate", plate)[0]
+    assert g.tcp[2, 3] == pytest.approx(est.top - depth)
+    bowl = _revolved_dish(0.0725, 0.025, 0.04)
+    assert rim_pinch_depth(estimate_dish(bowl)) == cfg.rim_depth
+    band = plate[plate[:, 2] > est.top - 0.008]
+    assert estimate_dish(band).lip_bottom is None and rim_pinch_depth(estimate_dish(band)) == cfg.rim_depth
+
+
 def test_rim_grasps_go_round_to_the_near_side_for_a_dish_at_the_edge_of_reach():
     a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     centre = np.array([0.14, 0.22])  # the far rim is ~0.86 m from the Panda's base: out of reach

@@ -10,8 +10,9 @@ ManiSkill's ``Panda.build_grasp_pose`` convention), here always top-down (approa
 - **dishes** (``plate``, ``bowl``, ``cup``): centre and rim radius from a least-squares circle through the
   points of the top band (the vertical lip), the rim top from the highest points; the fingers pinch the lip
   on the far side from the robot base (closing axis radial; a pinch on the robot side knocks a bowl
-  with the hand), the TCP ``rim_depth`` below the rim top. A revolved dish's yaw cannot be seen in a cloud,
-  so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim, and last come
+  with the hand), the TCP ``rim_depth`` below the rim top, less where the lip seen is short
+  (`rim_pinch_depth`: the fingertips stay above the flare under it). A revolved dish's yaw cannot be seen
+  in a cloud, so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim, and last come
   pinches at the sides of the rim with the hand leaned back towards the robot (``rim_tilt_deg``), for
   dishes on tall stacks at the edge of the workspace that no vertical approach reaches.
 
@@ -60,7 +61,17 @@ class GraspConfig:
     max_width: float = GRIPPER_MAX_OPENING - 0.006
     """Widest object side the fingers can close on (with clearance)."""
     rim_depth: float = 0.01
-    """TCP depth below a dish's rim top: 1 cm, inside the dishes' lips, which are 2 cm or taller."""
+    """TCP depth below a dish's rim top, at most (``lip_clearance``)."""
+    lip_clearance: float = 0.004
+    """The fingertips (``FINGER_SPAN[1]`` below the TCP) stay this far above the lowest point seen on the
+    lip wall (`DishEstimate.lip_bottom`), so the pinch is shallower where the lip is short. At
+    ``rim_depth`` the tips of a pinch on a plate's 2 cm lip end 0.5 mm above the flare under it; a few
+    millimetres of error put them on the flare, and the outer finger closing along that slope wedges
+    under the plate and flips it off the plate below."""
+    lip_window: float = 0.003
+    """Points within this (m) of the rim circle, radially, belong to the lip wall (inner or outer face)."""
+    min_rim_depth: float = 0.003
+    """The shallowest pinch (TCP depth below the rim top)."""
     rim_band: float = RIM_BAND
     """Points within this of a dish's rim top are used for the circle fit."""
     rim_wall: float = 0.004
@@ -194,17 +205,35 @@ class DishEstimate:
     """Radius of the circle through the top band (about the middle of the lip wall)."""
     top: float
     bottom: float
+    lip_bottom: float | None = None
+    """Lowest point seen on the lip wall (within ``lip_window`` of the rim circle, 2nd height percentile);
+    None when no lip point lies below the top band (the band is all that was seen)."""
 
 
 def estimate_dish(points: np.ndarray, config: GraspConfig = GraspConfig()) -> DishEstimate:
-    """Centre, rim radius and rim height of an upright revolved dish from its (partial) points."""
+    """Centre, rim radius, rim height and lip extent of an upright revolved dish from its (partial)
+    points."""
     points = _check_points(points, config)
     top, band = rim_points(points, config.rim_band)
     if len(band) < config.min_points:
         band = points
     centre, r = fit_circle(band[:, :2])
     bottom = float(points[:, 2].min())
-    return DishEstimate(np.array([centre[0], centre[1], (top + bottom) / 2]), r, top, bottom)
+    radial = np.linalg.norm(points[:, :2] - centre, axis=1)
+    wall = points[np.abs(radial - r) <= config.lip_window, 2]
+    lip_bottom = float(np.percentile(wall, 2)) if len(wall) >= config.min_points else None
+    if lip_bottom is not None and lip_bottom > top - config.rim_band:
+        lip_bottom = None
+    return DishEstimate(np.array([centre[0], centre[1], (top + bottom) / 2]), r, top, bottom, lip_bottom)
+
+
+def rim_pinch_depth(est: DishEstimate, config: GraspConfig = GraspConfig()) -> float:
+    """TCP depth below the rim top of a pinch: ``rim_depth``, shallower where the lip seen is too short for
+    the fingertips to stay ``lip_clearance`` above its lowest point, never below ``min_rim_depth``."""
+    if est.lip_bottom is None:
+        return config.rim_depth
+    room = est.top - est.lip_bottom - FINGER_SPAN[1] - config.lip_clearance
+    return float(np.clip(room, config.min_rim_depth, config.rim_depth))
 
 
 def _check_points(points: np.ndarray, config: GraspConfig) -> np.ndarray:
@@ -290,7 +319,7 @@ def rim_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) ->
     est = estimate_dish(points, config)
     away = est.centre[:2] - np.asarray(robot_xy, dtype=np.float64)[:2]
     base_angle = float(np.arctan2(away[1], away[0]))
-    z = est.top - config.rim_depth
+    z = est.top - rim_pinch_depth(est, config)
     d = 2 * est.rim_radius
     upright = []  # (tcp, rim angle, tilt)
     for offset in (0.0, *config.rim_fallback_deg):
