@@ -11,7 +11,8 @@ Reads each folder's ``rows.jsonl`` (the rows `spot_maniskill.benchmark` writes; 
 comes from each row's scene file) and writes ``results.json``, ``results.md`` (a row per planner, N and
 optimal plan length L: planning success, median and 95th-percentile planning seconds over the found plans,
 mean generated and expanded nodes, closed-loop success where the rows were executed) and ``scaling.png``
-(median planning time and expanded nodes against L, a line per planner and N).
+(median planning time, expanded nodes and, where the rows were executed, closed-loop success against L, a
+line per planner and N).
 """
 
 from __future__ import annotations
@@ -98,7 +99,8 @@ def markdown(entries: list[dict], folders: list[Path]) -> str:
 def plot(entries: list[dict], path: Path) -> Path:
     from spot_maniskill.plotting import plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    executed = any(e["executed"] for e in entries)
+    fig, axes = plt.subplots(1, 3 if executed else 2, figsize=(15 if executed else 10, 4))
     series: dict[tuple, list[dict]] = defaultdict(list)
     for e in entries:
         series[(e["planner"], e["n_objects"])].append(e)
@@ -110,8 +112,16 @@ def plot(entries: list[dict], path: Path) -> Path:
         style = "-o" if planner == "spot" else "--s"
         axes[0].plot(x, [e["planning_s_median"] for e in es], style, label=f"{planner}, {n} blocks")
         axes[1].plot(x, [e["expanded_mean"] for e in es], style, label=f"{planner}, {n} blocks")
+        run = [e for e in es if e["executed"]]
+        if executed and run:
+            rate = [e["closed_loop"] / e["executed"] for e in run]
+            axes[2].plot([e["plan_length"] for e in run], rate, style, label=f"{planner}, {n} blocks")
     axes[0].set(xlabel="optimal plan length", ylabel="median planning s (found plans)")
     axes[1].set(xlabel="optimal plan length", ylabel="mean expanded nodes")
+    if executed:
+        axes[2].set(
+            xlabel="optimal plan length", ylabel="closed-loop success (of the scenes)", ylim=(0, 1.02)
+        )
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
