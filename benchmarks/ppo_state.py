@@ -125,6 +125,11 @@ def stages_of(envs) -> np.ndarray:
     return np.array([[bool(e.unwrapped.reward_stages[s][0]) for s in STAGES] for e in envs.envs])
 
 
+def reach_distances(envs) -> np.ndarray:
+    """(num_envs,) this step's distance (m) from the TCP to the object the dense reward leads to."""
+    return np.array([float(e.unwrapped.reward_distances["tcp_to_object"][0]) for e in envs.envs])
+
+
 def evaluate_policy(agent: Agent, envs, norm, episodes: int, seed: int) -> dict:
     """Mean-action episodes on ``envs`` (reset to seeds ``seed``, ``seed + 1``, ...): the fraction that
     reached each stage at least once, success_once, and the median of each episode's closest TCP-to-object
@@ -140,8 +145,7 @@ def evaluate_policy(agent: Agent, envs, norm, episodes: int, seed: int) -> dict:
             obs, _, terminated, truncated, info = envs.step(np.clip(mean.numpy(), low, high))
             live = ~ended
             seen[live] |= stages_of(envs)[live]
-            dist = np.array([float(e.unwrapped.reward_distances["tcp_to_object"][0]) for e in envs.envs])
-            best[live] = np.minimum(best[live], dist[live])
+            best[live] = np.minimum(best[live], reach_distances(envs)[live])
             now = np.logical_or(terminated, truncated) & live
             for i in np.flatnonzero(now):
                 successes.append(bool(info["final_info"]["episode"]["success_once"][i]))
@@ -156,11 +160,6 @@ def evaluate_policy(agent: Agent, envs, norm, episodes: int, seed: int) -> dict:
         "success_once": float(np.mean(successes)),
         "closest_median": float(np.median(closest)),
     }
-
-
-def reach_distance(envs) -> float:
-    """Mean distance (m) from the TCP to the object the dense reward leads to, over the envs (this step's)."""
-    return float(np.mean([float(e.unwrapped.reward_distances["tcp_to_object"][0]) for e in envs.envs]))
 
 
 def train(args: argparse.Namespace) -> dict:
@@ -199,7 +198,7 @@ def train(args: argparse.Namespace) -> dict:
                 act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
                 nxt, reward, terminated, truncated, info = envs.step(np.clip(action.numpy(), low, high))
                 stage_counts += stages_of(envs).sum(0)
-                distance += reach_distance(envs) / T
+                distance += float(reach_distances(envs).mean()) / T
                 ended = np.logical_or(terminated, truncated)
                 final_val_buf[t] = 0.0
                 if ended.any() and "final_info" in info:

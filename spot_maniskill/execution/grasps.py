@@ -61,7 +61,7 @@ class GraspConfig:
     max_width: float = GRIPPER_MAX_OPENING - 0.006
     """Widest object side the fingers can close on (with clearance)."""
     rim_depth: float = 0.01
-    """TCP depth below a dish's rim top, at most (``lip_clearance``)."""
+    """TCP depth below a dish's rim top of a pinch where the lip seen is tall enough (`rim_pinch_depth`)."""
     lip_clearance: float = 0.004
     """The fingertips (``FINGER_SPAN[1]`` below the TCP) stay this far above the lowest point seen on the
     lip wall (`DishEstimate.lip_bottom`), so the pinch is shallower where the lip is short. At
