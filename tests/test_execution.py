@@ -704,3 +704,40 @@ def test_measured_start_segments_are_planned_again_from_the_joints_the_arm_has(e
         np.testing.assert_allclose(start, measured)  # planned from where the arm was
     bussing = executor_config_for(SimpleNamespace(unwrapped=SimpleNamespace(env_id="SpotTableBussing-v1")))
     assert set(bussing.measured_start) == {"lift", "retreat"}
+
+
+@pytest.mark.sim
+def test_screw_motions_are_continued_until_they_end_on_their_target(env):
+    """mplib's screw motion integrates the twist open loop: a 15 cm move with the wrist turned 80 deg and
+    tilted 25 deg ends ~15 mm off its target; continued from where it ended, within the planner's
+    ``goal_tolerance``."""
+    env.reset(seed=0)
+    motion = StepExecutor(env).motion
+    q = np.asarray(env.unwrapped.agent.robot.get_qpos()[0].numpy(), dtype=np.float64)
+    start = motion.tcp_pose(q)
+    turn = se3.make_transform(se3.rot_y(np.deg2rad(25.0)) @ se3.rot_z(np.deg2rad(80.0)))
+    target = se3.make_transform(translation=[0.05, 0.12, -0.15]) @ start @ turn
+    errors = {}
+    for refinements in (0, motion.max_refinements):
+        motion.max_refinements = refinements
+        res = motion.plan_pose(target, q, "screw", False, False)
+        assert res is not None
+        end = motion.tcp_pose(np.concatenate([res["position"][-1], q[7:]]))
+        errors[refinements] = float(np.linalg.norm(end[:3, 3] - target[:3, 3]))
+    assert errors[0] > 0.005 and min(errors.values()) <= motion.goal_tolerance, errors
+
+
+@pytest.mark.sim
+def test_the_retreat_backs_off_along_the_fingers_when_they_point_sideways(executor):
+    """After the release the TCP goes straight up, or back along its approach axis when the hand is
+    horizontal (a dish set upright by `righting`), so the open fingers do not lift the dish."""
+    cfg = executor.config
+    down = se3.make_transform(np.diag([1.0, -1.0, -1.0]), [0.1, 0.0, 0.05])
+    up = executor._retreat(down)
+    np.testing.assert_allclose(up[:3, 3], down[:3, 3] + [0, 0, cfg.release_height + cfg.pregrasp_height])
+    side = se3.make_transform(
+        np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), [0.1, 0.0, 0.05]
+    )
+    assert side[0, 2] == 1.0  # the approach axis points along +x
+    back = executor._retreat(side)
+    np.testing.assert_allclose(back[:3, 3], side[:3, 3] + [-cfg.pregrasp_height, 0, cfg.release_height])

@@ -37,6 +37,7 @@ import numpy as np
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 from spot_maniskill.execution.grasps import (
+    DISH_CLASSES,
     GRIPPER_MAX_OPENING,
     Grasp,
     GraspConfig,
@@ -48,9 +49,16 @@ from spot_maniskill.execution.grasps import (
 )
 from spot_maniskill.execution.motion import MotionPlanner
 from spot_maniskill.execution.observe import render_cloud
+from spot_maniskill.execution.righting import (
+    LyingEstimate,
+    RightingConfig,
+    body_grasps,
+    estimate_lying,
+    upright_transforms,
+)
 from spot_maniskill.geometry import chamfer_distance
 from spot_maniskill.observation import CloudConfig
-from spot_maniskill.robot import OBSERVE_QPOS
+from spot_maniskill.robot import OBSERVE_QPOS, PANDA_BASE
 from spot_maniskill.serialization import jsonable
 
 Actions = Generator[np.ndarray, None, Any]
@@ -101,6 +109,11 @@ class ExecutorConfig:
     kept. None: off (candidates in the grasp family's order)."""
     settle_steps: int = 3
     """Extra steps holding a segment's last waypoint so the PD controller catches up."""
+    converge_tolerance: float = 0.003
+    converge_steps: int = 40
+    """Segments marked to converge (the pre-grasp of a body grasp) hold their last waypoint until every
+    joint is within ``converge_tolerance`` (rad) of it, at most ``converge_steps`` steps: the arm ends a
+    fast pre-grasp motion up to 1.6 cm off, and the descent from there lands a finger on the lying cup."""
     min_grasp_width: float = 0.004
     """Finger opening (m) below which the gripper holds nothing (halved for thin grasps such as a rim)."""
     release_opening: float | None = None
@@ -145,6 +158,12 @@ class ExecutorConfig:
     ends a grasp or a place held up a few mm by the object when the prediction was low, and a path from
     the planned end first drives the fingers down by that much (into a dish just released). "lift" and
     "retreat" in table bussing."""
+    right_lying: bool = False
+    """A dish lying on its side (`righting.estimate_lying`), which no rim pinch can take, is grasped across
+    its body and set upright where it lay instead of executing the step (reason "righted", or
+    "not_righted" when it still lies); the closed loop then plans again. On for table bussing: a dropped
+    cup otherwise stays on its side for the rest of the episode."""
+    righting: RightingConfig = field(default_factory=RightingConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
     cloud: CloudConfig = field(default_factory=CloudConfig)
 
@@ -163,7 +182,8 @@ class StepResult:
     ok: bool
     reason: str
     """"ok", or the failure: "no_points", "no_grasp", "unreachable" (no candidate's motion plans),
-    "plan_failed:<segment>", "not_grasped", "dropped", "off_target"."""
+    "plan_failed:<segment>", "not_grasped", "dropped", "off_target"; "righted" / "not_righted" when the
+    object lay on its side and was set upright instead (`ExecutorConfig.right_lying`)."""
     step_index: int
     object_id: int
     object_class: str
@@ -237,6 +257,8 @@ class _Segment:
     check_obstacles: bool = True
     slowdown: int = 1
     """Follow the planned path this many times slower (`ExecutorConfig.lift_slowdown`)."""
+    converge: bool = False
+    """Hold the last waypoint until the joints reach it (`StepExecutor.converge`) before going on."""
     result: dict | None = None
     start: np.ndarray | None = None
 
@@ -326,6 +348,14 @@ class StepExecutor:
         for _ in range(self.config.settle_steps):
             yield np.hstack([path[-1], self.gripper])
 
+    def converge(self, target: np.ndarray) -> Actions:
+        """Hold the arm's joint ``target`` until the joints are within ``converge_tolerance`` of it."""
+        target = np.asarray(target, dtype=np.float64)
+        for _ in range(self.config.converge_steps):
+            if np.max(np.abs(self.qpos()[:7] - target[:7])) < self.config.converge_tolerance:
+                return
+            yield np.hstack([target[:7], self.gripper])
+
     def set_gripper(
         self, command: float, steps: int | None = None, ramp_from: float | None = None
     ) -> Actions:
@@ -340,6 +370,14 @@ class StepExecutor:
         self.gripper = float(command)
         for _ in range(self.config.gripper_steps if steps is None else steps):
             yield np.hstack([hold, self.gripper])
+
+    def close_command(self, g: Grasp) -> float:
+        """The gripper command that closes on ``g``: fully closed, but for a body grasp only
+        ``RightingConfig.squeeze`` below the body's width: closing the fingers fully on a dish's body drives
+        them through its thin wall (its collision pieces are 4 mm shells)."""
+        if g.kind == "body":
+            return width_command(max(g.width - self.config.righting.squeeze, 0.0))
+        return CLOSED
 
     def release_command(self, grasp_width: float | None = None) -> float:
         w = self.config.release_opening
@@ -374,8 +412,8 @@ class StepExecutor:
         object without enough points to grasp is not judged (True)."""
         cfg = self.config
         pts = cloud.object_points(object_id)
-        if len(pts) < cfg.grasp.min_points:
-            return True
+        if len(pts) < cfg.grasp.min_points or self.lying(cloud.classes.get(object_id, "?"), pts) is not None:
+            return True  # too few points to judge; a lying dish is set upright before its step runs
         try:
             candidates = grasp_candidates(cloud.classes.get(object_id, "?"), pts, self.tcp(), cfg.grasp)
         except GraspError:
@@ -394,6 +432,12 @@ class StepExecutor:
             ):
                 return True
         return False
+
+    def lying(self, object_class: str, points: np.ndarray) -> LyingEstimate | None:
+        """The estimate of a dish lying on its side, when `ExecutorConfig.right_lying` is on; else None."""
+        if not self.config.right_lying or object_class not in DISH_CLASSES:
+            return None
+        return estimate_lying(points, self.config.righting)
 
     # --- one step -----------------------------------------------------------------------------------------
     def step_actions(
@@ -445,8 +489,12 @@ class StepExecutor:
         pts = cloud.object_points(object_id)
         if len(pts) < cfg.grasp.min_points:
             return finish(False, "no_points")
+        lying = self.lying(cls, pts)
         try:
-            candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
+            if lying is None:
+                candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
+            else:
+                candidates = [t for g in body_grasps(pts, lying, cfg.righting) for t in (g, g.flipped())]
             candidates = order_after_failures(
                 candidates, self.failed_grasps.get(int(object_id), []), cfg.failed_grasp_radius
             )
@@ -458,19 +506,21 @@ class StepExecutor:
         # refuse grasps near it, and the arm never goes below its top
         others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
         candidates = self.clear_fingers_first(candidates, others.points)
-        placed = se3.apply(T, pts.astype(np.float64))
+        targets = [T] if lying is None else upright_transforms(lying, PANDA_BASE[:2], cfg.righting)
+        moves = [(g, U) for U in targets for g in candidates]
         has_obstacles = self.motion.set_obstacles(others.points)
 
-        chosen, segments = None, None
+        chosen, segments, placed = None, None, None
         failed_segments: list[str] = []
-        for g in [g for _ in range(max(cfg.dry_run_passes, 1)) for g in candidates]:
+        for g, U in [m for _ in range(max(cfg.dry_run_passes, 1)) for m in moves]:
             result.candidates_tried += 1
             if cfg.attach_held:
                 self.attach_held(g)
-            segs = self._segments(g, T, pts, placed, others.points)
+            placed = se3.apply(U, pts.astype(np.float64))
+            segs = self._segments(g, U, pts, placed, others.points)
             failed = self._dry_run(segs, has_obstacles)
             if failed is None:
-                chosen, segments = g, segs
+                chosen, segments, T = g, segs, U
                 break
             failed_segments.append(failed)
         if chosen is None:
@@ -505,6 +555,10 @@ class StepExecutor:
             for a in self.follow(res):
                 n_steps += 1
                 yield a
+            if seg.converge:
+                for a in self.converge(res["position"][-1]):
+                    n_steps += 1
+                    yield a
             if seg.gripper_after is not None:
                 for a in self.set_gripper(seg.gripper_after, ramp_from=seg.close_from):
                     n_steps += 1
@@ -525,6 +579,11 @@ class StepExecutor:
                 result.cloud = self.observe()
             return finish(False, failure)
 
+        if lying is not None:  # set upright instead of the step: the caller plans again
+            result.phase = "verify"
+            result.cloud = after = self.observe()
+            still = self.lying(cls, after.object_points(object_id))
+            return finish(False, "not_righted" if still is not None else "righted")
         if cfg.verify:
             result.phase = "verify"
             after = self.observe()
@@ -541,9 +600,12 @@ class StepExecutor:
         return finish(True, "ok")
 
     def preshape_opening(self, g: Grasp) -> float | None:
-        """Finger opening (m) a rim pinch pre-shapes to at the pre-grasp (`ExecutorConfig.rim_opening`);
-        None where the fingers stay as they are."""
+        """Finger opening (m) a rim pinch (`ExecutorConfig.rim_opening`) or a body grasp
+        (`RightingConfig.preshape_clearance`) pre-shapes to at the pre-grasp, closing from there over
+        ``soft_close_steps``; None where the fingers stay as they are."""
         cfg = self.config
+        if g.kind == "body":
+            return min(GRIPPER_MAX_OPENING, g.width + 2 * cfg.righting.preshape_clearance)
         if g.kind != "rim" or cfg.rim_opening is None or "rim_radius" not in g.info:
             return None
         return min(GRIPPER_MAX_OPENING, cfg.rim_opening * g.info["rim_radius"])
@@ -589,11 +651,12 @@ class StepExecutor:
                 _raise(g.tcp, cfg.pregrasp_height),
                 methods=("screw", "rrt"),
                 gripper_after=None if opening is None else width_command(opening),
+                converge=g.kind == "body",
             ),
             _Segment(
                 "approach",
                 g.tcp,
-                gripper_after=CLOSED,
+                gripper_after=self.close_command(g),
                 check_obstacles=checked,
                 close_from=opening,
             ),
@@ -611,13 +674,23 @@ class StepExecutor:
                 gripper_after=self.release_command(g.width),
                 check_obstacles=checked,
             ),
-            _Segment(
-                "retreat", _raise(place, cfg.release_height + cfg.pregrasp_height), check_obstacles=checked
-            ),
+            _Segment("retreat", self._retreat(place), check_obstacles=checked),
         ]
         if cfg.return_to_observe:
             segs.append(_Segment("return", np.array(OBSERVE_QPOS[:7], dtype=np.float64), kind="qpos"))
         return segs
+
+    def _retreat(self, place: np.ndarray) -> np.ndarray:
+        """TCP target after a release at ``place``: ``pregrasp_height`` straight up, or back along the
+        approach axis when the fingers point sideways (more than 45 deg from down: a dish set upright
+        is held by a horizontal hand, whose open fingers would lift the dish's lip going up)."""
+        cfg = self.config
+        out = _raise(place, cfg.release_height)
+        if place[2, 2] > -np.cos(np.pi / 4):
+            out[:3, 3] -= cfg.pregrasp_height * place[:3, 2]
+        else:
+            out[2, 3] += cfg.pregrasp_height
+        return out
 
     def _dry_run(self, segs: list[_Segment], obstacles: bool) -> str | None:
         """Plan every segment chained from the current joints; the first failing segment's name or None."""

@@ -2,7 +2,10 @@
 
 Plans start from given joints (9,) so that a whole pick-and-place can be planned dry, segment after
 segment: TCP pose targets (screw motion or RRT-Connect, with an IK reachability check first, since mplib's
-screw loop does not terminate for some unreachable targets) and joint targets. Obstacles are observed world
+screw loop does not terminate for some unreachable targets) and joint targets. mplib's screw motion
+integrates the twist to the target open loop, so a long move with a large wrist rotation ends off it (1.5 cm
+measured from the observation pose to a body grasp's pre-grasp); such a path is continued by further screw
+motions from where it ended until it is within ``goal_tolerance``. Obstacles are observed world
 points (voxel subsampled) and the held object an attached box on the TCP. A plan is mplib's result dict
 (``"position"``: joint waypoints at the env's control timestep) or None; mplib's exceptions and console
 output are swallowed, and the seconds spent planning add up in ``planning_time``.
@@ -38,6 +41,8 @@ class MotionPlanner:
         ik_restarts: int,
         obstacle_voxel: float,
         obstacle_radius: float,
+        goal_tolerance: float = 0.002,
+        max_refinements: int = 3,
     ):
         from mani_skill.examples.motionplanning.panda.motionplanner import PandaArmMotionPlanningSolver
 
@@ -46,6 +51,8 @@ class MotionPlanner:
         self.ik_restarts = ik_restarts
         self.obstacle_voxel = obstacle_voxel
         self.obstacle_radius = obstacle_radius
+        self.goal_tolerance = goal_tolerance
+        self.max_refinements = max_refinements
         self.solver = PandaArmMotionPlanningSolver(
             env,
             debug=False,
@@ -94,9 +101,7 @@ class MotionPlanner:
                 if not self._reachable(goal, qpos, obstacles, attach):
                     res = None
                 elif method == "screw":
-                    res = self.mp.plan_screw(
-                        goal, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach
-                    )
+                    res = self._screw(goal, target, qpos, obstacles, attach)
                 else:
                     res = self.mp.plan_qpos_to_pose(
                         goal,
@@ -112,6 +117,24 @@ class MotionPlanner:
         self.planning_time += time.perf_counter() - t0
         if res is None or res.get("status") != "Success" or len(res["position"]) == 0:
             return None
+        return res
+
+    def _screw(self, goal7: np.ndarray, target: np.ndarray, qpos: np.ndarray, obstacles: bool, attach: bool):
+        """mplib's screw motion to ``target``, continued from its end while that is more than
+        ``goal_tolerance`` from the target (``max_refinements`` times; the path so far if one fails)."""
+        dt = self.base.control_timestep
+        qpos = np.asarray(qpos, dtype=np.float64)
+        res = self.mp.plan_screw(goal7, qpos, time_step=dt, use_point_cloud=obstacles, use_attach=attach)
+        for _ in range(self.max_refinements):
+            if res.get("status") != "Success" or len(res["position"]) == 0:
+                return res
+            end = np.concatenate([np.asarray(res["position"][-1], dtype=np.float64), qpos[7:]])
+            if np.linalg.norm(self.tcp_pose(end)[:3, 3] - target[:3, 3]) <= self.goal_tolerance:
+                return res
+            more = self.mp.plan_screw(goal7, end, time_step=dt, use_point_cloud=obstacles, use_attach=attach)
+            if more.get("status") != "Success" or len(more["position"]) == 0:
+                return res
+            res = {**res, "position": np.concatenate([res["position"], more["position"]])}
         return res
 
     def reachable(self, target: np.ndarray, qpos: np.ndarray, obstacles: bool) -> bool:

@@ -31,13 +31,14 @@ TASK = TaskDefinition(
     # finger would come down within 5 mm of a neighbour (a cup standing 2 cm from a bowl's lip) are tried
     # last. The lift and the retreat start from the measured joints: a dish placed on a support higher
     # than predicted holds the arm up, and the retreat's planned path would first push the open fingers
-    # down by that much.
+    # down by that much. A dish lying on its side (a dropped cup) is set upright before anything else.
     executor={
         "rim_opening": 0.9,
         "finger_clearance": 0.005,
         "lift_slowdown": 4,
         "transit_slowdown": 2,
         "measured_start": ("lift", "retreat"),
+        "right_lying": True,
     },
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
     # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment
