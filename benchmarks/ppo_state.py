@@ -71,7 +71,14 @@ def make_envs(
 
 
 class Agent(nn.Module):
-    def __init__(self, n_obs: int, n_act: int, width: int = 256, log_std: float = -0.5):
+    def __init__(
+        self,
+        n_obs: int,
+        n_act: int,
+        width: int = 256,
+        log_std: float = -0.5,
+        action_bias: torch.Tensor | None = None,
+    ):
         super().__init__()
 
         def mlp(out: int, std: float) -> nn.Sequential:
@@ -89,6 +96,9 @@ class Agent(nn.Module):
             return nn.Sequential(*layers)
 
         self.critic, self.actor = mlp(1, 1.0), mlp(n_act, 0.01)
+        if action_bias is not None:  # the initial mean action
+            with torch.no_grad():
+                self.actor[-1].bias.copy_(action_bias)
         self.log_std = nn.Parameter(torch.full((n_act,), log_std))
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
@@ -174,7 +184,9 @@ def train(args: argparse.Namespace) -> dict:
         eval_envs = make_envs(args.env, n_eval, args.episode_steps, args.control_mode, EVAL_SEED, kwargs)
     n_obs, n_act = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     low, high = envs.single_action_space.low, envs.single_action_space.high
-    agent = Agent(n_obs, n_act, log_std=args.init_log_std)
+    bias = torch.zeros(n_act)
+    bias[-1] = args.init_gripper  # the Panda's controllers take the gripper command last
+    agent = Agent(n_obs, n_act, log_std=args.init_log_std, action_bias=bias)
     opt = torch.optim.Adam(agent.parameters(), lr=args.lr, eps=1e-5)
     T, N = args.rollout, args.num_envs
     obs_buf = torch.zeros(T, N, n_obs)
@@ -366,6 +378,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--init-log-std", type=float, default=-0.5, help="the policy's initial log std")
+    p.add_argument(
+        "--init-gripper",
+        type=float,
+        default=0.5,
+        help="the policy's initial mean gripper command in [-1, 1] (-1 closed, 1 open; default 0.5: the "
+        "fingers 5.5 cm apart, around a 4 cm block; 0 leaves them 3 cm apart, narrower than the block)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--eval-every",

@@ -155,6 +155,23 @@ def test_the_ppo_scripts_evaluation_repeats_the_same_episodes():
     assert 0.0 < runs[0]["closest_median"] < 1.5
 
 
+def test_the_ppo_policy_starts_from_the_given_mean_action():
+    """``--init-gripper``: the actor's last bias is the initial mean action (the gripper last), so the
+    fingers start open around a block instead of 3 cm apart."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    import ppo_state
+
+    bias = torch.tensor([0.0, 0.0, 0.0, 0.5])
+    agent = ppo_state.Agent(10, 4, action_bias=bias)
+    mean = agent.actor(torch.randn(64, 10))
+    assert torch.allclose(mean.mean(0), bias, atol=0.05) and float(mean[:, 3].min()) > 0.3
+    plain = ppo_state.Agent(10, 4).actor(torch.randn(64, 10))
+    assert float(plain[:, 3].abs().max()) < 0.1
+
+
 def test_grasped_objects_agrees_with_maniskills_is_grasping_through_a_grasp():
     """The one-pass contact scan gives `Panda.is_grasping` of every object at every step of a scripted
     reach, close and lift of the next block (with steps where it holds the block and where it does not)."""
