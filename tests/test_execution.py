@@ -741,3 +741,33 @@ def test_the_retreat_backs_off_along_the_fingers_when_they_point_sideways(execut
     assert side[0, 2] == 1.0  # the approach axis points along +x
     back = executor._retreat(side)
     np.testing.assert_allclose(back[:3, 3], side[:3, 3] + [-cfg.pregrasp_height, 0, cfg.release_height])
+
+
+def test_success_is_judged_once_the_objects_are_at_rest():
+    """`judge_at_rest`: the arm holds still while anything moves, at most ``settle_steps`` steps; a scene
+    that succeeds or is static is judged at once."""
+    from types import SimpleNamespace
+
+    from spot_maniskill.execution.closed_loop import judge_at_rest
+
+    def scene(moving_for: int, success_at_rest: bool):
+        state = {"t": 0}
+
+        def evaluate():
+            rest = state["t"] >= moving_for
+            return {"success": rest and success_at_rest, "is_static": rest}
+
+        def step(action):
+            assert action == "hold"
+            state["t"] += 1
+
+        return SimpleNamespace(unwrapped=SimpleNamespace(evaluate=evaluate), step=step)
+
+    holder = SimpleNamespace(hold_action=lambda: "hold")
+    flags, n = judge_at_rest(scene(5, True), holder, settle_steps=40)
+    assert flags["success"] and n == 5
+    flags, n = judge_at_rest(scene(5, False), holder, settle_steps=40)
+    assert not flags["success"] and flags["is_static"] and n == 5  # fallen: judged when still
+    flags, n = judge_at_rest(scene(100, True), holder, settle_steps=40)
+    assert not flags["success"] and n == 40  # still moving when the wait runs out
+    assert judge_at_rest(scene(0, True), holder)[1] == 0

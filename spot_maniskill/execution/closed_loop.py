@@ -8,7 +8,9 @@ object deviates by more than ``deviation_threshold``, ``planner_fn(cloud)`` is a
 new observation and execution continues with it (at most ``max_replans`` times). Open loop executes the
 steps one after the other and stops at the first failed step.
 
-Execution success is the env's own ``evaluate()["success"]`` at the end (simulator truth: judging only).
+Execution success is the env's own ``evaluate()["success"]`` at the end (simulator truth: judging only),
+once the objects are at rest: the arm holds still for up to ``settle_steps`` control steps while they move
+(a tall stack still swaying when the arm stops is judged when it has stopped, standing or fallen).
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ AfterStep = Callable[[Any, StepResult], None]
 BeforeStep = Callable[[Plan, int, int], None]
 """``before_step(plan, k, index)``: step ``k`` of ``plan`` is about to run, the episode's ``index``-th."""
 
+DEFAULT_SETTLE_STEPS = 40
+"""Control steps (2 s at 20 Hz) the arm may hold still after the last motion for the objects to come to rest
+before success is judged."""
+
 DEFAULT_DEVIATION_THRESHOLD = 0.01
 """Per-object deviation (m, `object_deviations`) that triggers a replan; a good pick-and-place of a 5 cm
 block leaves about 2 mm (partial views of the moved block), untouched objects under 1 mm."""
@@ -58,6 +64,8 @@ class ExecutionResult:
     timings: dict[str, float] = field(default_factory=dict)
     """Seconds: execution (steps incl. planning/observing), replanning (planner_fn), total."""
     evaluation: dict[str, Any] = field(default_factory=dict)
+    settle_steps: int = 0
+    """Control steps the arm held still after the last motion until the objects were at rest."""
     """The env's ``evaluate()`` flags at the end."""
     plan_lengths: list[int] = field(default_factory=list)
     """Length of the initial plan and of each replanned one."""
@@ -76,6 +84,7 @@ class ExecutionResult:
                 "env_steps": self.env_steps,
                 "timings": self.timings,
                 "evaluation": self.evaluation,
+                "settle_steps": self.settle_steps,
                 "plan_lengths": self.plan_lengths,
                 "steps": [s.to_dict() for s in self.steps],
                 "replans": self.replans,
@@ -236,6 +245,16 @@ def plan_actions(
     return out
 
 
+def judge_at_rest(env, executor: StepExecutor, settle_steps: int = DEFAULT_SETTLE_STEPS) -> tuple[dict, int]:
+    """The env's evaluation once no object moves (its ``is_static``) or it succeeds, the arm held still
+    for at most ``settle_steps`` control steps; (flags, steps held)."""
+    flags, n = _evaluate(env), 0
+    while n < settle_steps and not flags.get("success", False) and not flags.get("is_static", True):
+        env.step(executor.hold_action())
+        flags, n = _evaluate(env), n + 1
+    return flags, n
+
+
 def _evaluate(env) -> dict[str, Any]:
     info = env.unwrapped.evaluate()
     flags = {}
@@ -260,13 +279,15 @@ def execute_plan(
     after_step: AfterStep | None = None,
     max_seconds: float | None = None,
     before_step: BeforeStep | None = None,
+    settle_steps: int = DEFAULT_SETTLE_STEPS,
 ) -> ExecutionResult:
     """Blocking execution of ``plan`` from the env's current state (``cloud``: the observation it was
     planned from; default the plan's initial cloud, else a fresh render). ``plan=None`` with a
     ``planner_fn`` plans from a fresh observation first. ``after_step(env, step_result)`` runs after each
     step, before the re-observation (tests use it to disturb the scene), ``before_step(plan, k, index)``
     before each (the recorder captions the video with it). ``max_seconds``: the episode's budget for
-    execution and replanning (`plan_actions`)."""
+    execution and replanning (`plan_actions`). Success is judged at rest (`judge_at_rest`, at most
+    ``settle_steps``)."""
     t0 = time.perf_counter()
     executor = executor or StepExecutor(env, config)
     t_plan = 0.0
@@ -291,7 +312,8 @@ def execute_plan(
     result.env_steps = n
     result.timings["motion"] = t_env
     result.timings["initial_planning"] = t_plan
+    result.evaluation, result.settle_steps = judge_at_rest(env, executor, settle_steps)
+    result.env_steps += result.settle_steps
     result.timings["total"] = time.perf_counter() - t0
-    result.evaluation = _evaluate(env)
     result.success = bool(result.evaluation.get("success", False))
     return result
