@@ -9,13 +9,13 @@ again from the new observation. Three pieces:
   down across it; an upright dish, open at the top, is a crater) and its axis leans more than
   ``min_lean_deg`` from vertical. The axis is first the direction least represented in the surface
   normals (a surface of revolution's normals are perpendicular to its axis, up to the flare's slope; the
-  end faces are left out), then the line through the centres of circles fitted to two cross-sections. The open end is the
-  higher one: the lip is wider than the foot, so the axis of a dish resting on its flare rises towards
-  the lip.
+  end faces are left out), then the line through the centres of circles fitted to two cross-sections.
+  The open end is the higher one: the lip is wider than the foot, so the axis of a dish resting on its
+  flare rises towards the lip.
 - `body_grasps`: the fingers close across the body at ``body_fraction`` of its length from the foot, the
   approach square to the axis and leaned by ``lean_deg`` (the palm clear of the wider lip end), the TCP
   ``axis_offset`` from the axis (the pads reach past the widest line of the section).
-- `upright_transform`: the rigid transform that takes the dish from where it lies to upright, its foot
+- `upright_transforms`: the rigid transforms that take the dish from where it lies to upright, its foot
   ``drop`` above the lowest point seen (the support it lies on), centred where its middle was, turned so
   the fingers point away from the robot (the hand is horizontal then; ``yaws_deg`` are the alternatives).
 """
@@ -37,8 +37,8 @@ class RightingConfig:
     normal_radius: float = 0.012
     """Neighbourhood (m) of the per-point normal estimate (PCA of the neighbours)."""
     height_cell: float = 0.005
-    """Cell (m) of the height map (highest point per cell) whose curvature says dome or crater."""
-    max_dome_curvature: float = -15.0
+    """Cell (m) of the height map (highest point per cell) whose curvature says ridge or crater."""
+    max_ridge_curvature: float = -15.0
     """A lying dish's height map curves down across its body by at least this much (1/m; about -1/radius:
     -20 to -45 on lying cups); the height maps of upright plates, bowls and cups curve up (+5 to +200)."""
     end_face_cos: float = 0.7
@@ -129,7 +129,7 @@ def estimate_lying(points: np.ndarray, config: RightingConfig = RightingConfig()
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) < config.min_points:
         return None
-    if height_map_curvature(points, config.height_cell).min() > config.max_dome_curvature:
+    if height_map_curvature(points, config.height_cell).min() > config.max_ridge_curvature:
         return None
     normals = surface_normals(points, config.normal_radius)
     side = np.ones(len(points), dtype=bool)
