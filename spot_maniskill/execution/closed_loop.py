@@ -64,9 +64,9 @@ class ExecutionResult:
     timings: dict[str, float] = field(default_factory=dict)
     """Seconds: execution (steps incl. planning/observing), replanning (planner_fn), total."""
     evaluation: dict[str, Any] = field(default_factory=dict)
+    """The env's ``evaluate()`` flags at the end."""
     settle_steps: int = 0
     """Control steps the arm held still after the last motion until the objects were at rest."""
-    """The env's ``evaluate()`` flags at the end."""
     plan_lengths: list[int] = field(default_factory=list)
     """Length of the initial plan and of each replanned one."""
 

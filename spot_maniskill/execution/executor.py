@@ -109,11 +109,6 @@ class ExecutorConfig:
     kept. None: off (candidates in the grasp family's order)."""
     settle_steps: int = 3
     """Extra steps holding a segment's last waypoint so the PD controller catches up."""
-    converge_tolerance: float = 0.003
-    converge_steps: int = 40
-    """Segments marked to converge (the pre-grasp of a body grasp) hold their last waypoint until every
-    joint is within ``converge_tolerance`` (rad) of it, at most ``converge_steps`` steps: the arm ends a
-    fast pre-grasp motion up to 1.6 cm off, and the descent from there lands a finger on the lying cup."""
     min_grasp_width: float = 0.004
     """Finger opening (m) below which the gripper holds nothing (halved for thin grasps such as a rim)."""
     release_opening: float | None = None
@@ -257,8 +252,6 @@ class _Segment:
     check_obstacles: bool = True
     slowdown: int = 1
     """Follow the planned path this many times slower (`ExecutorConfig.lift_slowdown`)."""
-    converge: bool = False
-    """Hold the last waypoint until the joints reach it (`StepExecutor.converge`) before going on."""
     result: dict | None = None
     start: np.ndarray | None = None
 
@@ -348,14 +341,6 @@ class StepExecutor:
         for _ in range(self.config.settle_steps):
             yield np.hstack([path[-1], self.gripper])
 
-    def converge(self, target: np.ndarray) -> Actions:
-        """Hold the arm's joint ``target`` until the joints are within ``converge_tolerance`` of it."""
-        target = np.asarray(target, dtype=np.float64)
-        for _ in range(self.config.converge_steps):
-            if np.max(np.abs(self.qpos()[:7] - target[:7])) < self.config.converge_tolerance:
-                return
-            yield np.hstack([target[:7], self.gripper])
-
     def set_gripper(
         self, command: float, steps: int | None = None, ramp_from: float | None = None
     ) -> Actions:
@@ -411,11 +396,11 @@ class StepExecutor:
         step to plan: it catches the arm blocked by a tall stack beside the object or its target. An
         object without enough points to grasp is not judged (True)."""
         cfg = self.config
-        pts = cloud.object_points(object_id)
-        if len(pts) < cfg.grasp.min_points or self.lying(cloud.classes.get(object_id, "?"), pts) is not None:
+        pts, cls = cloud.object_points(object_id), cloud.classes.get(object_id, "?")
+        if len(pts) < cfg.grasp.min_points or self.lying(cls, pts) is not None:
             return True  # too few points to judge; a lying dish is set upright before its step runs
         try:
-            candidates = grasp_candidates(cloud.classes.get(object_id, "?"), pts, self.tcp(), cfg.grasp)
+            candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
         except GraspError:
             return False
         others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
@@ -555,10 +540,6 @@ class StepExecutor:
             for a in self.follow(res):
                 n_steps += 1
                 yield a
-            if seg.converge:
-                for a in self.converge(res["position"][-1]):
-                    n_steps += 1
-                    yield a
             if seg.gripper_after is not None:
                 for a in self.set_gripper(seg.gripper_after, ramp_from=seg.close_from):
                     n_steps += 1
@@ -651,7 +632,6 @@ class StepExecutor:
                 _raise(g.tcp, cfg.pregrasp_height),
                 methods=("screw", "rrt"),
                 gripper_after=None if opening is None else width_command(opening),
-                converge=g.kind == "body",
             ),
             _Segment(
                 "approach",
