@@ -149,7 +149,7 @@ def test_rim_grasp_pinches_the_far_side_below_the_rim_top():
     radial = (g.tcp[:2, 3] - centre) / np.linalg.norm(g.tcp[:2, 3] - centre)
     assert radial @ (away / np.linalg.norm(away)) > 0.999  # far side from the robot
     assert abs(abs(g.tcp[:2, 1] @ radial) - 1) < 1e-4  # fingers close radially
-    assert abs(g.tcp[2, 3] - (est.top - GraspConfig().rim_depth)) < 1e-9
+    assert abs(g.tcp[2, 3] - (est.top - GraspConfig().rim_depth)) < 1e-3
 
 
 def _revolved_dish(radius, lip, flare_drop, n=3000, seed=0):
@@ -163,26 +163,26 @@ def _revolved_dish(radius, lip, flare_drop, n=3000, seed=0):
     return np.column_stack([r * np.cos(a), r * np.sin(a), z])
 
 
-def test_rim_pinches_keep_the_fingertips_above_a_short_lip():
-    """A plate's 2 cm lip: the pinch is shallower than `rim_depth`, with the fingertips `lip_clearance`
-    above the lip's lowest point; a bowl's 2.5 cm lip and a wall seen all the way down keep `rim_depth`;
-    a cloud of the top band alone (no lip seen below it) keeps `rim_depth` too."""
-    from spot_maniskill.execution.grasps import FINGER_SPAN, rim_pinch_depth
+def test_a_tilted_dish_is_pinched_below_its_lip_where_the_fingers_close():
+    """A plate resting tilted 4 deg (on a bowl's rim) with its far side down: the lip there is ~15 mm
+    below the rim's highest point. The far-side pinch is measured from the lip there (`rim_top_at`), so
+    the fingers hold the lip's full depth instead of its top few millimetres."""
+    from spot_maniskill.execution.grasps import rim_top_at
 
     cfg = GraspConfig()
-    plate = _revolved_dish(0.1075, 0.02, 0.01)
-    est = estimate_dish(plate)
-    assert est.lip_bottom == pytest.approx(0.01, abs=1.5e-3)
-    depth = rim_pinch_depth(est)
-    assert depth < cfg.rim_depth
-    tip = est.top - depth - FINGER_SPAN[1]
-    assert tip - 0.01 == pytest.approx(cfg.lip_clearance, abs=1.5e-3)
+    radius, tilt = 0.1075, np.deg2rad(4.0)
+    plate = _revolved_dish(radius, 0.02, 0.01, n=8000) @ se3.rot_y(tilt).T + [0.0, 0.0, 0.1]
     g = grasp_candidates("plate", plate)[0]
-    assert g.tcp[2, 3] == pytest.approx(est.top - depth)
-    bowl = _revolved_dish(0.0725, 0.025, 0.04)
-    assert rim_pinch_depth(estimate_dish(bowl)) == cfg.rim_depth
-    band = plate[plate[:, 2] > est.top - 0.008]
-    assert estimate_dish(band).lip_bottom is None and rim_pinch_depth(estimate_dish(band)) == cfg.rim_depth
+    est = estimate_dish(plate)
+    assert g.info["rim_angle"] == pytest.approx(0.0, abs=0.01)  # the far side (+x) is the low side
+    far_top = 0.1 + 0.03 * np.cos(tilt) - radius * np.sin(tilt)
+    assert est.top - far_top > 0.013
+    assert rim_top_at(plate, est, g.info["rim_angle"]) == pytest.approx(far_top, abs=1.5e-3)
+    assert far_top - g.tcp[2, 3] == pytest.approx(cfg.rim_depth, abs=1.5e-3)
+    level = _revolved_dish(radius, 0.02, 0.01, n=8000)
+    lev = estimate_dish(level)
+    assert rim_top_at(level, lev, 0.0) == pytest.approx(lev.top, abs=1e-3)
+    assert rim_top_at(level[level[:, 0] < 0], lev, 0.0) == lev.top  # nothing seen there: the whole rim's
 
 
 def test_rim_grasps_go_round_to_the_near_side_for_a_dish_at_the_edge_of_reach():

@@ -10,8 +10,8 @@ ManiSkill's ``Panda.build_grasp_pose`` convention), here always top-down (approa
 - **dishes** (``plate``, ``bowl``, ``cup``): centre and rim radius from a least-squares circle through the
   points of the top band (the vertical lip), the rim top from the highest points; the fingers pinch the lip
   on the far side from the robot base (closing axis radial; a pinch on the robot side knocks a bowl
-  with the hand), the TCP ``rim_depth`` below the rim top, less where the lip seen is short
-  (`rim_pinch_depth`: the fingertips stay above the flare under it). A revolved dish's yaw cannot be seen
+  with the hand), the TCP ``rim_depth`` below the rim top where it pinches (`rim_top_at`: a dish resting
+  tilted is lower on one side). A revolved dish's yaw cannot be seen
   in a cloud, so its collision wedges' seams cannot be aimed at; the fallbacks rotate around the rim, and last come
   pinches at the sides of the rim with the hand leaned back towards the robot (``rim_tilt_deg``), for
   dishes on tall stacks at the edge of the workspace that no vertical approach reaches.
@@ -61,17 +61,14 @@ class GraspConfig:
     max_width: float = GRIPPER_MAX_OPENING - 0.006
     """Widest object side the fingers can close on (with clearance)."""
     rim_depth: float = 0.01
-    """TCP depth below a dish's rim top of a pinch where the lip seen is tall enough (`rim_pinch_depth`)."""
-    lip_clearance: float = 0.004
-    """The fingertips (``FINGER_SPAN[1]`` below the TCP) stay this far above the lowest point seen on the
-    lip wall (`DishEstimate.lip_bottom`), so the pinch is shallower where the lip is short. At
-    ``rim_depth`` the tips of a pinch on a plate's 2 cm lip end 0.5 mm above the flare under it; a few
-    millimetres of error put them on the flare, and the outer finger closing along that slope wedges
-    under the plate and flips it off the plate below."""
+    """TCP depth of a pinch below the rim top where the fingers close (`rim_top_at`). On a plate's 2 cm lip
+    the fingertips end 0.5 mm above the flare and the pads hold the lip's whole height: pinches 6-8 mm
+    deep let a plate swing down in the fingers, and it falls out in transit from a stack."""
     lip_window: float = 0.003
     """Points within this (m) of the rim circle, radially, belong to the lip wall (inner or outer face)."""
-    min_rim_depth: float = 0.003
-    """The shallowest pinch (TCP depth below the rim top)."""
+    rim_sector: float = 0.02
+    """The rim top of a pinch is measured on the lip wall within this arc length (m) either side of its
+    rim angle (`rim_top_at`), where at least ``min_points`` are seen there."""
     rim_band: float = RIM_BAND
     """Points within this of a dish's rim top are used for the circle fit."""
     rim_wall: float = 0.004
@@ -204,36 +201,40 @@ class DishEstimate:
     rim_radius: float
     """Radius of the circle through the top band (about the middle of the lip wall)."""
     top: float
+    """The rim's highest point (99.5th height percentile)."""
     bottom: float
-    lip_bottom: float | None = None
-    """Lowest point seen on the lip wall (within ``lip_window`` of the rim circle, 2nd height percentile);
-    None when no lip point lies below the top band (the band is all that was seen)."""
 
 
 def estimate_dish(points: np.ndarray, config: GraspConfig = GraspConfig()) -> DishEstimate:
-    """Centre, rim radius, rim height and lip extent of an upright revolved dish from its (partial)
-    points."""
+    """Centre, rim radius and height of an upright revolved dish from its (partial) points."""
     points = _check_points(points, config)
     top, band = rim_points(points, config.rim_band)
     if len(band) < config.min_points:
         band = points
     centre, r = fit_circle(band[:, :2])
     bottom = float(points[:, 2].min())
-    radial = np.linalg.norm(points[:, :2] - centre, axis=1)
-    wall = points[np.abs(radial - r) <= config.lip_window, 2]
-    lip_bottom = float(np.percentile(wall, 2)) if len(wall) >= config.min_points else None
-    if lip_bottom is not None and lip_bottom > top - config.rim_band:
-        lip_bottom = None
-    return DishEstimate(np.array([centre[0], centre[1], (top + bottom) / 2]), r, top, bottom, lip_bottom)
+    return DishEstimate(np.array([centre[0], centre[1], (top + bottom) / 2]), r, top, bottom)
 
 
-def rim_pinch_depth(est: DishEstimate, config: GraspConfig = GraspConfig()) -> float:
-    """TCP depth below the rim top of a pinch: ``rim_depth``, shallower where the lip seen is too short for
-    the fingertips to stay ``lip_clearance`` above its lowest point, never below ``min_rim_depth``."""
-    if est.lip_bottom is None:
-        return config.rim_depth
-    room = est.top - est.lip_bottom - FINGER_SPAN[1] - config.lip_clearance
-    return float(np.clip(room, config.min_rim_depth, config.rim_depth))
+def rim_top_at(
+    points: np.ndarray, est: DishEstimate, angle: float, config: GraspConfig = GraspConfig()
+) -> float:
+    """Height of the rim top at rim angle ``angle``: the 99.5th height percentile of the lip wall's points
+    within ``rim_sector`` of arc either side; the whole rim's top where fewer than ``min_points`` are seen
+    there. A dish resting tilted (a plate on a bowl's rim leans ~4 deg) has its lip 1-1.5 cm lower on one
+    side than on the other: a pinch measured from the whole rim's top holds only the top few millimetres
+    of a low-side lip, and the plate swings out of it."""
+    points = np.asarray(points, dtype=np.float64)
+    offset = points[:, :2] - est.centre[:2]
+    radial = np.linalg.norm(offset, axis=1)
+    turn = np.abs(se3.wrap_angle(np.arctan2(offset[:, 1], offset[:, 0]) - angle))
+    wall = points[
+        (np.abs(radial - est.rim_radius) <= config.lip_window) & (turn * est.rim_radius <= config.rim_sector),
+        2,
+    ]
+    if len(wall) < config.min_points:
+        return est.top
+    return float(np.percentile(wall, 99.5))
 
 
 def _check_points(points: np.ndarray, config: GraspConfig) -> np.ndarray:
@@ -319,11 +320,11 @@ def rim_grasps(points: np.ndarray, config: GraspConfig, robot_xy: np.ndarray) ->
     est = estimate_dish(points, config)
     away = est.centre[:2] - np.asarray(robot_xy, dtype=np.float64)[:2]
     base_angle = float(np.arctan2(away[1], away[0]))
-    z = est.top - rim_pinch_depth(est, config)
     d = 2 * est.rim_radius
     upright = []  # (tcp, rim angle, tilt)
     for offset in (0.0, *config.rim_fallback_deg):
         a = base_angle + np.deg2rad(offset)
+        z = rim_top_at(points, est, a, config) - config.rim_depth
         position = np.array([*(est.centre[:2] + est.rim_radius * np.array([np.cos(a), np.sin(a)])), z])
         upright.append((top_down_tcp(position, a), a, 0.0))
     leaned = [

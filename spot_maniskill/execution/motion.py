@@ -5,7 +5,8 @@ segment: TCP pose targets (screw motion or RRT-Connect, with an IK reachability 
 screw loop does not terminate for some unreachable targets) and joint targets. mplib's screw motion
 integrates the twist to the target open loop, so a long move with a large wrist rotation ends off it (1.5 cm
 measured from the observation pose to a body grasp's pre-grasp); such a path is continued by further screw
-motions from where it ended until it is within ``goal_tolerance``. Obstacles are observed world
+motions from where it ended until it is within ``goal_tolerance`` (0.5 mm: a rim pinch's descent that
+ends 2 mm short holds a plate's lip by 2 mm less of its height). Obstacles are observed world
 points (voxel subsampled) and the held object an attached box on the TCP. A plan is mplib's result dict
 (``"position"``: joint waypoints at the env's control timestep) or None; mplib's exceptions and console
 output are swallowed, and the seconds spent planning add up in ``planning_time``.
@@ -41,7 +42,7 @@ class MotionPlanner:
         ik_restarts: int,
         obstacle_voxel: float,
         obstacle_radius: float,
-        goal_tolerance: float = 0.002,
+        goal_tolerance: float = 0.0005,
         max_refinements: int = 3,
     ):
         from mani_skill.examples.motionplanning.panda.motionplanner import PandaArmMotionPlanningSolver
