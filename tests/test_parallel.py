@@ -110,7 +110,10 @@ def test_a_lost_node_s_item_is_retried_on_the_node_left(tmp_path):
         started.mkdir()
 
         def slow(x):
-            (started / str(x)).write_text(ray.get_runtime_context().get_node_id())
+            # written beside, then renamed in: the killer must never read a file not yet written
+            note = tmp_path / f"note{x}"
+            note.write_text(ray.get_runtime_context().get_node_id())
+            note.rename(started / str(x))
             time.sleep(1.5)
             return x
 
