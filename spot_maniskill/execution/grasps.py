@@ -62,8 +62,8 @@ class GraspConfig:
     """Widest object side the fingers can close on (with clearance)."""
     rim_depth: float = 0.01
     """TCP depth of a pinch below the rim top where the fingers close (`rim_top_at`). On a plate's 2 cm lip
-    the fingertips end 0.5 mm above the flare and the pads hold the lip's whole height: pinches 6-8 mm
-    deep let a plate swing down in the fingers, and it falls out in transit from a stack."""
+    the fingertips end 0.5 mm above the flare and the pads hold the lip's whole height
+    (`benchmarks/plate_pinch.py`: 35 of 36 plate moves on target, 34 at 6.5 mm)."""
     lip_window: float = 0.003
     """Points within this (m) of the rim circle, radially, belong to the lip wall (inner or outer face)."""
     rim_sector: float = 0.02
