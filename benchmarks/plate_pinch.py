@@ -29,11 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+from spot_maniskill.tasks.table_bussing.tableware import TABLEWARE
+
 SUPPORTS = ("table", "bowl", "two_bowls", "plate")
 SPOTS = [(x, y) for x in (0.08, 0.10, 0.12) for y in (-0.13, 0.0, 0.13)]
 PARK = ((-0.21, 0.21), (-0.21, -0.21))
 PLACE_XY = (-0.14, 0.0)
-SIZES = {"plate": [0.22, 0.22, 0.03], "bowl": [0.15, 0.15, 0.065], "cup": [0.076, 0.076, 0.085]}
 SWUNG_DEG = 15.0
 """A plate tilted further than this in the fingers counts as swung."""
 
@@ -62,7 +63,7 @@ def scene_dict(support: str, spot: int) -> dict:
         "format": "spot-maniskill-scene/1",
         "env_id": "SpotTableBussing-v1",
         "objects": [
-            {"id": i, "class": c, "size": SIZES[c], "pose": [*p, *quat(yaw0 + 0.7 * i)]}
+            {"id": i, "class": c, "size": list(TABLEWARE[c].size), "pose": [*p, *quat(yaw0 + 0.7 * i)]}
             for i, (c, p) in enumerate(objects)
         ],
         "goal": {"type": "stack_on_reference", "reference": 0},
