@@ -239,24 +239,29 @@ def main(argv: list[str] | None = None) -> None:
     )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("record", help="record demonstrator moves as RGB-D video")
-    r.add_argument("--env", required=True)
-    r.add_argument("--episodes", type=int, default=10)
-    r.add_argument("--moves", type=int, default=4)
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--env", required=True, help="environment id or short name (SpotTableBussing, ...)")
+    r.add_argument("--episodes", type=int, default=10, help="episodes to record (default 10)")
+    r.add_argument("--moves", type=int, default=4, help="demonstrator moves per episode (default 4)")
+    r.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="base seed: episode e is seeded seed * 100000 + e (its folder is named by that seed; default 0)",
+    )
     r.add_argument(
         "--frame-every",
         type=int,
         default=2,
         help="control steps per frame (20 Hz control; default 2: 10 fps)",
     )
-    r.add_argument("--out", type=Path, required=True)
+    r.add_argument("--out", type=Path, required=True, help="folder for the episode folders")
     r.add_argument("--kwarg", action="append", default=[], help="env kwarg KEY=VALUE (JSON value)")
     add_parallel_arguments(r, workers=1)
     x = sub.add_parser("extract", help="extract the moves of recorded episodes into a demonstration dataset")
     x.add_argument(
         "--video", type=Path, nargs="+", required=True, help="recorded episode folders, or folders of them"
     )
-    x.add_argument("--out", type=Path, required=True)
+    x.add_argument("--out", type=Path, required=True, help="folder for the dataset and extraction.json")
     add_parallel_arguments(x, workers=1)
     s = sub.add_parser("ship", help="copy video-trained checkpoints into the shipped video model set")
     s.add_argument("--env", required=True)
