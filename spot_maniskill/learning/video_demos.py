@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> None:
         "--seed",
         type=int,
         default=0,
-        help="base seed: episode e is seeded seed * 100000 + e (its folder is named by that seed; default 0)",
+        help="base seed: runs of different base seeds share no episode seed; each folder is named by its own (default 0)",
     )
     r.add_argument(
         "--frame-every",
