@@ -42,7 +42,7 @@ from spot_maniskill.benchmark import plan_fields
 from spot_maniskill.learning.loading import MODEL_SETS
 from spot_maniskill.parallel import add_parallel_arguments, config_from_args, run_parallel
 from spot_maniskill.planners.collision import disc_host
-from spot_maniskill.suites import SCENES_DIR
+from spot_maniskill.suites import SCENES_DIR, suite_files
 from spot_maniskill.tasks.table_bussing.samplers import plan_lengths, successors
 
 MAX_DROP_COLLISION = 0.1
@@ -226,14 +226,11 @@ def run_one(job: dict) -> dict:
 
 
 def scene_files(suites: list[str]) -> list[tuple[str, Path]]:
-    out = []
-    for s in suites:
-        d = Path(s) if Path(s).exists() else SCENES_DIR / s
-        files = sorted(d.rglob("*.json")) if d.is_dir() else [d]
-        out += [
-            (str(f.relative_to(SCENES_DIR)) if f.is_relative_to(SCENES_DIR) else str(f), f) for f in files
-        ]
-    return out
+    """(key, path) of every scene file of ``suites``: the key relative to the shipped scenes where it lies there."""
+    return [
+        (str(f.relative_to(SCENES_DIR)) if f.is_relative_to(SCENES_DIR) else str(f), f)
+        for f in suite_files(suites)
+    ]
 
 
 def summarize(rows: list[dict], info: dict) -> tuple[dict, str]:
@@ -308,16 +305,22 @@ def summarize(rows: list[dict], info: dict) -> tuple[dict, str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--suite", nargs="+", required=True, help="scene folders (searched recursively) or files")
+    p.add_argument(
+        "--suite",
+        nargs="+",
+        required=True,
+        help="scene files or folders (searched recursively), as paths or relative to the shipped scenes (assets/scenes)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--models", choices=MODEL_SETS, default="sim", help="model set (default: %(default)s)")
     add_parallel_arguments(p)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     parallel = config_from_args(p, args)
-    files = scene_files(args.suite)
-    if not files:
-        p.error("no scene files found")
+    try:
+        files = scene_files(args.suite)
+    except FileNotFoundError as e:
+        p.error(f"--suite: {e}")
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = [
         {"key": k, "scene_data": json.loads(f.read_text()), "seed": args.seed, "models": args.models}

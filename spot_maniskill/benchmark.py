@@ -52,7 +52,7 @@ from spot_maniskill.cli import (
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.parallel import add_parallel_arguments, config_from_args, progress_bar, run_parallel
 from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
-from spot_maniskill.suites import SCENES_DIR
+from spot_maniskill.suites import SCENES_DIR, suite_files
 
 ROWS = "rows.jsonl"
 SETTINGS = (
@@ -519,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
         "--suite",
         nargs="+",
         required=True,
-        help="scene folders or files (relative to assets/scenes or paths)",
+        help="scene files or folders (searched recursively), as paths or relative to the shipped scenes (assets/scenes)",
     )
     p.add_argument("--planners", nargs="+", default=["spot"])
     add_models_argument(p)
@@ -531,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     add_verify_argument(p)
     p.add_argument("--seeds", nargs="+", type=nonnegative_int, default=[0, 1, 2, 3, 4])
     p.add_argument("--execute", choices=["none", "open", "closed", "both"], default="none")
-    p.add_argument("--max-scenes", type=nonnegative_int, default=0, help="per suite folder; 0 = all")
+    p.add_argument("--max-scenes", type=nonnegative_int, default=0, help="per folder of scene files; 0 = all")
     p.add_argument(
         "--max-replans", type=nonnegative_int, default=DEFAULT_MAX_REPLANS, help="closed loop, per episode"
     )
@@ -579,16 +579,13 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     except (UnknownEnvError, UnknownPlannerError, UnknownPriorError) as e:
         p.error(str(e))
     env_id = task.env_id
+    try:
+        files = suite_files(args.suite, args.max_scenes)
+    except FileNotFoundError as e:
+        p.error(f"--suite: {e}")
     scenes: dict[str, Path] = {}  # by scene_key: a scene named twice runs once
-    for folder in args.suite:
-        d = Path(folder) if Path(folder).exists() else SCENES_DIR / folder
-        if not d.exists():
-            p.error(f"no scene folder or file {folder!r} (here or under {SCENES_DIR})")
-        files = sorted(d.glob("*.json")) if d.is_dir() else [d]  # a folder or one scene file
-        for f in files[: args.max_scenes] if args.max_scenes else files:
-            scenes.setdefault(scene_key(f), f)
-    if not scenes:
-        p.error("no scene files found")
+    for f in files:
+        scenes.setdefault(scene_key(f), f)
     if problem := check_out(args.out):
         p.error(problem)
     settings = dict(

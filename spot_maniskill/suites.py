@@ -47,6 +47,32 @@ def load_suite(folder: str | Path) -> list[Scene]:
     return [Scene.load(f) for f in files]
 
 
+def suite_files(suites: list[str], max_per_folder: int = 0) -> list[Path]:
+    """The scene files of ``suites``: each a scene file, a folder of them or a folder of such folders
+    (searched recursively), as a path or relative to the shipped scenes; at most ``max_per_folder`` from each
+    folder that holds scene files (0: all), in path order. `FileNotFoundError` naming a suite that does not
+    exist or holds no scene file."""
+    files = []
+    for suite in suites:
+        root = Path(suite) if Path(suite).exists() else SCENES_DIR / suite
+        if not root.exists():
+            raise FileNotFoundError(
+                f"suite {suite!r}: no such scene file or folder (here or under {SCENES_DIR})"
+            )
+        if root.is_file():
+            files.append(root)
+            continue
+        found = sorted(root.rglob("*.json"))
+        if not found:
+            raise FileNotFoundError(f"suite {suite!r}: no scene files (*.json) in {root} or its subfolders")
+        per_folder: dict[Path, list[Path]] = {}
+        for f in found:
+            per_folder.setdefault(f.parent, []).append(f)
+        for folder_files in per_folder.values():
+            files += folder_files[:max_per_folder] if max_per_folder else folder_files
+    return files
+
+
 def parse_kwarg(text: str) -> tuple[str, object]:
     key, _, value = text.partition("=")
     try:

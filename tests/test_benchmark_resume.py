@@ -200,3 +200,29 @@ def test_a_torn_last_line_is_dropped_and_appends_stay_aligned(tmp_path):
     path.write_text("{}\nnot json\n{}\n")
     with pytest.raises(ValueError, match="line 2"):
         benchmark.read_rows(path)
+
+
+def test_a_folder_of_suites_runs_each_of_its_scene_folders_capped(fake, tmp_path, capsys):
+    """``--suite block_stacking`` expands to its scene folders, --max-scenes applies to each of them."""
+    from spot_maniskill.suites import SCENES_DIR
+
+    out = tmp_path / "out"
+    argv = ["--env", "SpotBlockStacking", "--suite", "block_stacking", "--max-scenes", "1", "--seeds", "0"]
+    argv += ["--workers", "1"]
+    assert benchmark.main([*argv, "--out", str(out)]) == 0
+    folders = {p.parent for p in (SCENES_DIR / "block_stacking").rglob("*.json")}
+    assert len(folders) > 1
+    assert {r["scene"] for r in _rows(out)} == {
+        str(min(f.glob("*.json")).relative_to(SCENES_DIR)) for f in folders
+    }
+
+
+@pytest.mark.parametrize("make", ["missing", "empty"])
+def test_a_suite_without_scenes_is_a_usage_error_naming_it(fake, tmp_path, capsys, make):
+    suite = tmp_path / "suite"
+    if make == "empty":
+        (suite / "len2").mkdir(parents=True)
+    argv = ["--env", "SpotBlockStacking", "--suite", str(suite), "--out", str(tmp_path / "out")]
+    assert _exit_code(argv) == 2
+    assert f"--suite: suite {str(suite)!r}" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

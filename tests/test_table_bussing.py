@@ -90,6 +90,52 @@ def test_dishes_cap_their_depenetration_velocity(env):
             assert spec.max_depenetration_velocity < 10.0
 
 
+# A rim-pinch descent recorded in a seven-dish episode: the fingers pre-shaped for the pinch, the inner
+# fingertip 1.4 cm inside the cup's lip and touching nothing.
+KICK_QPOS = [-0.05648, 0.46526, 0.11501, -2.14521, -0.09948, 2.60336, 2.42459, 0.01625, 0.01625]
+KICK_ACTION = [-0.05499, 0.47663, 0.11313, -2.14328, -0.10229, 2.61493, 2.42651, 0.04988]
+KICK_CUP_POSE = (-0.08389, 0.03395, 0.0425, -0.1974, 0.0, 0.0, 0.98032)
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("contact_offset, kicked", [(None, False), (0.02, True)])
+def test_fingers_near_a_cup_lip_do_not_kick_it(contact_offset, kicked):
+    """At ManiSkill's 2 cm contact offset the descending fingers push the cup 3 cm before touching it; at the
+    task's default (`TableBussingConfig.contact_offset`) it stays put."""
+    poses = [
+        (-0.2, -0.2, 0.015, 1, 0, 0, 0),
+        (0.05, -0.2, 0.015, 1, 0, 0, 0),
+        (-0.2, 0.2, 0.0325, 1, 0, 0, 0),
+        KICK_CUP_POSE,
+    ]
+    objects = [
+        SceneObject(i, c, tableware.TABLEWARE[c].size, p)
+        for i, (c, p) in enumerate(zip(VARIANTS["two_plates"], poses))
+    ]
+    sim = (
+        {} if contact_offset is None else {"sim_config": {"scene_config": {"contact_offset": contact_offset}}}
+    )
+    e = gym.make(
+        ENV_ID, obs_mode="state", control_mode="pd_joint_pos", sim_backend="cpu", render_backend="none", **sim
+    )
+    try:
+        e.reset(
+            seed=0,
+            options={
+                "scene": Scene(ENV_ID, tuple(objects), {"type": "stack_on_reference", "reference": 0}, {})
+            },
+        )
+        base = e.unwrapped
+        base.agent.robot.set_qpos(torch.tensor([KICK_QPOS]))
+        start = base.object_poses()[0, 3, :3].clone()
+        for _ in range(3):
+            e.step(torch.tensor([KICK_ACTION]))
+        moved = torch.linalg.norm(base.object_poses()[0, 3, :3] - start).item()
+    finally:
+        e.close()
+    assert (moved > 0.01) if kicked else (moved < 0.001), f"cup moved {moved * 1000:.1f} mm"
+
+
 @pytest.mark.sim
 def test_reset_is_deterministic_by_seed(env):
     base = env.unwrapped

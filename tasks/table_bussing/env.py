@@ -9,6 +9,7 @@ import sapien
 import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.actor import Actor
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from spot_maniskill import se3
 from spot_maniskill.scene import Scene, SceneError, SceneObject
@@ -88,6 +89,10 @@ class SpotTableBussingEnv(SpotRearrangementEnv):
         self.plan_length = plan_length
         self.cfg = TableBussingConfig()
         super().__init__(*args, **kwargs)
+
+    @property
+    def _default_sim_config(self) -> SimConfig:
+        return SimConfig(scene_config=SceneConfig(contact_offset=self.cfg.contact_offset))
 
     def _build_objects(self, geometry: tuple[SceneObject, ...]) -> list[Actor]:
         cfg = self.cfg

@@ -60,7 +60,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="a trained policy (default: the shipped one)",
     )
     e.add_argument(
-        "--suite", nargs="+", required=True, help="scene folders or files (under assets/scenes or paths)"
+        "--suite",
+        nargs="+",
+        required=True,
+        help="scene files or folders (searched recursively), as paths or relative to the shipped scenes (assets/scenes)",
     )
     e.add_argument("--seeds", type=int, nargs="+", default=[0])
     e.add_argument(

@@ -109,17 +109,12 @@ def run_job(job: dict) -> dict:
 
 
 def scene_files(suites: list[str]) -> list[Path]:
-    from spot_maniskill.suites import SCENES_DIR
+    from spot_maniskill.suites import suite_files
 
-    files = []
-    for s in suites:
-        d = Path(s) if Path(s).exists() else SCENES_DIR / s
-        if not d.exists():
-            raise UsageError(f"--suite: {s} is neither a path nor a folder under {SCENES_DIR}")
-        files += sorted(d.glob("*.json")) if d.is_dir() else [d]
-    if not files:
-        raise UsageError(f"--suite: no scene files in {', '.join(suites)}")
-    return files
+    try:
+        return suite_files(suites)
+    except FileNotFoundError as e:
+        raise UsageError(f"--suite: {e}") from None
 
 
 def evaluate(
