@@ -52,7 +52,7 @@ from spot_maniskill.cli import (
 from spot_maniskill.execution.closed_loop import DEFAULT_MAX_REPLANS
 from spot_maniskill.parallel import add_parallel_arguments, config_from_args, progress_bar, run_parallel
 from spot_maniskill.priors import UnknownPriorError, add_prior_arguments, disabled_priors
-from spot_maniskill.suites import SCENES_DIR, suite_files
+from spot_maniskill.suites import SCENES_DIR, parse_kwarg, suite_files
 
 ROWS = "rows.jsonl"
 SETTINGS = (
@@ -65,9 +65,10 @@ SETTINGS = (
     "execute",
     "max_replans",
     "reachability",
+    "env_kwargs",
 )
 """The run settings every row stores (``row["settings"]``): rows of one folder must agree on them."""
-SETTING_DEFAULTS = {"models": "sim", "reachability": False}
+SETTING_DEFAULTS = {"models": "sim", "reachability": False, "env_kwargs": {}}
 """What a row written before a setting existed ran with."""
 
 
@@ -114,6 +115,19 @@ def plan_fields(plan, seconds: float) -> dict:
     }
 
 
+def env_kwargs_problem(env_id: str, env_kwargs: dict) -> str | None:
+    """Why the env cannot be made with ``env_kwargs`` (made once here, before any job), or None."""
+    if not env_kwargs:
+        return None
+    from spot_maniskill.envs import make_env
+
+    try:
+        make_env(env_id, obs_mode="state", render_backend="none", **env_kwargs).close()
+    except Exception as e:  # noqa: BLE001 - the env's own message names the kwarg
+        return f"{env_id} cannot be made with {env_kwargs} ({type(e).__name__}: {e})"
+    return None
+
+
 def run_one(job: dict) -> dict:
     """Plan (and execute) one scene with one planner and seed; never raises (errors become rows)."""
     import torch
@@ -133,7 +147,7 @@ def run_one(job: dict) -> dict:
         scene = Scene.from_dict(job["scene_data"], source=job["scene_key"])  # no path: any node runs it
         row["plan_length_optimal"] = scene.meta.get("plan_length")
         task = get_task(job["env_id"])
-        env = worker_env(job["env_id"], control_mode="pd_joint_pos")
+        env = worker_env(job["env_id"], control_mode="pd_joint_pos", **job["env_kwargs"])
         # a freshly built simulator scene for every reset: a row must not depend on what the worker ran
         # before it (contact caches of an old scene change a grasp's outcome), so that rows are the same
         # for any worker count or backend
@@ -533,6 +547,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--execute", choices=["none", "open", "closed", "both"], default="none")
     p.add_argument("--max-scenes", type=nonnegative_int, default=0, help="per folder of scene files; 0 = all")
     p.add_argument(
+        "--kwarg",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="env kwarg (JSON value) for every episode, e.g. "
+        'sim_config=\'{"scene_config": {"contact_offset": 0.02}}\' (repeatable)',
+    )
+    p.add_argument(
         "--max-replans", type=nonnegative_int, default=DEFAULT_MAX_REPLANS, help="closed loop, per episode"
     )
     add_parallel_arguments(p)
@@ -586,6 +608,9 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     scenes: dict[str, Path] = {}  # by scene_key: a scene named twice runs once
     for f in files:
         scenes.setdefault(scene_key(f), f)
+    env_kwargs = dict(map(parse_kwarg, args.kwarg))
+    if problem := env_kwargs_problem(env_id, env_kwargs):
+        p.error(f"--kwarg: {problem}")
     if problem := check_out(args.out):
         p.error(problem)
     settings = dict(
@@ -598,6 +623,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         execute=args.execute,
         max_replans=args.max_replans,
         reachability=reachability_checked(task, args.execute, args.no_reachability),
+        env_kwargs=env_kwargs,
     )
     rows_path = args.out / ROWS
     try:
@@ -668,6 +694,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             "seeds": seeds,
             "execute": args.execute,
             "max_replans": args.max_replans,
+            "env_kwargs": settings["env_kwargs"],
             "machine": machine,
             "workers": args.workers,
             "backend": args.backend,
@@ -681,7 +708,8 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         header = (
             f"## {env_id}: {', '.join(args.suite)}\n\nmodels={args.models}, placement={args.placement}, object suggester="
             f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
-            f"seeds {seeds}; {machine}; {args.workers} workers ({args.backend}); wall {wall / 60:.1f} min"
+            + (f"env kwargs {json.dumps(settings['env_kwargs'])}; " if settings["env_kwargs"] else "")
+            + f"seeds {seeds}; {machine}; {args.workers} workers ({args.backend}); wall {wall / 60:.1f} min"
             + (f" (this invocation; {skipped} rows from earlier runs into this folder)" if skipped else "")
             + f"\n\n{len(covered)} of {len(jobs)} jobs have rows ({n_err} error rows): "
             + ("run complete" if done else "**run incomplete**: re-run the same command to finish it")

@@ -226,3 +226,21 @@ def test_a_suite_without_scenes_is_a_usage_error_naming_it(fake, tmp_path, capsy
     assert _exit_code(argv) == 2
     assert f"--suite: suite {str(suite)!r}" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_env_kwargs_are_a_setting_and_a_bad_one_is_refused_before_any_job(fake, tmp_path, capsys):
+    out = str(tmp_path / "out")
+    sim = 'sim_config={"scene_config": {"contact_offset": 0.01}}'
+    assert benchmark.main([*BASE, "--seeds", "0", "--kwarg", sim, "--out", out]) == 0
+    assert _rows(Path(out))[0]["settings"]["env_kwargs"] == {
+        "sim_config": {"scene_config": {"contact_offset": 0.01}}
+    }
+    assert json.loads((Path(out) / "results.json").read_text())["info"]["env_kwargs"]["sim_config"]
+    capsys.readouterr()
+    assert _exit_code([*BASE, "--seeds", "0", "--out", out]) == 2  # the same folder without them
+    assert "env_kwargs" in capsys.readouterr().err
+    bad = str(tmp_path / "bad")
+    assert _exit_code([*BASE, "--seeds", "0", "--kwarg", "no_such_kwarg=1", "--out", bad]) == 2
+    err = capsys.readouterr().err
+    assert "--kwarg" in err and "no_such_kwarg" in err and "Traceback" not in err
+    assert not Path(bad).exists()
