@@ -115,6 +115,30 @@ def plan_fields(plan, seconds: float) -> dict:
     }
 
 
+def step_outcome(env, step) -> dict:
+    """One executed step (a `StepResult`) for a benchmark row: what the executor reported and, read from
+    the simulator to classify failures afterwards (never shown to the planner), where the moved object is
+    now: its position, its tilt from upright and its horizontal distance from the robot's base."""
+    from spot_maniskill.robot import PANDA_BASE
+
+    x, y, z, qw, qx, qy, qz = env.unwrapped.object_poses()[0, step.object_id].tolist()
+    up = float(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0))  # the body z axis's world z component
+    out = {
+        "object": f"{step.object_class}#{step.object_id}",
+        "reason": step.reason,
+        "phase": step.phase,
+        "candidates_tried": step.candidates_tried,
+        "placement_error_m": None if step.placement_error is None else round(step.placement_error, 4),
+        "xyz": [round(v, 4) for v in (x, y, z)],
+        "tilt_deg": round(float(np.degrees(np.arccos(up))), 1),
+        "base_distance_m": round(float(np.hypot(x - PANDA_BASE[0], y - PANDA_BASE[1])), 3),
+    }
+    failed = (step.grasp or {}).get("failed_segments")
+    if failed:
+        out["failed_segments"] = {name: failed.count(name) for name in sorted(set(failed))}
+    return out
+
+
 def env_kwargs_problem(env_id: str, env_kwargs: dict) -> str | None:
     """Why the env cannot be made with ``env_kwargs`` (made once here, before any job), or None."""
     if not env_kwargs:
@@ -182,6 +206,13 @@ def run_one(job: dict) -> dict:
                 continue
             obs, _ = env.reset(**reset)
             completion = TaskCompletion.of(env)
+            outcomes: list[dict] = []
+
+            def after_step(env, step, completion=completion, outcomes=outcomes):
+                if completion is not None:
+                    completion.update()
+                outcomes.append(step_outcome(env, step))
+
             t0 = time.perf_counter()
             result = execute_plan(
                 env,
@@ -190,7 +221,7 @@ def run_one(job: dict) -> dict:
                 closed_loop=mode == "closed",
                 cloud=cloud,
                 max_replans=job["max_replans"],
-                after_step=None if completion is None else completion.update,
+                after_step=after_step,
             )
             row[f"exec_{mode}"] = result.success
             if completion is not None:
@@ -208,6 +239,7 @@ def run_one(job: dict) -> dict:
             row[f"exec_{mode}_step_failures"] = [
                 f"{st.object_class}#{st.object_id}:{st.reason}" for st in result.steps if not st.ok
             ]
+            row[f"exec_{mode}_steps"] = outcomes
             row[f"exec_{mode}_s"] = time.perf_counter() - t0
     except Exception as e:  # a benchmark records failures instead of dying on one scene
         row["error"] = f"{type(e).__name__}: {e}"
