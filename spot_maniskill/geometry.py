@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-import torch
 from numpy.typing import ArrayLike, DTypeLike
+from scipy.spatial import cKDTree
 
 Reduction = Literal["sum", "mean", "min"]
 
@@ -26,15 +26,15 @@ def chamfer_distance(
     otherwise. ``reduction`` combines the two directed means: ``"sum"`` (pytorch3d's convention),
     ``"mean"`` (their average) or ``"min"`` (the smaller one: it stays small when two views of an object
     only differ by occlusion, points hidden or revealed on one side, but not when the object moved).
-    The distances are computed in ``dtype`` (``torch.cdist``); the result is symmetric in ``a`` and ``b``.
+    The points are taken in ``dtype``, their nearest neighbours found exactly with a k-d tree (O(M log N),
+    not the M x N distance matrix); the result is symmetric in ``a`` and ``b``.
 
     An empty set raises ValueError: the distance is undefined, and each caller states what an object
     without points means for it.
     """
     if reduction not in ("sum", "mean", "min"):
         raise ValueError(f"reduction must be 'sum', 'mean' or 'min', got {reduction!r}")
-    ta = torch.as_tensor(np.asarray(a, dtype=dtype))
-    tb = torch.as_tensor(np.asarray(b, dtype=dtype))
+    ta, tb = np.asarray(a, dtype=dtype), np.asarray(b, dtype=dtype)
     if ta.ndim != 2 or tb.ndim != 2 or ta.shape[1] != tb.shape[1]:
         raise ValueError(f"chamfer_distance needs (M, D) and (N, D) points, got {ta.shape} and {tb.shape}")
     if len(ta) == 0 or len(tb) == 0:
@@ -47,7 +47,7 @@ def chamfer_distance(
     return min(ab, ba)
 
 
-def _directed_mean(x: torch.Tensor, y: torch.Tensor, squared: bool) -> float:
+def _directed_mean(x: np.ndarray, y: np.ndarray, squared: bool) -> float:
     """Mean over ``x`` of the (squared) distance to the nearest point of ``y``."""
-    nearest = torch.cdist(x, y).pow(2).min(dim=1).values
-    return float(nearest.mean() if squared else nearest.sqrt().mean())
+    nearest, _ = cKDTree(y).query(x, k=1)
+    return float(np.mean(nearest * nearest) if squared else np.mean(nearest))

@@ -386,19 +386,20 @@ class SpotRearrangementEnv(BaseEnv):
         if self.gpu_sim_enabled:
             return torch.stack([self.agent.is_grasping(a, min_force, max_angle) for a in self.objects], 1)
         links = (self.agent.finger1_link, self.agent.finger2_link)
-        fingers = [link._bodies[0].entity for link in links]
-        entities = [a._bodies[0].entity for a in self.objects]
-        impulse = np.zeros((2, len(entities), 3))
+        finger_index = {link._bodies[0].entity: f for f, link in enumerate(links)}
+        object_index = {a._bodies[0].entity: j for j, a in enumerate(self.objects)}
+        impulse = np.zeros((2, len(object_index), 3))
         for contact in self.scene.px.get_contacts():
             e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
-            for f, finger in enumerate(fingers):
-                if e0 == finger and e1 in entities:
-                    sign, j = 1.0, entities.index(e1)
-                elif e1 == finger and e0 in entities:
-                    sign, j = -1.0, entities.index(e0)
-                else:
-                    continue
-                impulse[f, j] += sign * np.sum([point.impulse for point in contact.points], axis=0)
+            if (f := finger_index.get(e0)) is not None and (j := object_index.get(e1)) is not None:
+                sign = 1.0
+            elif (f := finger_index.get(e1)) is not None and (j := object_index.get(e0)) is not None:
+                sign = -1.0
+            else:
+                continue
+            impulse[f, j] += sign * np.sum([point.impulse for point in contact.points], axis=0)
+        if not impulse.any():  # no finger touches an object: nothing is held
+            return torch.zeros((1, len(object_index)), dtype=torch.bool, device=self.device)
         force = torch.as_tensor(impulse / self.scene.px.timestep, dtype=torch.float32, device=self.device)
         opening = torch.stack(  # each finger's direction of opening, as in `is_grasping`
             [

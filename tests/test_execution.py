@@ -284,37 +284,19 @@ def test_pinches_whose_outer_finger_comes_down_on_a_neighbour_are_tried_last(pac
 
 
 # --- Chamfer distance -----------------------------------------------------------------------------------
-def _reference_unsquared_chamfer(a, b, reduce="mean"):
-    """The closed loop's deviation (``reduce="min"``) and a step's ``StepResult.chamfer`` (``"mean"``):
-    float32, one ``knn`` per direction, inf when a set is empty."""
-    import torch
-
-    from spot_maniskill.learning.ops import knn
-
-    if len(a) == 0 or len(b) == 0:
-        return float("inf")
-    ta = torch.as_tensor(np.asarray(a, dtype=np.float32))[None]
-    tb = torch.as_tensor(np.asarray(b, dtype=np.float32))[None]
-    dab, _ = knn(ta, tb, 1)
-    dba, _ = knn(tb, ta, 1)
-    one, other = float(dab.sqrt().mean()), float(dba.sqrt().mean())
-    return min(one, other) if reduce == "min" else 0.5 * (one + other)
-
-
-def _reference_squared_chamfer(a, b):
-    """The MDE label's CD: float64, both directions from one distance matrix, 0 when a set is empty."""
-    import torch
-
-    if len(a) == 0 or len(b) == 0:
-        return 0.0
-    d = torch.cdist(torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)).pow(2)
-    return float(d.min(1).values.mean() + d.min(0).values.mean())
+def _reference_chamfer(a, b, dtype, squared, reduction):
+    """Brute force: every pairwise difference in float64, of the points taken in ``dtype``."""
+    a, b = np.asarray(a, dtype=dtype).astype(np.float64), np.asarray(b, dtype=dtype).astype(np.float64)
+    d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+    if squared:
+        d = d * d
+    one, other = d.min(1).mean(), d.min(0).mean()
+    return {"sum": one + other, "mean": 0.5 * (one + other), "min": min(one, other)}[reduction]
 
 
 def _chamfer_pairs():
     rng = np.random.default_rng(0)
-    # sizes on both sides of the 25 points above which torch.cdist switches to a matrix product
-    for m, n in ((1, 1), (5, 20), (7, 40), (300, 30), (250, 400)):
+    for m, n in ((1, 1), (5, 20), (7, 40), (300, 30), (250, 400), (2000, 1500)):
         a = (rng.normal(size=(m, 3)) * 0.05 + [0.1, -0.2, 0.05]).astype(np.float32)
         b = (rng.normal(size=(n, 3)) * 0.05 + [0.12, -0.2, 0.06]).astype(np.float32)
         yield a, b
@@ -324,19 +306,18 @@ def _chamfer_pairs():
             yield a, part
 
 
-def test_chamfer_distance_reproduces_the_deviation_and_label_conventions():
+def test_chamfer_distance_is_exact_and_symmetric_in_each_convention():
+    """The closed loop's deviation (unsquared, "min", float32), a step's chamfer (unsquared, "mean") and the
+    MDE label's (squared, "sum", float64) against brute force."""
     from spot_maniskill.geometry import chamfer_distance
 
     for a, b in _chamfer_pairs():
-        for reduction in ("mean", "min"):
-            got = chamfer_distance(a, b, squared=False, reduction=reduction, dtype=np.float32)
-            assert got == _reference_unsquared_chamfer(a, b, reduction)  # bit for bit
-            assert got == chamfer_distance(b, a, squared=False, reduction=reduction, dtype=np.float32)
-        # one matrix's column minima vs a second matrix's row minima: float64 rounding apart
-        got = chamfer_distance(a, b, squared=True, reduction="sum")
-        np.testing.assert_allclose(got, _reference_squared_chamfer(a, b), rtol=1e-12, atol=1e-15)
-        one = chamfer_distance(a, b, squared=True, reduction="min")
-        assert one <= 0.5 * got == chamfer_distance(a, b, squared=True, reduction="mean")
+        for dtype, squared in ((np.float32, False), (np.float64, True), (np.float64, False)):
+            for reduction in ("sum", "mean", "min"):
+                got = chamfer_distance(a, b, squared=squared, reduction=reduction, dtype=dtype)
+                want = _reference_chamfer(a, b, dtype, squared, reduction)
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+                assert got == chamfer_distance(b, a, squared=squared, reduction=reduction, dtype=dtype)
     for a, b in ((np.zeros((0, 3)), np.ones((4, 3))), (np.ones((4, 3)), np.zeros((0, 3)))):
         with pytest.raises(ValueError, match="empty"):
             chamfer_distance(a, b)
@@ -354,11 +335,14 @@ def test_chamfer_call_sites_keep_their_empty_set_conventions():
     pred = SegmentedCloud(np.concatenate([a, b]), np.repeat([0, 1], [40, 30]), classes)
     gone = pred.select(pred.object_ids == 0)  # object 1 vanished from view
     dev = object_deviations(gone, pred)
-    assert dev[0] == _reference_unsquared_chamfer(a, a, "min") and dev[1] == float("inf")
+    assert dev[0] == pytest.approx(_reference_chamfer(a, a, np.float32, False, "min"), abs=1e-12)
+    assert dev[1] == float("inf")
     start = pred.transform_object(1, se3.make_transform(translation=[0.05, 0.0, 0.0]))
     eps = 1e-4
-    expected = (_reference_squared_chamfer(a, a) + eps) / (_reference_squared_chamfer(a, a) + eps)
-    expected += (0.0 + eps) / (_reference_squared_chamfer(b, start.object_points(1)) + eps)
+    expected = (_reference_chamfer(a, a, np.float64, True, "sum") + eps) / (
+        _reference_chamfer(a, a, np.float64, True, "sum") + eps
+    )
+    expected += (0.0 + eps) / (_reference_chamfer(b, start.object_points(1), np.float64, True, "sum") + eps)
     assert deviation_label(pred, gone, start, eps) == pytest.approx(expected, rel=1e-12)
 
 
