@@ -115,13 +115,14 @@ def plan_fields(plan, seconds: float) -> dict:
     }
 
 
-def step_outcome(env, step) -> dict:
-    """One executed step (a `StepResult`) for a benchmark row: what the executor reported and, read from
-    the simulator to classify failures afterwards (never shown to the planner), where the moved object is
-    now: its position, its tilt from upright and its horizontal distance from the robot's base."""
+def step_outcome(step, pose: list[float]) -> dict:
+    """One executed step (a `StepResult`) for a benchmark row: what the executor reported and, from the
+    moved object's simulator ``pose`` after it (xyz + wxyz; for classifying failures afterwards, never shown
+    to the planner), where that object is: its position, its tilt from upright and its horizontal distance
+    from the robot's base."""
     from spot_maniskill.robot import PANDA_BASE
 
-    x, y, z, qw, qx, qy, qz = env.unwrapped.object_poses()[0, step.object_id].tolist()
+    x, y, z, qw, qx, qy, qz = pose
     up = float(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0))  # the body z axis's world z component
     out = {
         "object": f"{step.object_class}#{step.object_id}",
@@ -206,12 +207,10 @@ def run_one(job: dict) -> dict:
                 continue
             obs, _ = env.reset(**reset)
             completion = TaskCompletion.of(env)
-            outcomes: list[dict] = []
+            poses: list[list] = []  # the objects' poses as each step starts: those after the step before
 
-            def after_step(env, step, completion=completion, outcomes=outcomes):
-                if completion is not None:
-                    completion.update()
-                outcomes.append(step_outcome(env, step))
+            def before_step(plan, k, index, poses=poses):
+                poses.append(env.unwrapped.object_poses()[0].tolist())
 
             t0 = time.perf_counter()
             result = execute_plan(
@@ -221,8 +220,10 @@ def run_one(job: dict) -> dict:
                 closed_loop=mode == "closed",
                 cloud=cloud,
                 max_replans=job["max_replans"],
-                after_step=after_step,
+                after_step=None if completion is None else completion.update,
+                before_step=before_step,
             )
+            poses.append(env.unwrapped.object_poses()[0].tolist())  # after the last step, at rest
             row[f"exec_{mode}"] = result.success
             if completion is not None:
                 completion.update()
@@ -239,7 +240,9 @@ def run_one(job: dict) -> dict:
             row[f"exec_{mode}_step_failures"] = [
                 f"{st.object_class}#{st.object_id}:{st.reason}" for st in result.steps if not st.ok
             ]
-            row[f"exec_{mode}_steps"] = outcomes
+            row[f"exec_{mode}_steps"] = [
+                step_outcome(st, poses[i + 1][st.object_id]) for i, st in enumerate(result.steps)
+            ]
             row[f"exec_{mode}_s"] = time.perf_counter() - t0
     except Exception as e:  # a benchmark records failures instead of dying on one scene
         row["error"] = f"{type(e).__name__}: {e}"
@@ -726,7 +729,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             "seeds": seeds,
             "execute": args.execute,
             "max_replans": args.max_replans,
-            "env_kwargs": settings["env_kwargs"],
+            "env_kwargs": env_kwargs,
             "machine": machine,
             "workers": args.workers,
             "backend": args.backend,
@@ -740,7 +743,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         header = (
             f"## {env_id}: {', '.join(args.suite)}\n\nmodels={args.models}, placement={args.placement}, object suggester="
             f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
-            + (f"env kwargs {json.dumps(settings['env_kwargs'])}; " if settings["env_kwargs"] else "")
+            + (f"env kwargs {json.dumps(env_kwargs)}; " if env_kwargs else "")
             + f"seeds {seeds}; {machine}; {args.workers} workers ({args.backend}); wall {wall / 60:.1f} min"
             + (f" (this invocation; {skipped} rows from earlier runs into this folder)" if skipped else "")
             + f"\n\n{len(covered)} of {len(jobs)} jobs have rows ({n_err} error rows): "

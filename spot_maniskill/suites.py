@@ -38,13 +38,16 @@ def write_suite(env_id: str, out_dir: str | Path, n: int, seed: int, **env_kwarg
 
 def load_suite(folder: str | Path) -> list[Scene]:
     """All scenes of a suite folder (absolute, or relative to the shipped scenes), in file order."""
-    folder = Path(folder)
-    if not folder.is_absolute() and not folder.exists():
-        folder = SCENES_DIR / folder
+    folder = suite_path(folder)
     files = sorted(folder.glob("*.json"))
     if not files:
         raise FileNotFoundError(f"no scene files in {folder}")
     return [Scene.load(f) for f in files]
+
+
+def suite_path(suite: str | Path) -> Path:
+    """``suite`` as given where it exists, else under the shipped scenes."""
+    return Path(suite) if Path(suite).exists() else SCENES_DIR / suite
 
 
 def suite_files(suites: list[str], max_per_folder: int = 0) -> list[Path]:
@@ -54,7 +57,7 @@ def suite_files(suites: list[str], max_per_folder: int = 0) -> list[Path]:
     exist or holds no scene file."""
     files = []
     for suite in suites:
-        root = Path(suite) if Path(suite).exists() else SCENES_DIR / suite
+        root = suite_path(suite)
         if not root.exists():
             raise FileNotFoundError(
                 f"suite {suite!r}: no such scene file or folder (here or under {SCENES_DIR})"

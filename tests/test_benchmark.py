@@ -209,23 +209,13 @@ def test_horizon_scaling_groups_rows_by_planner_blocks_and_plan_length(tmp_path)
 
 
 def test_step_outcome_says_where_the_moved_object_ended_up():
-    import torch
-
     from spot_maniskill.benchmark import step_outcome
     from spot_maniskill.execution.executor import StepResult
 
-    class Env:
-        unwrapped = None
-
-        def object_poses(self):
-            c = float(np.cos(np.pi / 4))  # object 1 lies on its side: 90 degrees about x
-            return torch.tensor([[[0.0, 0.0, 0.1, 1, 0, 0, 0], [0.115, 0.0, 0.02, c, c, 0, 0]]])
-
-    env = Env()
-    env.unwrapped = env
+    c = float(np.cos(np.pi / 4))  # object 1 lies on its side: 90 degrees about x
     step = StepResult(False, "unreachable", 3, 1, "cup", phase="plan", candidates_tried=3)
     step.grasp = {"failed_segments": ["approach", "approach", "lift"]}
-    out = step_outcome(env, step)
+    out = step_outcome(step, [0.115, 0.0, 0.02, c, c, 0, 0])
     assert out["object"] == "cup#1" and out["reason"] == "unreachable"
     assert out["tilt_deg"] == pytest.approx(90.0, abs=0.1)
     assert out["base_distance_m"] == pytest.approx(0.73)  # the robot's base is at x = -0.615
