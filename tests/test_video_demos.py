@@ -115,16 +115,64 @@ def test_a_resting_object_partly_hidden_is_not_a_move(synthetic, monkeypatch):
 
 
 def test_a_pause_with_the_object_in_the_air_does_not_end_its_movement(synthetic):
-    from spot_maniskill.video.extract import support_gap, supported_movements
+    from spot_maniskill.video.extract import ExtractConfig, support_gap, supported_movements
 
     ep = load_episode(synthetic)
     mid = 14 + 10  # half-way through the 20 moving frames: the cube is lifted 4 cm
     assert support_gap(ep, 0, 0) < 0.005 and support_gap(ep, 0, ep.n_frames - 1) < 0.005
     assert support_gap(ep, 0, mid) > 0.03
     split = [Movement(before=5, after=mid), Movement(before=mid, after=ep.n_frames - 1)]
-    assert supported_movements(ep, 0, split, 0.03) == [Movement(before=5, after=ep.n_frames - 1)]
-    assert supported_movements(ep, 0, split[:1], 0.03) == []  # still held when the video ends
-    assert supported_movements(ep, 0, split, 0.05) == split
+    assert supported_movements(ep, 0, split, ExtractConfig()) == [Movement(before=5, after=ep.n_frames - 1)]
+    assert supported_movements(ep, 0, split[:1], ExtractConfig()) == []  # still held when the video ends
+    assert supported_movements(ep, 0, split, ExtractConfig(max_support_gap=0.05)) == split
+
+
+def _paint_gripper(ep, frame: int, depth_offset_mm: int) -> None:
+    """Finger pixels in a 3-pixel band beside the cube's mask at ``frame``, at the cube's depth plus
+    ``depth_offset_mm``, labelled as a Panda finger."""
+    import cv2
+
+    finger = 77
+    ep.robot_links[finger] = "panda_leftfinger"
+    seg, depth = ep.segmentation["cam"].copy(), ep.depth["cam"].copy()
+    mask = ep.mask("cam", frame, 0)
+    band = cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool) & ~mask
+    cols = np.flatnonzero(mask.any(axis=0))
+    band[:, : cols[len(cols) // 2]] = False  # one side of the cube only, as a finger would
+    seg[frame][band] = finger
+    depth[frame][band] = int(np.median(depth[frame][mask])) + depth_offset_mm
+    ep.segmentation["cam"], ep.depth["cam"] = seg, depth
+
+
+def test_a_pause_with_the_object_lifted_a_little_in_the_gripper_does_not_end_its_movement(synthetic):
+    """A cup lifted out of a bowl hangs 2-3 cm above the bowl's rim: too low to count as hanging in the air,
+    so it is the gripper against it that says it is still held."""
+    from spot_maniskill.video.extract import (
+        ExtractConfig,
+        gripper_touches,
+        held,
+        support_gap,
+        supported_movements,
+    )
+
+    cfg = ExtractConfig()
+    ep = load_episode(synthetic)
+    low = 14 + 3  # the fourth moving frame: lifted about 2 cm
+    assert cfg.held_gap < support_gap(ep, 0, low) < cfg.max_support_gap
+    split = [Movement(before=5, after=low), Movement(before=low, after=ep.n_frames - 1)]
+    assert not gripper_touches(ep, 0, low, cfg) and not held(ep, 0, low, cfg)
+    assert supported_movements(ep, 0, split, cfg) == split
+
+    _paint_gripper(ep, low, depth_offset_mm=-150)  # the arm passing 15 cm in front of it touches nothing
+    assert not gripper_touches(ep, 0, low, cfg)
+
+    ep = load_episode(synthetic)
+    _paint_gripper(ep, low, depth_offset_mm=5)
+    assert gripper_touches(ep, 0, low, cfg) and held(ep, 0, low, cfg)
+    assert supported_movements(ep, 0, split, cfg) == [Movement(before=5, after=ep.n_frames - 1)]
+    # at rest on the table the gripper against it does not make it held (a grasp closing, a release)
+    _paint_gripper(ep, 0, depth_offset_mm=5)
+    assert gripper_touches(ep, 0, 0, cfg) and not held(ep, 0, 0, cfg)
 
 
 def test_deviation_samples_compare_the_commanded_move_with_what_the_cameras_saw(synthetic):
@@ -242,6 +290,30 @@ def test_extract_command_writes_the_dataset_and_its_report(synthetic, tmp_path):
     assert transition.moved_id == 0
     (sample,) = load_mde_samples(tmp_path / "ds")
     assert sample.moved_id == 0 and np.allclose(sample.transform, T_SYNTH)
+
+
+@pytest.mark.parametrize("rest_s, n_true", [(1.0, 1), (5.0, 2)])
+def test_a_long_rest_inside_a_commanded_move_splits_it_into_two_true_moves(
+    synthetic, tmp_path, rest_s, n_true
+):
+    """A grasp that nudges the object 2 cm, a rest, then the retried grasp that carries it: two movements in
+    the video when the rest is long (the executor's retry), one when it is a pause in the gripper."""
+    from spot_maniskill.video.evaluate import true_moves
+    from spot_maniskill.video.rig import CommandedMove, save_robot_log
+
+    folder = tmp_path / "ep"
+    shutil.copytree(synthetic, folder)
+    fps = 10.0
+    track = [0.0] * 10 + list(np.linspace(0.0, 0.02, 5)) + [0.02] * int(rest_s * fps)
+    track += list(np.linspace(0.02, 0.30, 10)) + [0.30] * 10
+    poses = np.zeros((len(track), 1, 7))
+    poses[:, 0, 0], poses[:, 0, 3] = track, 1.0
+    np.savez_compressed(folder / "ground_truth.npz", poses=poses, times=np.arange(len(track)) / fps)
+    save_robot_log(folder, [CommandedMove(0, 0, np.eye(4), 0, len(track) - 1, True, "ok")])
+    moves = true_moves(folder, {0: "red_block"})
+    assert len(moves) == n_true
+    assert sum(m["shift"] for m in moves) == pytest.approx(0.30 if n_true == 1 else 0.02 + 0.28)
+    assert moves[0]["frames"][0] == 0 and moves[-1]["frames"][1] == len(track) - 1
 
 
 def test_the_extraction_benchmark_judges_a_dataset_as_it_judges_its_recordings(synthetic, tmp_path, capsys):

@@ -3,7 +3,9 @@ extraction).
 
 A true move is an object whose pose changed over one of the demonstrator's moves (its frames, from its
 start to the end of the rest after it) by at least ``MIN_TRUE_SHIFT`` or ``MIN_TRUE_TURN_DEG`` of visible
-rotation (tilt only for dishes): the commanded object, or one it knocked along. An extracted move matches
+rotation (tilt only for dishes): the commanded object, or one it knocked along. A demonstrator's move in
+which the object came to rest for ``MIN_TRUE_REST_S`` or longer is split there into two (a grasp that
+nudged the object, a rest, the retried grasp that carried it): they are two movements in the video. An extracted move matches
 an unmatched true move of the same object whose frames overlap its own; false moves match none. The error
 of a matched move is its transform against the true one between the same two frames
 (`rigid.transform_error`: distance of the object's centre, rotation angle modulo the class's symmetry).
@@ -29,28 +31,54 @@ from spot_maniskill.video.rigid import transform_error
 
 MIN_TRUE_SHIFT = 0.01
 MIN_TRUE_TURN_DEG = 10.0
+MIN_TRUE_REST_S = 3.0
+"""Longer than the arm's pauses with the object in the gripper (under 1 s), shorter than the rest between a
+failed grasp and the executor's retry (8-10 s: the arm goes back to its observation pose first)."""
+REST_SPEED = 0.005
+"""m/s: the object's centre moves slower than this while it rests (a frame's step in the ground truth)."""
+
+
+def _rest_splits(poses: np.ndarray, times: np.ndarray, f0: int, f1: int) -> list[int]:
+    """Frames (the middle of each rest of at least ``MIN_TRUE_REST_S`` strictly inside [f0, f1]) at which
+    an object's pose track (T, 7) over a demonstrator's move is split."""
+    step = np.linalg.norm(np.diff(poses[f0 : f1 + 1, :3], axis=0), axis=1)
+    dt = np.maximum(np.diff(times[f0 : f1 + 1]), 1e-9)
+    still = np.concatenate([[True], step / dt < REST_SPEED])  # still[i]: frame f0 + i at rest
+    splits, start = [], None
+    for i, s in enumerate(np.append(still, False)):
+        if s and start is None:
+            start = i
+        elif not s and start is not None:
+            end = i - 1
+            inside = start > 0 and i <= len(still) - 1
+            if inside and times[f0 + end] - times[f0 + start] >= MIN_TRUE_REST_S:
+                splits.append(f0 + (start + end) // 2)
+            start = None
+    return splits
 
 
 def true_moves(folder: Path, classes: dict[int, str]) -> list[dict]:
     """Every object that moved over each of the demonstrator's moves, from the ground truth."""
-    poses = np.load(Path(folder) / "ground_truth.npz")["poses"]
+    with np.load(Path(folder) / "ground_truth.npz") as gt:
+        poses, times = gt["poses"], gt["times"]
     out = []
     for step in load_robot_log(folder):
-        f0, f1 = step.first, step.last
         for oid, cls in classes.items():
-            P0, P1 = se3.pose_to_matrix(poses[f0, oid]), se3.pose_to_matrix(poses[f1, oid])
-            T = P1 @ se3.invert(P0)
-            shift = float(np.linalg.norm(P1[:3, 3] - P0[:3, 3]))
-            if shift >= MIN_TRUE_SHIFT or visible_rotation_deg(T, cls) >= MIN_TRUE_TURN_DEG:
-                out.append(
-                    {
-                        "object": oid,
-                        "class": cls,
-                        "frames": [f0, f1],
-                        "commanded": oid == step.object_id,
-                        "shift": shift,
-                    }
-                )
+            bounds = [step.first, *_rest_splits(poses[:, oid], times, step.first, step.last), step.last]
+            for f0, f1 in zip(bounds[:-1], bounds[1:]):
+                P0, P1 = se3.pose_to_matrix(poses[f0, oid]), se3.pose_to_matrix(poses[f1, oid])
+                T = P1 @ se3.invert(P0)
+                shift = float(np.linalg.norm(P1[:3, 3] - P0[:3, 3]))
+                if shift >= MIN_TRUE_SHIFT or visible_rotation_deg(T, cls) >= MIN_TRUE_TURN_DEG:
+                    out.append(
+                        {
+                            "object": oid,
+                            "class": cls,
+                            "frames": [f0, f1],
+                            "commanded": oid == step.object_id,
+                            "shift": shift,
+                        }
+                    )
     return out
 
 

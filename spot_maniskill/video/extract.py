@@ -5,8 +5,8 @@
 2. Lucas-Kanade tracks per object and camera (`tracking`).
 3. Each object's speed per frame: the median 3D displacement of its tracks between consecutive frames
    (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`). A
-   rest with the object hanging in the air (``max_support_gap``: the arm paused while carrying it) does
-   not end its movement. A movement is not a move when the object's pixels seen at both its ends keep their depth
+   rest with the object held (hanging in the air, ``max_support_gap``; or lifted a little, ``held_gap``,
+   with the gripper's pixels against it: the arm paused while carrying it) does not end its movement. A movement is not a move when the object's pixels seen at both its ends keep their depth
    (``static_depth_fraction``: the arm or a block set on top hid part of a resting object, which shifts
    its visible centroid and tracks), or when its estimated transform (step 4) shifts the object by less
    than ``min_displacement`` and turns it by less than ``min_rotation_deg`` (an object whose top is
@@ -62,6 +62,17 @@ class ExtractConfig:
     """m: an object whose lowest visible point is this far above everything under it (the table top, other
     objects' points in its footprint) is held, not at rest: the arm paused while carrying it, and its
     movement goes on into the next one."""
+    held_gap: float = 0.01
+    """m: an object this far above what is under it with the gripper against it (`gripper_touches`) is
+    held as well: a cup lifted out of a bowl hangs only 2-3 cm above the bowl's rim when the arm pauses
+    between its lift and its transit."""
+    gripper_links: tuple[str, ...] = ("finger", "hand")
+    """Robot links (a substring of their names in the labels) that count as the demonstrator's gripper."""
+    touch_pixels: int = 5
+    """Gripper pixels bordering the object's mask (within ``touch_radius_px``) and within ``touch_depth``
+    of its depth there, in some camera, for the gripper to touch it."""
+    touch_radius_px: int = 3
+    touch_depth: float = 0.03
     static_depth_tolerance_mm: float = 2.0
     min_static_pixels: int = 10
     """Fewer pixels in the mask at both ends than this: no verdict from depth."""
@@ -101,6 +112,8 @@ class Episode:
     """Segment id -> object id (>= 0) or support id (< 0)."""
     meta: dict
     frame_step: int = 1
+    robot_links: dict[int, str] = field(default_factory=dict)
+    """Segment id -> robot link name, from the labels (the demonstrator's arm and gripper)."""
     """Every ``frame_step``-th recorded frame was kept: recorded frame f is frame f // frame_step here."""
     _segments_of: dict[int, list[int]] = field(default_factory=dict, repr=False)
     _points: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
@@ -186,6 +199,12 @@ def read_labels(folder: Path) -> tuple[dict[int, str], dict[int, int], dict]:
     return objects, segment_to_id, labels.get("meta", {})
 
 
+def read_robot_links(folder: Path) -> dict[int, str]:
+    """Segment id -> robot link name, from the episode's ``labels.json``."""
+    labels = json.loads((Path(folder) / "labels.json").read_text())
+    return {int(sid): lab["robot"] for sid, lab in labels["segments"].items() if "robot" in lab}
+
+
 def load_episode(folder: Path, frame_step: int = 1) -> Episode:
     """Read an episode folder; `RigError` naming the file for anything missing or inconsistent. With
     ``frame_step`` > 1 only every ``frame_step``-th frame is kept: the same recording at a lower frame rate."""
@@ -220,7 +239,18 @@ def load_episode(folder: Path, frame_step: int = 1) -> Episode:
             depth[c.uid] = depth[c.uid][::frame_step]
             segmentation[c.uid] = segmentation[c.uid][::frame_step]
         rig = Rig(rig.cameras, rig.fps / frame_step)
-    ep = Episode(folder, rig, gray, depth, segmentation, objects, segment_to_id, meta, frame_step)
+    ep = Episode(
+        folder,
+        rig,
+        gray,
+        depth,
+        segmentation,
+        objects,
+        segment_to_id,
+        meta,
+        frame_step,
+        read_robot_links(folder),
+    )
     for oid, cls in sorted(objects.items()):
         sids = [s for s, o in segment_to_id.items() if o == oid]
         if not any(np.isin(segmentation[c.uid], sids).any() for c in rig.cameras):
@@ -412,19 +442,50 @@ def support_gap(ep: Episode, oid: int, frame: int, margin: float = 0.01) -> floa
     return max(0.0, bottom - support)
 
 
-def supported_movements(ep: Episode, oid: int, found: list[Movement], max_gap: float) -> list[Movement]:
-    """``found`` with every rest in which the object hangs in the air (`support_gap` above ``max_gap``:
-    still in the gripper) joined to the movement after it; a movement ending so at the end of the episode
-    is left out."""
+def gripper_touches(ep: Episode, oid: int, frame: int, config: ExtractConfig) -> bool:
+    """Whether the gripper's pixels (``gripper_links``) border the object's mask at ``frame`` at about its
+    depth (``touch_pixels``, ``touch_radius_px``, ``touch_depth``) in some camera."""
+    ids = [s for s, name in ep.robot_links.items() if any(k in name for k in config.gripper_links)]
+    if not ids:
+        return False
+    r = config.touch_radius_px
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    for c in ep.rig.cameras:
+        obj = ep.mask(c.uid, frame, oid)
+        if not obj.any():
+            continue
+        depth = ep.depth[c.uid][frame].astype(np.float64) / 1000.0
+        near_obj = cv2.dilate(obj.astype(np.uint8), kernel).astype(bool)
+        grip = np.isin(ep.segmentation[c.uid][frame], ids) & near_obj & (depth > 0)
+        if grip.sum() < config.touch_pixels:
+            continue
+        obj_there = obj & cv2.dilate(grip.astype(np.uint8), kernel).astype(bool) & (depth > 0)
+        if obj_there.any() and abs(np.median(depth[grip]) - np.median(depth[obj_there])) < config.touch_depth:
+            return True
+    return False
+
+
+def held(ep: Episode, oid: int, frame: int, config: ExtractConfig) -> bool:
+    """Whether the object is in the demonstrator's gripper rather than at rest at ``frame``: hanging in the
+    air (`support_gap` above ``max_support_gap``), or lifted above ``held_gap`` with the gripper against it."""
+    gap = support_gap(ep, oid, frame)
+    return gap > config.max_support_gap or (gap > config.held_gap and gripper_touches(ep, oid, frame, config))
+
+
+def supported_movements(
+    ep: Episode, oid: int, found: list[Movement], config: ExtractConfig
+) -> list[Movement]:
+    """``found`` with every rest in which the object is `held` joined to the movement after it; a movement
+    ending so at the end of the episode is left out."""
     out: list[Movement] = []
-    held = False
+    still_held = False
     for mv in found:
-        if held:
+        if still_held:
             out[-1] = Movement(out[-1].before, mv.after)
         else:
             out.append(mv)
-        held = support_gap(ep, oid, mv.after) > max_gap
-    return out[:-1] if held else out
+        still_held = held(ep, oid, mv.after, config)
+    return out[:-1] if still_held else out
 
 
 def _centroid_shift(ep: Episode, oid: int, mv: Movement) -> float:
@@ -452,7 +513,7 @@ def analyse_episode(ep: Episode, config: ExtractConfig | None = None) -> Analysi
     for oid in sorted(ep.objects):
         speeds[oid] = speed = object_speed(ep, oid, tracks[oid])
         found_here = movements(speed, ep.rig.fps, config.periods)
-        for mv in supported_movements(ep, oid, found_here, config.max_support_gap):
+        for mv in supported_movements(ep, oid, found_here, config):
             still, n = unchanged_depth_fraction(
                 ep, oid, mv.before, mv.after, config.static_depth_tolerance_mm
             )
