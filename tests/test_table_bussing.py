@@ -136,6 +136,58 @@ def test_fingers_near_a_cup_lip_do_not_kick_it(contact_offset, kicked):
     assert (moved > 0.01) if kicked else (moved < 0.001), f"cup moved {moved * 1000:.1f} mm"
 
 
+SEVEN_HIGH_TOWER = (  # plates, bowls, cups on the reference plate, at their rest heights (`layout_towers`)
+    (0.12403, 0.15793, 0.015, 0.99996, 0.0, 0.0, 0.0086),
+    (0.12403, 0.15793, 0.03901, -0.90132, 0.0, 0.0, 0.43314),
+    (0.12403, 0.15793, 0.06302, 0.99444, 0.0, 0.0, 0.10532),
+    (0.12403, 0.15793, 0.08702, -0.6605, 0.0, 0.0, 0.75083),
+    (0.12403, 0.15793, 0.12098, 0.85156, 0.0, 0.0, 0.52425),
+    (0.12403, 0.15793, 0.13748, -0.90903, 0.0, 0.0, 0.41672),
+    (0.12403, 0.15793, 0.18624, -0.12989, 0.0, 0.0, 0.99153),
+)
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("contact_offset, at_rest", [(None, True), (0.005, False)])
+def test_a_seven_high_tower_comes_to_rest(contact_offset, at_rest):
+    """The goal of seven dishes, every one stacked on the reference plate, is static after 4 s with the arm
+    held still at the task's contact offset; at 5 mm its top cup is still rocking."""
+    classes = VARIANTS["seven_dishes"]
+    objects = [
+        SceneObject(i, c, tableware.TABLEWARE[c].size, p)
+        for i, (c, p) in enumerate(zip(classes, SEVEN_HIGH_TOWER))
+    ]
+    sim = (
+        {} if contact_offset is None else {"sim_config": {"scene_config": {"contact_offset": contact_offset}}}
+    )
+    e = gym.make(
+        ENV_ID,
+        variant="seven_dishes",
+        obs_mode="state",
+        control_mode="pd_joint_pos",
+        sim_backend="cpu",
+        render_backend="none",
+        **sim,
+    )
+    try:
+        e.reset(
+            seed=0,
+            options={
+                "scene": Scene(ENV_ID, tuple(objects), {"type": "stack_on_reference", "reference": 0}, {})
+            },
+        )
+        base = e.unwrapped
+        hold = torch.cat([base.agent.robot.get_qpos()[0, :7], torch.ones(1)])
+        for _ in range(80):  # 4 s
+            e.step(hold[None])
+        info = base.evaluate()
+    finally:
+        e.close()
+    assert bool(info["objects_on_reference"][0] == 6)
+    assert bool(info["is_static"][0]) == at_rest
+    assert bool(info["success"][0]) == at_rest
+
+
 @pytest.mark.sim
 def test_reset_is_deterministic_by_seed(env):
     base = env.unwrapped

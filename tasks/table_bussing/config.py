@@ -54,10 +54,11 @@ class TableBussingConfig:
     """m/s. A plate resting on a bowl's rim with something on it holds its pose to 0.07 mm but its speed
     oscillates up to 38 mm/s, so the blocks' 1 cm/s would make success flicker."""
     static_ang_thresh: float = 0.5
-    contact_offset: float = 0.005
+    contact_offset: float = 0.0075
     """m. PhysX's contact offset per shape (ManiSkill's default is 2 cm). Two shapes generate contacts once their
-    offsets overlap, so at 2 cm a finger descending 1.4 cm inside a cup's 4 mm lip, touching nothing, can kick
-    the cup sideways and tilt it; at 1 cm and below that contact does not arise."""
+    offsets overlap, so from 1.25 cm up a finger descending 1.4 cm inside a cup's 4 mm lip, touching nothing,
+    kicks the cup sideways and tilts it; at 1 cm and below that contact does not arise. At 5 mm a seven-high
+    tower of dishes no longer comes to rest (its top cup rocks), so the offset sits between the two."""
     park_spacing: float = 0.25
     """Build-time (pre-reset) positions: a row at y = park_y spaced this far apart."""
     park_y: float = 1.0
