@@ -160,7 +160,7 @@ def test_a_pause_with_the_object_lifted_a_little_in_the_gripper_does_not_end_its
     low = 14 + 3  # the fourth moving frame: lifted about 2 cm
     assert cfg.held_gap < support_gap(ep, 0, low) < cfg.max_support_gap
     split = [Movement(before=5, after=low), Movement(before=low, after=ep.n_frames - 1)]
-    assert not gripper_touches(ep, 0, low, cfg) and not held(ep, 0, low, cfg)
+    assert not gripper_touches(ep, 0, low, cfg) and not held(ep, 0, (low, low), cfg)
     assert supported_movements(ep, 0, split, cfg) == split
 
     _paint_gripper(ep, low, depth_offset_mm=-150)  # the arm passing 15 cm in front of it touches nothing
@@ -168,11 +168,14 @@ def test_a_pause_with_the_object_lifted_a_little_in_the_gripper_does_not_end_its
 
     ep = load_episode(synthetic)
     _paint_gripper(ep, low, depth_offset_mm=5)
-    assert gripper_touches(ep, 0, low, cfg) and held(ep, 0, low, cfg)
+    assert gripper_touches(ep, 0, low, cfg) and held(ep, 0, (low, low), cfg)
     assert supported_movements(ep, 0, split, cfg) == [Movement(before=5, after=ep.n_frames - 1)]
+    # a gripper that lets go and leaves during the rest (a place) does not hold it through the rest
+    later = [Movement(before=5, after=low), Movement(before=low + 3, after=ep.n_frames - 1)]
+    assert not held(ep, 0, (low, low + 3), cfg) and supported_movements(ep, 0, later, cfg) == later
     # at rest on the table the gripper against it does not make it held (a grasp closing, a release)
     _paint_gripper(ep, 0, depth_offset_mm=5)
-    assert gripper_touches(ep, 0, 0, cfg) and not held(ep, 0, 0, cfg)
+    assert gripper_touches(ep, 0, 0, cfg) and not held(ep, 0, (0, 0), cfg)
 
 
 def test_deviation_samples_compare_the_commanded_move_with_what_the_cameras_saw(synthetic):
@@ -292,12 +295,13 @@ def test_extract_command_writes_the_dataset_and_its_report(synthetic, tmp_path):
     assert sample.moved_id == 0 and np.allclose(sample.transform, T_SYNTH)
 
 
-@pytest.mark.parametrize("rest_s, n_true", [(1.0, 1), (5.0, 2)])
+@pytest.mark.parametrize("rest_s, lift, n_true", [(1.0, 0.0, 1), (5.0, 0.0, 2), (5.0, 0.08, 1)])
 def test_a_long_rest_inside_a_commanded_move_splits_it_into_two_true_moves(
-    synthetic, tmp_path, rest_s, n_true
+    synthetic, tmp_path, rest_s, lift, n_true
 ):
     """A grasp that nudges the object 2 cm, a rest, then the retried grasp that carries it: two movements in
-    the video when the rest is long (the executor's retry), one when it is a pause in the gripper."""
+    the video when the rest is long (the executor's retry), one when it is short or the object rests
+    lifted 8 cm (held in the air)."""
     from spot_maniskill.video.evaluate import true_moves
     from spot_maniskill.video.rig import CommandedMove, save_robot_log
 
@@ -308,6 +312,7 @@ def test_a_long_rest_inside_a_commanded_move_splits_it_into_two_true_moves(
     track += list(np.linspace(0.02, 0.30, 10)) + [0.30] * 10
     poses = np.zeros((len(track), 1, 7))
     poses[:, 0, 0], poses[:, 0, 3] = track, 1.0
+    poses[15 : 15 + int(rest_s * fps), 0, 2] = lift
     np.savez_compressed(folder / "ground_truth.npz", poses=poses, times=np.arange(len(track)) / fps)
     save_robot_log(folder, [CommandedMove(0, 0, np.eye(4), 0, len(track) - 1, True, "ok")])
     moves = true_moves(folder, {0: "red_block"})

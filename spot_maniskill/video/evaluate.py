@@ -4,8 +4,9 @@ extraction).
 A true move is an object whose pose changed over one of the demonstrator's moves (its frames, from its
 start to the end of the rest after it) by at least ``MIN_TRUE_SHIFT`` or ``MIN_TRUE_TURN_DEG`` of visible
 rotation (tilt only for dishes): the commanded object, or one it knocked along. A demonstrator's move in
-which the object came to rest for ``MIN_TRUE_REST_S`` or longer is split there into two (a grasp that
-nudged the object, a rest, the retried grasp that carried it): they are two movements in the video. An extracted move matches
+which the object came to rest for ``MIN_TRUE_REST_S`` or longer at about the height it started from
+(``REST_HEIGHT``) is split there into two (a grasp that nudged the object, a rest, the retried grasp that
+carried it): they are two movements in the video. A rest higher up is the object held in the air. An extracted move matches
 an unmatched true move of the same object whose frames overlap its own; false moves match none. The error
 of a matched move is its transform against the true one between the same two frames
 (`rigid.transform_error`: distance of the object's centre, rotation angle modulo the class's symmetry).
@@ -36,11 +37,15 @@ MIN_TRUE_REST_S = 3.0
 failed grasp and the executor's retry (8-10 s: the arm goes back to its observation pose first)."""
 REST_SPEED = 0.005
 """m/s: the object's centre moves slower than this while it rests (a frame's step in the ground truth)."""
+REST_HEIGHT = 0.03
+"""m: a rest splits a move only with the object's centre within this of its height at the move's start;
+held after the lift it is at least the executor's 8 cm lift higher (`ExecutorConfig.min_lift`)."""
 
 
 def _rest_splits(poses: np.ndarray, times: np.ndarray, f0: int, f1: int) -> list[int]:
-    """Frames (the middle of each rest of at least ``MIN_TRUE_REST_S`` strictly inside [f0, f1]) at which
-    an object's pose track (T, 7) over a demonstrator's move is split."""
+    """Frames (the middle of each rest of at least ``MIN_TRUE_REST_S`` strictly inside [f0, f1], within
+    ``REST_HEIGHT`` of the start's height) at which an object's pose track (T, 7) over a demonstrator's move
+    is split."""
     step = np.linalg.norm(np.diff(poses[f0 : f1 + 1, :3], axis=0), axis=1)
     dt = np.maximum(np.diff(times[f0 : f1 + 1]), 1e-9)
     still = np.concatenate([[True], step / dt < REST_SPEED])  # still[i]: frame f0 + i at rest
@@ -51,7 +56,8 @@ def _rest_splits(poses: np.ndarray, times: np.ndarray, f0: int, f1: int) -> list
         elif not s and start is not None:
             end = i - 1
             inside = start > 0 and i <= len(still) - 1
-            if inside and times[f0 + end] - times[f0 + start] >= MIN_TRUE_REST_S:
+            low = abs(poses[f0 + start, 2] - poses[f0, 2]) < REST_HEIGHT
+            if inside and low and times[f0 + end] - times[f0 + start] >= MIN_TRUE_REST_S:
                 splits.append(f0 + (start + end) // 2)
             start = None
     return splits

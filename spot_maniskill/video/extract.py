@@ -73,6 +73,9 @@ class ExtractConfig:
     of its depth there, in some camera, for the gripper to touch it."""
     touch_radius_px: int = 3
     touch_depth: float = 0.03
+    touch_fraction: float = 0.8
+    """Fraction of a rest's frames in which the gripper must touch an object lifted above ``held_gap``
+    for it to be held through the rest."""
     static_depth_tolerance_mm: float = 2.0
     min_static_pixels: int = 10
     """Fewer pixels in the mask at both ends than this: no verdict from depth."""
@@ -465,27 +468,43 @@ def gripper_touches(ep: Episode, oid: int, frame: int, config: ExtractConfig) ->
     return False
 
 
-def held(ep: Episode, oid: int, frame: int, config: ExtractConfig) -> bool:
-    """Whether the object is in the demonstrator's gripper rather than at rest at ``frame``: hanging in the
-    air (`support_gap` above ``max_support_gap``), or lifted above ``held_gap`` with the gripper against it."""
-    gap = support_gap(ep, oid, frame)
-    return gap > config.max_support_gap or (gap > config.held_gap and gripper_touches(ep, oid, frame, config))
+def held(ep: Episode, oid: int, rest: tuple[int, int], config: ExtractConfig) -> bool:
+    """Whether the object is in the demonstrator's gripper rather than at rest over the frames ``rest``
+    (first, last): hanging in the air at the first (`support_gap` above ``max_support_gap``), or lifted
+    above ``held_gap`` with the gripper against it through the rest (``touch_fraction`` of its frames; after
+    a place the gripper lets go and leaves)."""
+    first, last = rest
+    gap = support_gap(ep, oid, first)
+    if gap > config.max_support_gap:
+        return True
+    if gap <= config.held_gap:
+        return False
+    frames = range(first, max(first, last) + 1)
+    allowed_misses = int((1.0 - config.touch_fraction) * len(frames))
+    misses = 0
+    for f in frames:
+        if not gripper_touches(ep, oid, f, config):
+            misses += 1
+            if misses > allowed_misses:
+                return False
+    return True
 
 
 def supported_movements(
     ep: Episode, oid: int, found: list[Movement], config: ExtractConfig
 ) -> list[Movement]:
-    """``found`` with every rest in which the object is `held` joined to the movement after it; a movement
-    ending so at the end of the episode is left out."""
+    """``found`` with every rest in which the object is `held` (from the frame that ends a movement to the
+    one that starts the next, or the episode's end) joined to the movement after it; a movement ending so
+    at the end of the episode is left out."""
     out: list[Movement] = []
-    still_held = False
-    for mv in found:
-        if still_held:
+    for i, mv in enumerate(found):
+        if i > 0 and held(ep, oid, (found[i - 1].after, mv.before), config):
             out[-1] = Movement(out[-1].before, mv.after)
         else:
             out.append(mv)
-        still_held = held(ep, oid, mv.after, config)
-    return out[:-1] if still_held else out
+    if found and held(ep, oid, (found[-1].after, ep.n_frames - 1), config):
+        out.pop()
+    return out
 
 
 def _centroid_shift(ep: Episode, oid: int, mv: Movement) -> float:
