@@ -97,6 +97,32 @@ KICK_ACTION = [-0.05499, 0.47663, 0.11313, -2.14328, -0.10229, 2.61493, 2.42651,
 KICK_CUP_POSE = (-0.08389, 0.03395, 0.0425, -0.1974, 0.0, 0.0, 0.98032)
 
 
+def _env_at_scene(variant: str, poses, contact_offset: float | None):
+    """A state-obs env reset into the scene of ``variant``'s classes at ``poses``, at ``contact_offset``
+    (None: the task's)."""
+    objects = [
+        SceneObject(i, c, tableware.TABLEWARE[c].size, p)
+        for i, (c, p) in enumerate(zip(VARIANTS[variant], poses))
+    ]
+    sim = (
+        {} if contact_offset is None else {"sim_config": {"scene_config": {"contact_offset": contact_offset}}}
+    )
+    e = gym.make(
+        ENV_ID,
+        variant=variant,
+        obs_mode="state",
+        control_mode="pd_joint_pos",
+        sim_backend="cpu",
+        render_backend="none",
+        **sim,
+    )
+    e.reset(
+        seed=0,
+        options={"scene": Scene(ENV_ID, tuple(objects), {"type": "stack_on_reference", "reference": 0}, {})},
+    )
+    return e
+
+
 @pytest.mark.sim
 @pytest.mark.parametrize("contact_offset, kicked", [(None, False), (0.02, True)])
 def test_fingers_near_a_cup_lip_do_not_kick_it(contact_offset, kicked):
@@ -108,23 +134,8 @@ def test_fingers_near_a_cup_lip_do_not_kick_it(contact_offset, kicked):
         (-0.2, 0.2, 0.0325, 1, 0, 0, 0),
         KICK_CUP_POSE,
     ]
-    objects = [
-        SceneObject(i, c, tableware.TABLEWARE[c].size, p)
-        for i, (c, p) in enumerate(zip(VARIANTS["two_plates"], poses))
-    ]
-    sim = (
-        {} if contact_offset is None else {"sim_config": {"scene_config": {"contact_offset": contact_offset}}}
-    )
-    e = gym.make(
-        ENV_ID, obs_mode="state", control_mode="pd_joint_pos", sim_backend="cpu", render_backend="none", **sim
-    )
+    e = _env_at_scene("two_plates", poses, contact_offset)
     try:
-        e.reset(
-            seed=0,
-            options={
-                "scene": Scene(ENV_ID, tuple(objects), {"type": "stack_on_reference", "reference": 0}, {})
-            },
-        )
         base = e.unwrapped
         base.agent.robot.set_qpos(torch.tensor([KICK_QPOS]))
         start = base.object_poses()[0, 3, :3].clone()
@@ -152,30 +163,8 @@ SEVEN_HIGH_TOWER = (  # plates, bowls, cups on the reference plate, at their res
 def test_a_seven_high_tower_comes_to_rest(contact_offset, at_rest):
     """The goal of seven dishes, every one stacked on the reference plate, is static after 4 s with the arm
     held still at the task's contact offset; at 5 mm its top cup is still rocking."""
-    classes = VARIANTS["seven_dishes"]
-    objects = [
-        SceneObject(i, c, tableware.TABLEWARE[c].size, p)
-        for i, (c, p) in enumerate(zip(classes, SEVEN_HIGH_TOWER))
-    ]
-    sim = (
-        {} if contact_offset is None else {"sim_config": {"scene_config": {"contact_offset": contact_offset}}}
-    )
-    e = gym.make(
-        ENV_ID,
-        variant="seven_dishes",
-        obs_mode="state",
-        control_mode="pd_joint_pos",
-        sim_backend="cpu",
-        render_backend="none",
-        **sim,
-    )
+    e = _env_at_scene("seven_dishes", SEVEN_HIGH_TOWER, contact_offset)
     try:
-        e.reset(
-            seed=0,
-            options={
-                "scene": Scene(ENV_ID, tuple(objects), {"type": "stack_on_reference", "reference": 0}, {})
-            },
-        )
         base = e.unwrapped
         hold = torch.cat([base.agent.robot.get_qpos()[0, :7], torch.ones(1)])
         for _ in range(80):  # 4 s
