@@ -51,6 +51,17 @@ def rot_z(yaw: np.ndarray | float) -> np.ndarray:
     return R
 
 
+def rot_x(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about the x axis (e.g. a gripper's ortho axis, in its own frame)."""
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros((*angle.shape, 3, 3))
+    R[..., 1, 1], R[..., 1, 2] = c, -s
+    R[..., 2, 1], R[..., 2, 2] = s, c
+    R[..., 0, 0] = 1.0
+    return R
+
+
 def rot_y(angle: np.ndarray | float) -> np.ndarray:
     """Rotation matrices (..., 3, 3) about the y axis (e.g. a gripper's closing axis, in its own frame)."""
     angle = np.asarray(angle, dtype=np.float64)

@@ -31,6 +31,15 @@ def test_yaw_about_keeps_centre_and_inverts():
     np.testing.assert_allclose(se3.yaw_quat(0.7), se3.matrix_to_quat(se3.rot_z(0.7)), atol=1e-12)
 
 
+@pytest.mark.parametrize("rot, axis", [(se3.rot_x, 0), (se3.rot_y, 1), (se3.rot_z, 2)])
+def test_axis_rotations_turn_right_handed_about_their_axis(rot, axis):
+    R = rot(np.pi / 2)
+    e = np.eye(3)
+    np.testing.assert_allclose(R @ e[axis], e[axis], atol=1e-12)
+    np.testing.assert_allclose(R @ e[(axis + 1) % 3], e[(axis + 2) % 3], atol=1e-12)
+    np.testing.assert_allclose(rot(np.array([0.3, -1.2])) @ rot(np.array([-0.3, 1.2])), [e, e], atol=1e-12)
+
+
 def _cloud():
     pts = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0, 0.05], [0.01, 0, 0.05]], dtype=np.float32)
     return SegmentedCloud(pts, np.array([TABLE_ID, TABLE_ID, 0, 0]), {0: "red_block", 1: "blue_block"})

@@ -1,6 +1,7 @@
 """Plan execution: point-cloud grasps, one pick-and-place step with the motion planner, failure reports,
 closed-loop replanning, SPOT as a step-by-step policy. Simulator poses are read only to judge."""
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -487,6 +488,23 @@ def test_unreachable_step_is_reported_not_raised(env, executor):
     assert r.candidates_tried == 4 * passes and len(r.grasp["failed_segments"]) == 4 * passes
     r = execute_step(env, cloud.select(cloud.object_ids != RED), RED, T, executor=executor)
     assert not r.ok and r.reason == "no_points"
+
+
+def test_a_path_that_dips_below_both_ends_is_refused(env, executor):
+    """The motion planner does not see the table: a planned path whose TCP goes further below both its start
+    and its target than `ExecutorConfig.max_dip` is refused; one that stays level is not."""
+    env.reset(seed=0)
+    q = executor.qpos()
+    low = q.copy()
+    low[1] += 0.4  # the shoulder leans forward: the hand goes down and out
+    assert executor.motion.tcp_pose(low)[2, 3] < executor.motion.tcp_pose(q)[2, 3] - 0.05
+    there_and_back = {"position": np.stack([q[:7], low[:7], q[:7]])}
+    target = executor.motion.tcp_pose(q)
+    assert executor.dips(there_and_back, q, target)
+    assert not executor.dips({"position": np.stack([q[:7], q[:7]])}, q, target)
+    assert not executor.dips(there_and_back, q, executor.motion.tcp_pose(low))  # ends low: no dip
+    unchecked = StepExecutor(env, dataclasses.replace(executor.config, max_dip=None))
+    assert not unchecked.dips(there_and_back, q, target)
 
 
 @pytest.mark.sim

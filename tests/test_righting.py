@@ -80,28 +80,36 @@ def test_upright_dishes_are_not_lying(spec):
     assert estimate_lying(seen_from_above(se3.make_transform(translation=[0.0, 0.1, 0.0]), spec)) is None
 
 
-def test_the_body_grasp_closes_across_the_body_and_the_transform_stands_the_cup_on_its_foot():
+def test_the_body_grasps_close_across_the_body_and_the_transform_stands_the_cup_on_its_foot():
     config = RightingConfig()
     pose = lying_pose(1.1)
     pts = seen_from_above(pose, CUP)
     est = estimate_lying(pts, config)
-    (g,) = body_grasps(pts, est, config)
-    closing, approach = g.tcp[:3, 1], g.tcp[:3, 2]
-    assert abs(closing @ est.axis) < 1e-6 and abs(closing[2]) < 1e-6  # across the body, horizontal
+    grasps = body_grasps(pts, est, config)
+    assert [g.info["roll_deg"] for g in grasps] == list(config.rolls_deg) and config.rolls_deg[0] == 0.0
     s = config.body_fraction * est.length
     r = CUP.base_radius + (CUP.outer_radius - CUP.base_radius) * s / (CUP.height - CUP.lip_height)
-    assert abs(g.width - 2 * r) < 0.004
     on_axis = pose[:3, 3] + s * pose[:3, 2]
-    assert np.linalg.norm(g.tcp[:3, 3] - on_axis) < 0.006
-    assert approach[2] < -0.9  # from above
+    for g, roll in zip(grasps, config.rolls_deg):
+        closing, approach = g.tcp[:3, 1], g.tcp[:3, 2]
+        assert abs(closing @ est.axis) < 1e-6  # across the body
+        assert abs(abs(closing @ est.up) - np.sin(np.deg2rad(abs(roll)))) < 1e-6  # rolled about the axis
+        assert roll != 0.0 or abs(closing[2]) < 1e-6  # the unrolled grasp closes horizontally
+        assert abs(g.width - 2 * r) < 0.004
+        assert np.linalg.norm(g.tcp[:3, 3] - on_axis) < 0.006
+        expected = np.cos(np.deg2rad(roll)) * np.cos(np.deg2rad(config.lean_deg))
+        assert abs(approach @ -est.up - expected) < 1e-6  # down onto the body, rolled and leaned
+        assert approach[2] < -0.7  # from above
     for k, U in enumerate(upright_transforms(est, ROBOT_XY, config)):
         after = U @ pose
         assert after[2, 2] > np.cos(np.deg2rad(3.0))  # upright
         assert abs(after[2, 3] - (est.support_z + config.drop)) < 0.006  # the foot just above the support
-        place = U @ g.tcp
-        assert abs(place[2, 2]) < np.sin(np.deg2rad(config.lean_deg) + 0.05)  # the hand nearly horizontal
-        if k == 0:  # the fingers point away from the robot
+        for g in grasps:
+            place = U @ g.tcp
+            assert abs(place[2, 2]) < np.sin(np.deg2rad(config.lean_deg) + 0.05)  # the hand nearly horizontal
+        if k == 0:  # the unrolled grasp's fingers point away from the robot
             away = after[:2, 3] - ROBOT_XY
+            place = U @ grasps[0].tcp
             assert place[:2, 2] @ away / np.linalg.norm(away) > 0.95
 
 

@@ -84,6 +84,14 @@ class ExecutorConfig:
     its bowl)."""
     transit_slowdown: int = 1
     """The same for the transit with the object held (a cup held by its lip slips out when swung fast)."""
+    turn_clearance: float = 0.01
+    """A dish set upright (`right_lying`) is lifted until it would clear the table by this however it turned
+    about the TCP: the transit turns it upright."""
+    max_dip: float | None = 0.01
+    """A planned path whose TCP goes more than this (m) below both its start and its target is refused and
+    the segment's next method tried: RRT-Connect paths wander in joint space, and the motion planner does
+    not see the table (a lying cup's transit to upright was planned 3.8 cm below it and dragged the cup
+    along the table). None: no check."""
     transit_clearance: float = 0.04
     """At the end of the transit the held object's bottom clears the highest other object near the
     pick -> place corridor by this (mplib checks the path against all obstacle points)."""
@@ -329,9 +337,22 @@ class StepExecutor:
             return res
         for method in seg.methods:
             res = self.motion.plan_pose(seg.target, qpos, method, obstacles, seg.attach)
-            if res is not None:
+            if res is not None and not self.dips(res, qpos, seg.target):
                 return slowed(res, seg.slowdown)
         return None
+
+    def dips(self, result: dict, qpos: np.ndarray, target: np.ndarray) -> bool:
+        """Whether the planned path's TCP goes more than `ExecutorConfig.max_dip` below both its start
+        (``qpos``) and ``target`` (forward kinematics of every waypoint)."""
+        if self.config.max_dip is None:
+            return False
+        q = np.array(qpos, dtype=np.float64, copy=True)
+        floor = min(self.motion.tcp_pose(q)[2, 3], target[2, 3]) - self.config.max_dip
+        for waypoint in result["position"]:
+            q[:7] = waypoint
+            if self.motion.tcp_pose(q)[2, 3] < floor:
+                return True
+        return False
 
     # --- actions --------------------------------------------------------------------------------------------
     def follow(self, result: dict) -> Actions:
@@ -519,6 +540,8 @@ class StepExecutor:
             "object_centre": chosen.object_centre,
             "place_tcp": se3.matrix_to_pose(T @ chosen.tcp),
         }
+        if chosen.kind == "body":
+            result.grasp["roll_deg"] = chosen.info["roll_deg"]
 
         failure = None
         for seg in segments:
@@ -623,6 +646,9 @@ class StepExecutor:
         # lift straight up over everything near the corridor, so the transit cannot scrape a shelf wall
         # with the held object (which then slips along the fingers)
         lift_z = max(g.tcp[2, 3] + cfg.min_lift, clear_z)
+        if g.kind == "body":  # turned upright in the transit: no point of the dish may reach the table
+            reach = float(np.linalg.norm(pts - g.tcp[:3, 3], axis=1).max())
+            lift_z = max(lift_z, float(pts[:, 2].min()) + reach + cfg.turn_clearance)
         transit_z = max(place[2, 3] + cfg.pregrasp_height, lift_z)
         checked = not cfg.unchecked_descents
         opening = self.preshape_opening(g)

@@ -13,8 +13,9 @@ again from the new observation. Three pieces:
   The open end is the higher one: the lip is wider than the foot, so the axis of a dish resting on its
   flare rises towards the lip.
 - `body_grasps`: the fingers close across the body at ``body_fraction`` of its length from the foot, the
-  approach square to the axis and leaned by ``lean_deg`` (the palm clear of the wider lip end), the TCP
-  ``axis_offset`` from the axis (the pads reach past the widest line of the section).
+  approach square to the axis, turned about it by each of ``rolls_deg`` and leaned by ``lean_deg`` (the
+  palm clear of the wider lip end), the TCP ``axis_offset`` from the axis (the pads reach past the widest
+  line of the section).
 - `upright_transforms`: the rigid transforms that take the dish from where it lies to upright, its foot
   ``drop`` above the lowest point seen (the support it lies on), centred where its middle was, turned so
   the fingers point away from the robot (the hand is horizontal then; ``yaws_deg`` are the alternatives).
@@ -56,6 +57,12 @@ class RightingConfig:
     """The grasp is turned by this about its closing axis, the palm's edge over the wider (lip) end rising:
     square to the axis, the palm (3.7 cm above the TCP, 6.3 cm wide along the axis) would press on a cup's
     body 3 cm further towards the lip, where it is 6 mm wider."""
+    rolls_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 35.0, -35.0)
+    """Turns of the grasp about the dish's axis, the approach tilted sideways from straight down, in the
+    order tried: the section is round, so each closes across the same diameter and the palm keeps its
+    clearance; the arm reaches some lying cups only tilted (far from the robot, or with the lip towards it).
+    The lower finger comes nearer the table the further the turn: at 35 deg its pad's centre passes about
+    1.5 cm above it on a cup."""
     slice_half_width: float = 0.008
     """Points within this (m, along the axis) of a cross-section give its circle fit."""
     section_fractions: tuple[float, float] = (0.25, 0.6)
@@ -177,8 +184,8 @@ def _frame(x: np.ndarray, z: np.ndarray, origin: np.ndarray) -> np.ndarray:
 def body_grasps(
     points: np.ndarray, est: LyingEstimate, config: RightingConfig = RightingConfig()
 ) -> list[Grasp]:
-    """The grasp across the body of a lying dish (its 180 deg twin comes from `Grasp.flipped`). Raises
-    `GraspError` when the section is wider than the open gripper."""
+    """The grasps across the body of a lying dish, one per ``rolls_deg`` (their 180 deg twins come from
+    `Grasp.flipped`). Raises `GraspError` when the section is wider than the open gripper."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     s = (points - est.foot) @ est.axis
     at = config.body_fraction * est.length
@@ -191,23 +198,25 @@ def body_grasps(
     width = 2.0 * radius
     if width + config.width_clearance > GRIPPER_MAX_OPENING:
         raise GraspError(f"lying dish {width:.3f} m across, wider than the open gripper")
-    # TCP axes: ortho along the dish's axis, closing across it, approaching down onto it, then leaned
-    tcp = se3.make_transform(
-        np.stack([est.axis, side, -est.up], axis=1), centre + config.axis_offset * est.up
+    # TCP axes: ortho along the dish's axis, closing across it, approaching down onto it; rolled about the
+    # axis, offset along the approach, then leaned
+    on_axis = se3.make_transform(np.stack([est.axis, side, -est.up], axis=1), centre)
+    offset_and_lean = se3.make_transform(translation=[0.0, 0.0, -config.axis_offset]) @ se3.make_transform(
+        se3.rot_y(np.deg2rad(config.lean_deg))
     )
-    tcp = tcp @ se3.make_transform(se3.rot_y(np.deg2rad(config.lean_deg)))
     middle = est.foot + 0.5 * est.length * est.axis
     return [
         Grasp(
-            tcp,
+            on_axis @ se3.make_transform(se3.rot_x(np.deg2rad(roll))) @ offset_and_lean,
             "body",
             float(width),
             middle,
             np.array([est.length, width, width]),
             float(points[:, 2].max()),
             float(points[:, 2].min()),
-            {"rank": 0, "lying": True},
+            {"rank": rank, "lying": True, "roll_deg": roll},
         )
+        for rank, roll in enumerate(config.rolls_deg)
     ]
 
 

@@ -1,0 +1,264 @@
+"""Setting lying cups upright across the arm's workspace: a cup laid on its side at a grid of spots and
+yaws, and the executor's righting step (`execution.righting`) run on it from its segmented cloud alone,
+for grasp variants; whether the cup ends standing on the table.
+
+    .venv/bin/python benchmarks/righting_reach.py --variants default rolls_0 rolls_0+no_dip_check \\
+        --out benchmarks/results/righting_reach
+
+Each scene is the two-bowl bussing set with the plate and both bowls stacked at the table's back corner
+(``PARK``) and the cup lying on its flare at one of ``SPOTS`` (x -20..18 cm, y -22..22 cm; 0.41 to 0.82 m
+from the robot's base), its lip pointing along one of ``YAWS_PER_SPOT`` directions (stepped 90 deg,
+offset per spot). Variants: ``default`` (table bussing's executor as shipped), ``rolls_<a>_<b>...``
+(`RightingConfig.rolls_deg`, e.g. ``rolls_0`` for the grasp square above the body only; ``m`` for a minus
+sign: ``rolls_0_25_m25``) and ``no_dip_check`` (`ExecutorConfig.max_dip` off), joined with ``+``. The simulator's pose of the cup is read for building the scene and for judging
+only: righted means the cup's axis within ``UPRIGHT_DEG`` of vertical, standing on the table.
+Writes ``rows.jsonl`` (one row per variant and pose, resumable), ``results.json`` and ``results.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import platform
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from spot_maniskill.tasks.table_bussing.tableware import CUP, TABLEWARE
+
+SPOTS = [(x, y) for x in (-0.2, -0.05, 0.1, 0.18) for y in (-0.22, 0.0, 0.22)]
+YAWS_PER_SPOT = 4
+PARK = (-0.36, 0.36)
+UPRIGHT_DEG = 5.0
+STANDING_MM = 5.0
+"""The cup's centre within this of its standing height above the table."""
+
+
+def lip_yaw(spot: int, k: int) -> float:
+    """Direction (rad, world) the lying cup's lip points at pose ``k`` of ``spot``."""
+    return 0.37 * spot + k * 2.0 * np.pi / YAWS_PER_SPOT
+
+
+def scene_dict() -> dict:
+    """The two-bowl bussing scene with the plate (id 0) and bowls stacked at ``PARK``, the cup (id 3) at the
+    first spot (it is laid down after the reset)."""
+    objects = [
+        ("plate", [*PARK, 0.11446]),
+        ("bowl", [*PARK, 0.06646]),
+        ("bowl", [*PARK, 0.0325]),
+        ("cup", [*SPOTS[0], 0.0425]),
+    ]
+    return {
+        "format": "spot-maniskill-scene/1",
+        "env_id": "SpotTableBussing-v1",
+        "objects": [
+            {"id": i, "class": c, "size": list(TABLEWARE[c].size), "pose": [*p, 1.0, 0.0, 0.0, 0.0]}
+            for i, (c, p) in enumerate(objects)
+        ],
+        "goal": {"type": "stack_on_reference", "reference": 0},
+        "meta": {"variant": "two_bowls"},
+    }
+
+
+def parse_variant(name: str) -> dict:
+    """``default``, ``rolls_<a>_<b>...`` (degrees, ``m`` for minus) and ``no_dip_check``, joined with ``+``."""
+    out: dict = {}
+    for part in name.split("+"):
+        if part == "default":
+            continue
+        if part == "no_dip_check":
+            out["max_dip"] = None
+            continue
+        try:
+            if not part.startswith("rolls_"):
+                raise ValueError
+            out["rolls_deg"] = tuple(float(a.replace("m", "-")) for a in part[6:].split("_"))
+        except ValueError:
+            raise ValueError(
+                f"--variants: unknown variant {part!r} (default, rolls_<a>_<b>... with m for minus, "
+                "no_dip_check; joined with +)"
+            ) from None
+    return out
+
+
+def run_one(env, variant: str, spot: int, k: int) -> dict:
+    import sapien
+
+    from spot_maniskill import se3
+    from spot_maniskill.execution import cheap_steps
+    from spot_maniskill.execution.drive import drive
+    from spot_maniskill.execution.executor import StepExecutor, executor_config_for
+    from spot_maniskill.observation import observe
+    from spot_maniskill.scene import Scene
+
+    settings = parse_variant(variant)
+    base = env.unwrapped
+    env.reset(
+        seed=0, options={"scene": Scene.from_dict(scene_dict(), source="righting"), "reconfigure": True}
+    )
+    config = executor_config_for(env)
+    if "max_dip" in settings:
+        config = replace(config, max_dip=settings["max_dip"])
+    if "rolls_deg" in settings:
+        config = replace(config, righting=replace(config.righting, rolls_deg=settings["rolls_deg"]))
+    executor = StepExecutor(env, config)
+    cup = 3
+    lying = se3.rot_z(lip_yaw(spot, k)) @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    base.objects[cup].set_pose(
+        sapien.Pose([*SPOTS[spot], CUP.outer_radius + 0.01], se3.matrix_to_quat(lying))
+    )
+    with cheap_steps(env):
+        for _ in range(40):
+            env.step(executor.hold_action())
+    cloud = observe(env)
+
+    def cup_pose() -> np.ndarray:
+        return se3.pose_to_matrix(base.objects[cup].pose.raw_pose[0].cpu().numpy())
+
+    start = cup_pose()
+    t0 = time.perf_counter()
+    result, _, _ = drive(env, executor.step_actions(cloud, cup, np.eye(4)))
+    with cheap_steps(env):
+        for _ in range(20):
+            env.step(executor.hold_action())
+    end = cup_pose()
+    tilt = float(np.degrees(np.arccos(np.clip(end[2, 2], -1.0, 1.0))))
+    standing = abs(end[2, 3] - CUP.height / 2) * 1000 <= STANDING_MM
+    grasp = result.grasp if isinstance(result.grasp, dict) else {}
+    return {
+        "variant": variant,
+        "spot": spot,
+        "k": k,
+        "xy": [round(float(v), 4) for v in start[:2, 3]],
+        "base_distance_m": round(float(np.hypot(start[0, 3] + 0.615, start[1, 3])), 3),
+        "lip_yaw_deg": round(float(np.degrees(np.arctan2(start[1, 2], start[0, 2]))), 1),
+        "start_tilt_deg": round(float(np.degrees(np.arccos(np.clip(start[2, 2], -1.0, 1.0)))), 1),
+        "seen_lying": executor.lying("cup", cloud.object_points(cup)) is not None,
+        "reason": result.reason,
+        "righted": bool(tilt <= UPRIGHT_DEG and standing),
+        "end_tilt_deg": round(tilt, 1),
+        "moved_mm": round(1000 * float(np.linalg.norm(end[:2, 3] - start[:2, 3])), 1),
+        "candidates_tried": result.candidates_tried,
+        "roll_deg": grasp.get("roll_deg"),
+        "failed_segments": grasp.get("failed_segments"),
+        "step_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def summarize(rows: list[dict], variants: list[str]) -> dict:
+    table = {}
+    for v in variants:
+        rs = [r for r in rows if r["variant"] == v]
+        by_x = {}
+        for spot_x in sorted({SPOTS[r["spot"]][0] for r in rs}):
+            sub = [r for r in rs if SPOTS[r["spot"]][0] == spot_x]
+            by_x[f"{spot_x:+.2f}"] = {"n": len(sub), "righted": sum(r["righted"] for r in sub)}
+        reasons: dict[str, int] = {}
+        for r in rs:
+            if not r["righted"]:
+                reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        table[v] = {
+            "n": len(rs),
+            "seen_lying": sum(r["seen_lying"] for r in rs),
+            "righted": sum(r["righted"] for r in rs),
+            "by_spot_x": by_x,
+            "failures": reasons,
+            "median_step_s": float(np.median([r["step_s"] for r in rs])) if rs else None,
+        }
+    return table
+
+
+def markdown(table: dict, header: str) -> str:
+    xs = sorted({x for per in table.values() for x in per["by_spot_x"]}, key=float)
+    lines = [
+        header,
+        "",
+        "| variant | righted | "
+        + " | ".join(f"x = {x} m" for x in xs)
+        + " | not righted: reason | median step s |",
+        "|---" * (len(xs) + 4) + "|",
+    ]
+    for v, per in table.items():
+        cells = [
+            f"{per['by_spot_x'][x]['righted']} / {per['by_spot_x'][x]['n']}" if x in per["by_spot_x"] else ""
+            for x in xs
+        ]
+        reasons = ", ".join(f"{k} {n}" for k, n in sorted(per["failures"].items(), key=lambda kv: -kv[1]))
+        lines.append(
+            f"| {v} | **{per['righted']} / {per['n']}** | " + " | ".join(cells) + f" | {reasons or '-'} | "
+            f"{per['median_step_s']:.1f} |"
+        )
+    lines += [
+        "",
+        f"Righted: the cup's axis within {UPRIGHT_DEG:.0f} deg of vertical and standing on the table after the "
+        "step (simulator pose, judging only). Columns: the spot's x (the robot's base is at x = -0.615 m).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=["default"],
+        help="default, rolls_<a>_<b>... (m: minus), no_dip_check; joined with +",
+    )
+    p.add_argument("--spots", type=int, default=len(SPOTS), help=f"spots (1-{len(SPOTS)}), from the first")
+    p.add_argument("--out", type=Path, required=True, help="folder for rows.jsonl, results.json, results.md")
+    args = p.parse_args(argv)
+    for v in args.variants:
+        try:
+            parse_variant(v)
+        except ValueError as e:
+            p.error(str(e))
+    if not 1 <= args.spots <= len(SPOTS):
+        p.error(f"--spots must be 1-{len(SPOTS)} (got {args.spots})")
+    if args.out.exists() and not args.out.is_dir():
+        p.error(f"--out {args.out} is a file, not a folder")
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    import torch
+    from tqdm import tqdm
+
+    from spot_maniskill.envs import worker_env
+
+    torch.set_num_threads(1)
+    rows_path = args.out / "rows.jsonl"
+    rows = (
+        [json.loads(line) for line in rows_path.read_text().splitlines() if line.strip()]
+        if rows_path.exists()
+        else []
+    )
+    done = {(r["variant"], r["spot"], r["k"]) for r in rows}
+    jobs = [
+        j for j in itertools.product(args.variants, range(args.spots), range(YAWS_PER_SPOT)) if j not in done
+    ]
+    env = worker_env("SpotTableBussing-v1", control_mode="pd_joint_pos")
+    t0 = time.perf_counter()
+    with rows_path.open("a") as f:
+        for variant, spot, k in tqdm(jobs, desc="righting", file=sys.stderr):
+            row = run_one(env, variant, spot, k)
+            rows.append(row)
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+    rows = [r for r in rows if r["variant"] in args.variants and r["spot"] < args.spots]
+    table = summarize(rows, args.variants)
+    header = (
+        f"## Righting lying cups ({args.spots} spots x {YAWS_PER_SPOT} lip directions)\n\n"
+        f"{platform.machine()}, 1 process; wall {(time.perf_counter() - t0) / 60:.1f} min (this invocation)"
+    )
+    (args.out / "results.json").write_text(json.dumps({"table": table, "rows": len(rows)}, indent=1))
+    (args.out / "results.md").write_text(markdown(table, header))
+    print(markdown(table, header))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
