@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import platform
 import sys
 import time
@@ -219,39 +218,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spots", type=int, default=len(SPOTS), help=f"spots per support (1-{len(SPOTS)})")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
-    for v in args.variants:
-        try:
-            parse_variant(v)
-        except ValueError as e:
-            p.error(str(e))
     if not 1 <= args.spots <= len(SPOTS):
         p.error(f"--spots must be 1-{len(SPOTS)} (got {args.spots})")
-    if args.out.exists() and not args.out.is_dir():
-        p.error(f"--out {args.out} is a file, not a folder")
-    args.out.mkdir(parents=True, exist_ok=True)
 
     import torch
-    from tqdm import tqdm
 
+    from spot_maniskill.benchmark import grid_output, run_serially, write_grid_results
     from spot_maniskill.envs import worker_env
 
+    grid_output(p, args.out, args.variants, parse_variant)
     torch.set_num_threads(1)
-    rows_path = args.out / "rows.jsonl"
-    rows = (
-        [json.loads(line) for line in rows_path.read_text().splitlines() if line.strip()]
-        if rows_path.exists()
-        else []
-    )
-    done = {(r["variant"], r["support"], r["spot"]) for r in rows}
-    jobs = [j for j in itertools.product(args.variants, args.supports, range(args.spots)) if j not in done]
     env = worker_env("SpotTableBussing-v1", control_mode="pd_joint_pos")
     t0 = time.perf_counter()
-    with rows_path.open("a") as f:
-        for variant, support, spot in tqdm(jobs, desc="plate pinches", file=sys.stderr):
-            row = run_one(env, variant, support, spot)
-            rows.append(row)
-            f.write(json.dumps(row) + "\n")
-            f.flush()
+    rows = run_serially(
+        args.out / "rows.jsonl",
+        list(itertools.product(args.variants, args.supports, range(args.spots))),
+        lambda r: (r["variant"], r["support"], r["spot"]),
+        lambda variant, support, spot: run_one(env, variant, support, spot),
+        "plate pinches",
+    )
     rows = [
         r
         for r in rows
@@ -262,9 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         f"## Plate rim pinches by support ({args.spots} spots each)\n\n"
         f"{platform.machine()}, 1 process; wall {(time.perf_counter() - t0) / 60:.1f} min (this invocation)"
     )
-    (args.out / "results.json").write_text(json.dumps({"table": table, "rows": len(rows)}, indent=1))
-    (args.out / "results.md").write_text(markdown(table, header))
-    print(markdown(table, header))
+    write_grid_results(args.out, table, markdown(table, header), len(rows))
     return 0
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import platform
 import sys
 import time
@@ -213,50 +212,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spots", type=int, default=len(SPOTS), help=f"spots (1-{len(SPOTS)}), from the first")
     p.add_argument("--out", type=Path, required=True, help="folder for rows.jsonl, results.json, results.md")
     args = p.parse_args(argv)
-    for v in args.variants:
-        try:
-            parse_variant(v)
-        except ValueError as e:
-            p.error(str(e))
     if not 1 <= args.spots <= len(SPOTS):
         p.error(f"--spots must be 1-{len(SPOTS)} (got {args.spots})")
-    if args.out.exists() and not args.out.is_dir():
-        p.error(f"--out {args.out} is a file, not a folder")
-    args.out.mkdir(parents=True, exist_ok=True)
 
     import torch
-    from tqdm import tqdm
 
+    from spot_maniskill.benchmark import grid_output, run_serially, write_grid_results
     from spot_maniskill.envs import worker_env
 
+    grid_output(p, args.out, args.variants, parse_variant)
     torch.set_num_threads(1)
-    rows_path = args.out / "rows.jsonl"
-    rows = (
-        [json.loads(line) for line in rows_path.read_text().splitlines() if line.strip()]
-        if rows_path.exists()
-        else []
-    )
-    done = {(r["variant"], r["spot"], r["k"]) for r in rows}
-    jobs = [
-        j for j in itertools.product(args.variants, range(args.spots), range(YAWS_PER_SPOT)) if j not in done
-    ]
     env = worker_env("SpotTableBussing-v1", control_mode="pd_joint_pos")
     t0 = time.perf_counter()
-    with rows_path.open("a") as f:
-        for variant, spot, k in tqdm(jobs, desc="righting", file=sys.stderr):
-            row = run_one(env, variant, spot, k)
-            rows.append(row)
-            f.write(json.dumps(row) + "\n")
-            f.flush()
+    rows = run_serially(
+        args.out / "rows.jsonl",
+        list(itertools.product(args.variants, range(args.spots), range(YAWS_PER_SPOT))),
+        lambda r: (r["variant"], r["spot"], r["k"]),
+        lambda variant, spot, k: run_one(env, variant, spot, k),
+        "righting",
+    )
     rows = [r for r in rows if r["variant"] in args.variants and r["spot"] < args.spots]
     table = summarize(rows, args.variants)
     header = (
         f"## Righting lying cups ({args.spots} spots x {YAWS_PER_SPOT} lip directions)\n\n"
         f"{platform.machine()}, 1 process; wall {(time.perf_counter() - t0) / 60:.1f} min (this invocation)"
     )
-    (args.out / "results.json").write_text(json.dumps({"table": table, "rows": len(rows)}, indent=1))
-    (args.out / "results.md").write_text(markdown(table, header))
-    print(markdown(table, header))
+    write_grid_results(args.out, table, markdown(table, header), len(rows))
     return 0
 
 

@@ -33,9 +33,11 @@ import json
 import os
 import platform
 import signal
+import sys
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -300,6 +302,48 @@ def append_row(f, row: dict) -> None:
     f.write(json.dumps(row, default=str) + "\n")
     f.flush()
     os.fsync(f.fileno())
+
+
+def grid_output(
+    parser: argparse.ArgumentParser, out: Path, variants: list[str], parse_variant: Callable[[str], dict]
+) -> Path:
+    """``out`` made as a results folder once every variant name parses (``parse_variant`` raises ValueError
+    naming the flag); otherwise the parser's error (exit 2), as when ``out`` is a file."""
+    for v in variants:
+        try:
+            parse_variant(v)
+        except ValueError as e:
+            parser.error(str(e))
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out} is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def write_grid_results(out: Path, table: dict, text: str, n_rows: int) -> None:
+    """``results.json`` (the table and the row count) and ``results.md`` (``text``) in ``out``; ``text`` is
+    printed too."""
+    (out / "results.json").write_text(json.dumps({"table": table, "rows": n_rows}, indent=1))
+    (out / "results.md").write_text(text)
+    print(text)
+
+
+def run_serially(
+    rows_path: Path, jobs: list[tuple], key: Callable[[dict], tuple], run: Callable[..., dict], desc: str
+) -> list[dict]:
+    """Every row of ``rows_path`` after running ``run(*job)`` in this process for each of ``jobs`` that has
+    no row there yet (``key(row)`` is the job a row is for), each row appended as it finishes: a stopped
+    run resumes where it stopped."""
+    from tqdm import tqdm
+
+    rows = read_rows(rows_path, repair=True)
+    done = {key(r) for r in rows}
+    with rows_path.open("a") as f:
+        for job in tqdm([j for j in jobs if j not in done], desc=desc, file=sys.stderr):
+            row = run(*job)
+            rows.append(row)
+            append_row(f, row)
+    return rows
 
 
 def settings_conflict(rows: list[dict], settings: dict, where: Path) -> str | None:

@@ -244,3 +244,28 @@ def test_env_kwargs_are_a_setting_and_a_bad_one_is_refused_before_any_job(fake, 
     err = capsys.readouterr().err
     assert "--kwarg" in err and "no_such_kwarg" in err and "Traceback" not in err
     assert not Path(bad).exists()
+
+
+def test_a_serial_grid_resumes_after_its_last_whole_row(tmp_path):
+    """`benchmark.run_serially`: rows append as jobs finish; a second call runs only the jobs without a row,
+    and a torn last line (a run killed while writing it) is cut off and its job run again."""
+    rows_path = tmp_path / "rows.jsonl"
+    ran = []
+
+    def run(a, b):
+        ran.append((a, b))
+        return {"a": a, "b": b, "sum": a + b}
+
+    jobs = [(a, b) for a in range(2) for b in range(3)]
+    key = lambda r: (r["a"], r["b"])  # noqa: E731
+    rows = benchmark.run_serially(rows_path, jobs[:4], key, run, "test")
+    assert ran == jobs[:4] and [key(r) for r in rows] == jobs[:4]
+    with rows_path.open("a") as f:
+        f.write('{"a": 1, "b": 1, "su')  # torn
+    ran.clear()
+    rows = benchmark.run_serially(rows_path, jobs, key, run, "test")
+    assert ran == jobs[4:]
+    assert sorted(key(r) for r in rows) == jobs
+    assert [json.loads(line)["sum"] for line in rows_path.read_text().splitlines()] == [
+        a + b for a, b in jobs
+    ]
