@@ -130,7 +130,8 @@ def test_a_cup_too_wide_for_the_gripper_has_no_body_grasp():
 def test_the_executor_sets_a_lying_cup_upright_instead_of_the_step():
     """A cup laid on its side on the table: the step is not executed; the cup is grasped across its body,
     turned upright in the hand and put down where it lay (reason "righted"); the planner's reachability
-    check lets its steps through. Judged by the simulator's pose of the cup."""
+    check lets its steps through. Judged by the simulator's pose of the cup. A cup the cameras no longer
+    see afterwards is "off_target", not "righted"."""
     scene = json.loads(open("assets/scenes/table_bussing/two_bowls/len2/000.json").read())
     env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
     try:
@@ -156,5 +157,15 @@ def test_the_executor_sets_a_lying_cup_upright_instead_of_the_step():
         assert np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0
         assert abs(final[2, 3] - CUP.height / 2) < 0.005  # standing on the table
         assert ex.lying("cup", render_cloud(env).object_points(cup)) is None
+
+        # the same again, but the cameras lose the cup (thrown out of view): not reported as righted
+        base.objects[cup].set_pose(sapien.Pose([0.12, -0.2, 0.045], q))
+        with cheap_steps(env):
+            for _ in range(30):
+                env.step(ex.hold_action())
+            cloud = render_cloud(env)
+            ex.observe = lambda: cloud.select(cloud.object_ids != cup)
+            result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
+        assert result.reason == "off_target" and result.grasp["kind"] == "body", result.to_dict()
     finally:
         env.close()

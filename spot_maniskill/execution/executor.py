@@ -163,8 +163,8 @@ class ExecutorConfig:
     "retreat" in table bussing."""
     right_lying: bool = False
     """A dish lying on its side (`righting.estimate_lying`), which no rim pinch can take, is grasped across
-    its body and set upright where it lay instead of executing the step (reason "righted", or
-    "not_righted" when it still lies); the closed loop then plans again. On for table bussing: a dropped
+    its body and set upright where it lay instead of executing the step (reason "righted", "not_righted"
+    when it still lies, "off_target" when the cameras no longer see it); the closed loop then plans again. On for table bussing: a dropped
     cup otherwise stays on its side for the rest of the episode."""
     righting: RightingConfig = field(default_factory=RightingConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
@@ -586,8 +586,10 @@ class StepExecutor:
         if lying is not None:  # set upright instead of the step: the caller plans again
             result.phase = "verify"
             result.cloud = after = self.observe()
-            still = self.lying(cls, after.object_points(object_id))
-            return finish(False, "not_righted" if still is not None else "righted")
+            got = after.object_points(object_id)
+            if len(got) < cfg.grasp.min_points:  # out of the cameras' view: not seen lying, nor standing
+                return finish(False, "off_target")
+            return finish(False, "not_righted" if self.lying(cls, got) is not None else "righted")
         if cfg.verify:
             result.phase = "verify"
             after = self.observe()
