@@ -1,6 +1,6 @@
-"""Setting lying cups upright across the arm's workspace: a cup laid on its side at a grid of spots and
-yaws, and the executor's righting step (`execution.righting`) run on it from its segmented cloud alone,
-for grasp variants; whether the cup ends standing on the table.
+"""Setting fallen cups upright across the arm's workspace: a cup laid on its side (or stood on its rim) at a
+grid of spots and yaws, and the executor's righting step (`execution.righting`) run on it from its
+segmented cloud alone, for grasp variants; whether the cup ends standing on the table.
 
     .venv/bin/python benchmarks/righting_reach.py --variants default rolls_0 rolls_0+no_dip_check \\
         --out benchmarks/results/righting_reach
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spot_maniskill import se3
 from spot_maniskill.tasks.table_bussing.tableware import CUP, TABLEWARE
 
 SPOTS = [(x, y) for x in (-0.2, -0.05, 0.1, 0.18) for y in (-0.22, 0.0, 0.22)]
@@ -84,10 +85,21 @@ def parse_variant(name: str) -> dict:
     return out
 
 
-def run_one(env, variant: str, spot: int, k: int) -> dict:
+POSES = ("lying", "upside_down")
+
+
+def fallen_cup(pose: str, spot: int, k: int) -> tuple[np.ndarray, float]:
+    """World rotation (3x3) and centre height of the cup laid down at pose ``k`` of ``spot``: on its side,
+    its lip along `lip_yaw`; or standing on its rim, turned by the same yaw."""
+    yaw = se3.rot_z(lip_yaw(spot, k))
+    if pose == "lying":
+        return yaw @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), CUP.outer_radius + 0.01
+    return yaw @ np.diag([1.0, -1.0, -1.0]), CUP.height / 2 + 0.003
+
+
+def run_one(env, variant: str, pose: str, spot: int, k: int) -> dict:
     import sapien
 
-    from spot_maniskill import se3
     from spot_maniskill.execution import cheap_steps
     from spot_maniskill.execution.drive import drive
     from spot_maniskill.execution.executor import StepExecutor, executor_config_for
@@ -106,10 +118,8 @@ def run_one(env, variant: str, spot: int, k: int) -> dict:
         config = replace(config, righting=replace(config.righting, rolls_deg=settings["rolls_deg"]))
     executor = StepExecutor(env, config)
     cup = 3
-    lying = se3.rot_z(lip_yaw(spot, k)) @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-    base.objects[cup].set_pose(
-        sapien.Pose([*SPOTS[spot], CUP.outer_radius + 0.01], se3.matrix_to_quat(lying))
-    )
+    R, z = fallen_cup(pose, spot, k)
+    base.objects[cup].set_pose(sapien.Pose([*SPOTS[spot], z], se3.matrix_to_quat(R)))
     with cheap_steps(env):
         for _ in range(40):
             env.step(executor.hold_action())
@@ -136,7 +146,9 @@ def run_one(env, variant: str, spot: int, k: int) -> dict:
         "base_distance_m": round(float(np.hypot(start[0, 3] + 0.615, start[1, 3])), 3),
         "lip_yaw_deg": round(float(np.degrees(np.arctan2(start[1, 2], start[0, 2]))), 1),
         "start_tilt_deg": round(float(np.degrees(np.arccos(np.clip(start[2, 2], -1.0, 1.0)))), 1),
+        "pose": pose,
         "seen_lying": executor.lying("cup", cloud.object_points(cup)) is not None,
+        "seen_upside_down": executor.upside_down("cup", cloud.object_points(cup)) is not None,
         "reason": result.reason,
         "righted": bool(tilt <= UPRIGHT_DEG and standing),
         "end_tilt_deg": round(tilt, 1),
@@ -171,10 +183,15 @@ def summarize(rows: list[dict], variants: list[str]) -> dict:
     return table
 
 
-def markdown(table: dict, header: str) -> str:
+def markdown(tables: dict, header: str) -> str:
+    return "\n".join([header, *(_pose_table(pose, table) for pose, table in tables.items())])
+
+
+def _pose_table(pose: str, table: dict) -> str:
     xs = sorted({x for per in table.values() for x in per["by_spot_x"]}, key=float)
     lines = [
-        header,
+        "",
+        f"### {pose.replace('_', ' ')}",
         "",
         "| variant | righted | "
         + " | ".join(f"x = {x} m" for x in xs)
@@ -209,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
         default=["default"],
         help="default, rolls_<a>_<b>... (m: minus), no_dip_check; joined with +",
     )
+    p.add_argument(
+        "--poses", nargs="+", choices=POSES, default=["lying"], help="how the cup lies (default: lying)"
+    )
     p.add_argument("--spots", type=int, default=len(SPOTS), help=f"spots (1-{len(SPOTS)}), from the first")
     p.add_argument("--out", type=Path, required=True, help="folder for rows.jsonl, results.json, results.md")
     args = p.parse_args(argv)
@@ -226,15 +246,22 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows = run_serially(
         args.out / "rows.jsonl",
-        list(itertools.product(args.variants, range(args.spots), range(YAWS_PER_SPOT))),
-        lambda r: (r["variant"], r["spot"], r["k"]),
-        lambda variant, spot, k: run_one(env, variant, spot, k),
+        list(itertools.product(args.variants, args.poses, range(args.spots), range(YAWS_PER_SPOT))),
+        lambda r: (r["variant"], r.get("pose", "lying"), r["spot"], r["k"]),
+        lambda variant, pose, spot, k: run_one(env, variant, pose, spot, k),
         "righting",
     )
-    rows = [r for r in rows if r["variant"] in args.variants and r["spot"] < args.spots]
-    table = summarize(rows, args.variants)
+    rows = [
+        r
+        for r in rows
+        if r["variant"] in args.variants and r.get("pose", "lying") in args.poses and r["spot"] < args.spots
+    ]
+    table = {
+        pose: summarize([r for r in rows if r.get("pose", "lying") == pose], args.variants)
+        for pose in args.poses
+    }
     header = (
-        f"## Righting lying cups ({args.spots} spots x {YAWS_PER_SPOT} lip directions)\n\n"
+        f"## Righting fallen cups ({args.spots} spots x {YAWS_PER_SPOT} directions)\n\n"
         f"{platform.machine()}, 1 process; wall {(time.perf_counter() - t0) / 60:.1f} min (this invocation)"
     )
     write_grid_results(args.out, table, markdown(table, header), len(rows))

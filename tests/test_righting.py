@@ -16,6 +16,9 @@ from spot_maniskill.execution.righting import (
     RightingConfig,
     body_grasps,
     estimate_lying,
+    estimate_upside_down,
+    flip_grasps,
+    flip_transform,
     upright_transforms,
 )
 from spot_maniskill.robot import PANDA_BASE
@@ -113,6 +116,46 @@ def test_the_body_grasps_close_across_the_body_and_the_transform_stands_the_cup_
             assert place[:2, 2] @ away / np.linalg.norm(away) > 0.95
 
 
+UPSIDE_DOWN = se3.make_transform(np.diag([1.0, -1.0, -1.0]), [0.05, 0.1, CUP.height])
+
+
+@pytest.mark.parametrize(
+    "pose, spec, expected",
+    [
+        (UPSIDE_DOWN, CUP, True),
+        (se3.make_transform(translation=[0.05, 0.1, 0.0]), CUP, False),
+        (se3.make_transform(translation=[0.05, 0.1, 0.0]), BOWL, False),
+        (se3.make_transform(translation=[0.05, 0.1, 0.0]), PLATE, False),
+    ],
+)
+def test_a_cup_on_its_rim_is_upside_down_and_upright_dishes_are_not(pose, spec, expected):
+    est = estimate_upside_down(seen_from_above(pose, spec))
+    assert (est is not None) == expected
+    if expected:
+        np.testing.assert_allclose(est.centre, pose[:2, 3], atol=0.003)
+        assert abs(est.top_z - CUP.height) < 0.002 and abs(est.support_z) < 0.002
+
+
+def test_the_flip_grasps_hold_the_cup_level_and_the_half_turn_stands_it_on_its_foot():
+    config = RightingConfig()
+    pts = seen_from_above(UPSIDE_DOWN, CUP)
+    est = estimate_upside_down(pts, config)
+    grasps = flip_grasps(pts, est, ROBOT_XY, config)
+    assert [g.info["yaw_deg"] for g in grasps] == list(config.flip_yaws_deg)
+    away = UPSIDE_DOWN[:2, 3] - ROBOT_XY
+    for g in grasps:
+        approach, closing = g.tcp[:3, 2], g.tcp[:3, 1]
+        assert abs(approach[2]) < 1e-9 and abs(closing[2]) < 1e-9  # the hand horizontal
+        assert approach[:2] @ away > 0  # pointing away from the robot
+        assert abs(g.tcp[2, 3] - config.flip_height_fraction * CUP.height) < 0.003
+        U = flip_transform(est, g, config)
+        after = U @ UPSIDE_DOWN
+        assert after[2, 2] > 1 - 1e-9  # upright
+        np.testing.assert_allclose(after[:3, 3], [*UPSIDE_DOWN[:2, 3], config.drop], atol=0.003)  # foot down
+        np.testing.assert_allclose((U @ g.tcp)[:3, 2], approach, atol=1e-9)  # turned about the approach
+    assert grasps[0].tcp[:2, 2] @ away / np.linalg.norm(away) > 0.99
+
+
 def test_a_cup_too_wide_for_the_gripper_has_no_body_grasp():
     import dataclasses
 
@@ -167,5 +210,37 @@ def test_the_executor_sets_a_lying_cup_upright_instead_of_the_step():
             ex.observe = lambda: cloud.select(cloud.object_ids != cup)
             result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
         assert result.reason == "off_target" and result.grasp["kind"] == "body", result.to_dict()
+    finally:
+        env.close()
+
+
+@pytest.mark.sim
+def test_the_executor_turns_an_upside_down_cup_over_instead_of_the_step():
+    """A cup standing on its rim: gripped across its body with the hand horizontal, turned half a turn about
+    the approach and put down where it stood (reason "righted"). Judged by the simulator's pose of the cup."""
+    scene = json.loads(open("assets/scenes/table_bussing/two_bowls/len2/000.json").read())
+    env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
+    try:
+        env.reset(seed=0, options={"scene": json.dumps(scene)})
+        base = env.unwrapped
+        cup = next(o["id"] for o in scene["objects"] if o["class"] == "cup")
+        q = se3.matrix_to_quat(se3.rot_z(0.4) @ np.diag([1.0, -1.0, -1.0]))
+        base.objects[cup].set_pose(sapien.Pose([0.12, -0.2, CUP.height / 2 + 0.003], q))
+        ex = StepExecutor(env)
+        with cheap_steps(env):
+            for _ in range(30):
+                env.step(ex.hold_action())
+            cloud = render_cloud(env)
+            assert ex.lying("cup", cloud.object_points(cup)) is None
+            assert ex.upside_down("cup", cloud.object_points(cup)) is not None
+            result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
+            for _ in range(20):
+                env.step(ex.hold_action())
+        assert result.reason == "righted" and not result.ok, result.to_dict()
+        assert result.grasp["kind"] == "body" and "yaw_deg" in result.grasp
+        final = se3.pose_to_matrix(base.object_poses()[0, cup].numpy())
+        assert np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0
+        assert abs(final[2, 3] - CUP.height / 2) < 0.005  # standing on the table
+        assert ex.upside_down("cup", render_cloud(env).object_points(cup)) is None
     finally:
         env.close()

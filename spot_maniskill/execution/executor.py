@@ -52,8 +52,12 @@ from spot_maniskill.execution.observe import render_cloud
 from spot_maniskill.execution.righting import (
     LyingEstimate,
     RightingConfig,
+    UpsideDownEstimate,
     body_grasps,
     estimate_lying,
+    estimate_upside_down,
+    flip_grasps,
+    flip_transform,
     upright_transforms,
 )
 from spot_maniskill.geometry import chamfer_distance
@@ -162,9 +166,10 @@ class ExecutorConfig:
     the planned end first drives the fingers down by that much (into a dish just released). "lift" and
     "retreat" in table bussing."""
     right_lying: bool = False
-    """A dish lying on its side (`righting.estimate_lying`), which no rim pinch can take, is grasped across
-    its body and set upright where it lay instead of executing the step (reason "righted", "not_righted"
-    when it still lies, "off_target" when the cameras no longer see it); the closed loop then plans again. On for table bussing: a dropped
+    """A dish lying on its side (`righting.estimate_lying`) or standing on its rim
+    (`righting.estimate_upside_down`), which no rim pinch can take, is grasped across its body and set
+    upright where it lay instead of executing the step (reason "righted", "not_righted" when it has not
+    come upright, "off_target" when the cameras no longer see it); the closed loop then plans again. On for table bussing: a dropped
     cup otherwise stays on its side for the rest of the episode."""
     righting: RightingConfig = field(default_factory=RightingConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
@@ -418,8 +423,8 @@ class StepExecutor:
         object without enough points to grasp is not judged (True)."""
         cfg = self.config
         pts, cls = cloud.object_points(object_id), cloud.classes.get(object_id, "?")
-        if len(pts) < cfg.grasp.min_points or self.lying(cls, pts) is not None:
-            return True  # too few points to judge; a lying dish is set upright before its step runs
+        if len(pts) < cfg.grasp.min_points or self.lying(cls, pts) or self.upside_down(cls, pts):
+            return True  # too few points to judge; a fallen dish is set upright before its step runs
         try:
             candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
         except GraspError:
@@ -444,6 +449,15 @@ class StepExecutor:
         if not self.config.right_lying or object_class not in DISH_CLASSES:
             return None
         return estimate_lying(points, self.config.righting)
+
+    def upside_down(self, object_class: str, points: np.ndarray) -> UpsideDownEstimate | None:
+        """The estimate of a dish standing on its rim, when `ExecutorConfig.right_lying` is on and it is not
+        lying; else None."""
+        if not self.config.right_lying or object_class not in DISH_CLASSES:
+            return None
+        if self.lying(object_class, points) is not None:
+            return None
+        return estimate_upside_down(points, self.config.righting)
 
     # --- one step -----------------------------------------------------------------------------------------
     def step_actions(
@@ -496,11 +510,15 @@ class StepExecutor:
         if len(pts) < cfg.grasp.min_points:
             return finish(False, "no_points")
         lying = self.lying(cls, pts)
+        upside = self.upside_down(cls, pts)
         try:
-            if lying is None:
-                candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
-            else:
+            if lying is not None:
                 candidates = [t for g in body_grasps(pts, lying, cfg.righting) for t in (g, g.flipped())]
+            elif upside is not None:
+                grasps = flip_grasps(pts, upside, PANDA_BASE[:2], cfg.righting)
+                candidates = [t for g in grasps for t in (g, g.flipped())]
+            else:
+                candidates = grasp_candidates(cls, pts, self.tcp(), cfg.grasp)
             candidates = order_after_failures(
                 candidates, self.failed_grasps.get(int(object_id), []), cfg.failed_grasp_radius
             )
@@ -512,8 +530,11 @@ class StepExecutor:
         # refuse grasps near it, and the arm never goes below its top
         others = cloud.select((cloud.object_ids != TABLE_ID) & (cloud.object_ids != object_id))
         candidates = self.clear_fingers_first(candidates, others.points)
-        targets = [T] if lying is None else upright_transforms(lying, PANDA_BASE[:2], cfg.righting)
-        moves = [(g, U) for U in targets for g in candidates]
+        if upside is not None:  # half a turn about each grasp's approach
+            moves = [(g, flip_transform(upside, g, cfg.righting)) for g in candidates]
+        else:
+            targets = [T] if lying is None else upright_transforms(lying, PANDA_BASE[:2], cfg.righting)
+            moves = [(g, U) for U in targets for g in candidates]
         has_obstacles = self.motion.set_obstacles(others.points)
 
         chosen, segments, placed = None, None, None
@@ -540,8 +561,12 @@ class StepExecutor:
             "object_centre": chosen.object_centre,
             "place_tcp": se3.matrix_to_pose(T @ chosen.tcp),
         }
-        if chosen.kind == "body":
-            result.grasp["roll_deg"] = chosen.info["roll_deg"]
+        for key in (
+            "roll_deg",
+            "yaw_deg",
+        ):  # which body grasp: the turn about a lying dish's axis, the approach
+            if chosen.kind == "body" and key in chosen.info:  # to an upside-down one
+                result.grasp[key] = chosen.info[key]
 
         failure = None
         for seg in segments:
@@ -583,13 +608,14 @@ class StepExecutor:
                 result.cloud = self.observe()
             return finish(False, failure)
 
-        if lying is not None:  # set upright instead of the step: the caller plans again
+        if lying is not None or upside is not None:  # set upright instead of the step: the caller plans again
             result.phase = "verify"
             result.cloud = after = self.observe()
             got = after.object_points(object_id)
             if len(got) < cfg.grasp.min_points:  # out of the cameras' view: not seen lying, nor standing
                 return finish(False, "off_target")
-            return finish(False, "not_righted" if self.lying(cls, got) is not None else "righted")
+            fallen = self.lying(cls, got) is not None or self.upside_down(cls, got) is not None
+            return finish(False, "not_righted" if fallen else "righted")
         if cfg.verify:
             result.phase = "verify"
             after = self.observe()

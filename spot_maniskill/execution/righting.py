@@ -1,4 +1,5 @@
-"""Setting a revolved dish that lies on its side upright again, from its segmented points only.
+"""Setting a revolved dish that lies on its side, or a cup upside down, upright again, from its segmented
+points only.
 
 Every dish grasp is a top-down pinch of an upright lip (`grasps.rim_grasps`), so a cup that was dropped and
 lies on its side could never be picked again. The executor (`ExecutorConfig.right_lying`) instead grasps
@@ -19,6 +20,9 @@ again from the new observation. Three pieces:
 - `upright_transforms`: the rigid transforms that take the dish from where it lies to upright, its foot
   ``drop`` above the lowest point seen (the support it lies on), centred where its middle was, turned so
   the fingers point away from the robot (the hand is horizontal then; ``yaws_deg`` are the alternatives).
+- `estimate_upside_down`, `flip_grasps`, `flip_transform`: a cup standing on its rim (seen from above its
+  top is a disc, not a ring, and it is wider lower down) is gripped across its body with the hand
+  horizontal, pointing away from the robot, and turned half a turn about the approach.
 """
 
 from __future__ import annotations
@@ -89,6 +93,20 @@ class RightingConfig:
     yaws_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     """Directions the fingers may point at the place, from straight away from the robot."""
     min_points: int = 30
+    top_slab: float = 0.005
+    """Points within this (m) of a standing dish's top are its top face (a cup upside down: the foot, a disc)
+    or its rim (upright: a ring round the opening)."""
+    min_disc_fraction: float = 0.1
+    """A top face with at least this fraction of its points within half its fitted radius of the centre is a
+    disc (a filled disc: 0.25; a rim ring: 0)."""
+    flip_height_fraction: float = 0.7
+    """An upside-down cup is gripped this far up its height from the support (towards its foot, where it is
+    narrower): the hand horizontal, its 6.3 cm wide palm clear of the table."""
+    flip_palm_clearance: float = 0.004
+    """The TCP this far short of the cup's axis (towards the palm), so that the palm, 3.7 cm behind the TCP,
+    clears the wider lip below it."""
+    flip_yaws_deg: tuple[float, ...] = (0.0, 30.0, -30.0)
+    """Directions of the horizontal approach to an upside-down cup, from straight away from the robot."""
 
 
 @dataclass(frozen=True)
@@ -168,6 +186,99 @@ def estimate_lying(points: np.ndarray, config: RightingConfig = RightingConfig()
     lo, hi = np.percentile(s, [2.0, 98.0])
     foot = centres[0] + lo * axis
     return LyingEstimate(axis, up, foot, float(hi - lo), float(points[:, 2].min()))
+
+
+@dataclass(frozen=True)
+class UpsideDownEstimate:
+    centre: np.ndarray
+    """(x, y) of the dish's axis (world)."""
+    top_z: float
+    """Its highest point: the foot, now on top."""
+    support_z: float
+    """Its lowest point seen: what its rim rests on."""
+
+
+def estimate_upside_down(
+    points: np.ndarray, config: RightingConfig = RightingConfig()
+) -> UpsideDownEstimate | None:
+    """The axis and extent of a revolved dish standing on its rim (its foot on top); None otherwise. Seen from
+    above, an upright dish's top is the ring of its rim, an upside-down one's the disc of its foot; and an
+    upside-down dish is narrower at the top than lower down (it flares towards the rim)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) < config.min_points:
+        return None
+    top, bottom = float(points[:, 2].max()), float(points[:, 2].min())
+    slab = points[points[:, 2] >= top - config.top_slab]
+    if len(slab) < 10:
+        return None
+    centre, radius = fit_circle(slab[:, :2])
+    near_axis = np.linalg.norm(slab[:, :2] - centre, axis=1) < 0.5 * radius
+    if near_axis.mean() < config.min_disc_fraction:
+        return None  # a ring: the rim of an upright dish
+    low = points[points[:, 2] <= bottom + 0.25 * (top - bottom)]
+    if len(low) < 10 or fit_circle(low[:, :2])[1] <= radius:
+        return None  # not wider lower down
+    return UpsideDownEstimate(centre, top, bottom)
+
+
+def flip_grasps(
+    points: np.ndarray,
+    est: UpsideDownEstimate,
+    robot_xy: np.ndarray,
+    config: RightingConfig = RightingConfig(),
+) -> list[Grasp]:
+    """Grasps across the body of an upside-down dish with the hand horizontal, one per ``flip_yaws_deg``
+    (their 180 deg twins come from `Grasp.flipped`): the fingers close horizontally ``flip_height_fraction``
+    up the dish, so that turning the hand half a turn about its approach sets the dish upright. Raises
+    `GraspError` when the section is wider than the open gripper."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    z = est.support_z + config.flip_height_fraction * (est.top_z - est.support_z)
+    section = points[np.abs(points[:, 2] - z) <= config.slice_half_width]
+    if len(section) < 10:
+        raise GraspError(f"only {len(section)} points at the body section of an upside-down dish")
+    _, radius = fit_circle(section[:, :2])
+    width = 2.0 * radius
+    if width + config.width_clearance > GRIPPER_MAX_OPENING:
+        raise GraspError(f"upside-down dish {width:.3f} m across, wider than the open gripper")
+    away = est.centre - np.asarray(robot_xy, dtype=np.float64)[:2]
+    base = float(np.arctan2(away[1], away[0]))
+    centre = np.array([est.centre[0], est.centre[1], z])
+    height = est.top_z - est.support_z
+    out = []
+    for rank, deg in enumerate(config.flip_yaws_deg):
+        a = base + np.deg2rad(deg)
+        approach = np.array([np.cos(a), np.sin(a), 0.0])
+        closing = np.array([-np.sin(a), np.cos(a), 0.0])
+        tcp = se3.make_transform(
+            np.stack([np.cross(closing, approach), closing, approach], axis=1),
+            centre - config.flip_palm_clearance * approach,
+        )
+        out.append(
+            Grasp(
+                tcp,
+                "body",
+                float(width),
+                np.array([est.centre[0], est.centre[1], est.support_z + 0.5 * height]),
+                np.array([width, width, height]),
+                est.top_z,
+                est.support_z,
+                {"rank": rank, "upside_down": True, "yaw_deg": deg},
+            )
+        )
+    return out
+
+
+def flip_transform(
+    est: UpsideDownEstimate, grasp: Grasp, config: RightingConfig = RightingConfig()
+) -> np.ndarray:
+    """The rigid transform (4x4, world) turning the upside-down dish half a turn about ``grasp``'s horizontal
+    approach axis through its middle: it stands upright where it stood, its foot ``drop`` above the support."""
+    middle = np.array([est.centre[0], est.centre[1], 0.5 * (est.top_z + est.support_z)])
+    a = grasp.tcp[:3, 2]
+    R = 2.0 * np.outer(a, a) - np.eye(3)  # half a turn about a
+    U = se3.make_transform(R, middle - R @ middle)
+    U[2, 3] += config.drop
+    return U
 
 
 def _across(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
