@@ -169,78 +169,82 @@ def test_a_cup_too_wide_for_the_gripper_has_no_body_grasp():
         body_grasps(pts, est)
 
 
+LYING = se3.rot_z(3.0) @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+ON_ITS_RIM = se3.rot_z(0.4) @ np.diag([1.0, -1.0, -1.0])
+
+
+@pytest.fixture(scope="module")
+def bussing():
+    scene = json.loads(open("assets/scenes/table_bussing/two_bowls/len2/000.json").read())
+    env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
+    yield env, scene, next(o["id"] for o in scene["objects"] if o["class"] == "cup")
+    env.close()
+
+
+def _fallen_cup(bussing, xy: tuple[float, float], rotation: np.ndarray, z: float):
+    """The scene reset, its cup put down at ``xy`` turned by ``rotation`` (3x3), its centre ``z`` up, and let
+    settle; (the table bussing executor, the rendered cloud)."""
+    env, scene, cup = bussing
+    env.reset(seed=0, options={"scene": json.dumps(scene)})
+    env.unwrapped.objects[cup].set_pose(sapien.Pose([*xy, z], se3.matrix_to_quat(rotation)))
+    ex = StepExecutor(env)
+    with cheap_steps(env):
+        for _ in range(30):
+            env.step(ex.hold_action())
+        return ex, render_cloud(env)
+
+
+def _right(env, ex, cloud, cup):
+    """Run the executor's step for ``cup`` (any target: a fallen dish is set upright instead) and let settle."""
+    with cheap_steps(env):
+        result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
+        for _ in range(20):
+            env.step(ex.hold_action())
+    return result
+
+
+def _standing(env, cup) -> bool:
+    """The simulator's pose of the cup: upright within 5 deg, on the table."""
+    final = se3.pose_to_matrix(env.unwrapped.object_poses()[0, cup].numpy())
+    return (
+        np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0 and abs(final[2, 3] - CUP.height / 2) < 0.005
+    )
+
+
 @pytest.mark.sim
-def test_the_executor_sets_a_lying_cup_upright_instead_of_the_step():
+def test_the_executor_sets_a_lying_cup_upright_instead_of_the_step(bussing):
     """A cup laid on its side on the table: the step is not executed; the cup is grasped across its body,
     turned upright in the hand and put down where it lay (reason "righted"); the planner's reachability
     check lets its steps through. Judged by the simulator's pose of the cup. A cup the cameras no longer
     see afterwards is "off_target", not "righted"."""
-    scene = json.loads(open("assets/scenes/table_bussing/two_bowls/len2/000.json").read())
-    env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
-    try:
-        env.reset(seed=0, options={"scene": json.dumps(scene)})
-        base = env.unwrapped
-        cup = next(o["id"] for o in scene["objects"] if o["class"] == "cup")
-        q = se3.matrix_to_quat(se3.rot_z(3.0) @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float))
-        base.objects[cup].set_pose(sapien.Pose([0.12, -0.2, 0.045], q))
-        ex = StepExecutor(env)
-        assert ex.config.right_lying  # table bussing's executor
-        with cheap_steps(env):
-            for _ in range(30):
-                env.step(ex.hold_action())
-            cloud = render_cloud(env)
-            assert ex.lying("cup", cloud.object_points(cup)) is not None
-            assert ex.reachable(cloud, cup, se3.make_transform(translation=[5.0, 0.0, 0.0]))
-            result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
-            for _ in range(20):
-                env.step(ex.hold_action())
-        assert result.reason == "righted" and not result.ok, result.to_dict()
-        assert result.grasp["kind"] == "body"
-        final = se3.pose_to_matrix(base.object_poses()[0, cup].numpy())
-        assert np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0
-        assert abs(final[2, 3] - CUP.height / 2) < 0.005  # standing on the table
-        assert ex.lying("cup", render_cloud(env).object_points(cup)) is None
+    env, _, cup = bussing
+    ex, cloud = _fallen_cup(bussing, (0.12, -0.2), LYING, 0.045)
+    assert ex.config.right_lying  # table bussing's executor
+    assert ex.lying("cup", cloud.object_points(cup)) is not None
+    assert ex.reachable(cloud, cup, se3.make_transform(translation=[5.0, 0.0, 0.0]))
+    result = _right(env, ex, cloud, cup)
+    assert result.reason == "righted" and not result.ok, result.to_dict()
+    assert result.grasp["kind"] == "body"
+    assert _standing(env, cup)
+    assert ex.lying("cup", render_cloud(env).object_points(cup)) is None
 
-        # the same again, but the cameras lose the cup (thrown out of view): not reported as righted
-        base.objects[cup].set_pose(sapien.Pose([0.12, -0.2, 0.045], q))
-        with cheap_steps(env):
-            for _ in range(30):
-                env.step(ex.hold_action())
-            cloud = render_cloud(env)
-            ex.observe = lambda: cloud.select(cloud.object_ids != cup)
-            result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
-        assert result.reason == "off_target" and result.grasp["kind"] == "body", result.to_dict()
-    finally:
-        env.close()
+    # the same again, but the cameras lose the cup (thrown out of view): not reported as righted
+    ex, cloud = _fallen_cup(bussing, (0.12, -0.2), LYING, 0.045)
+    ex.observe = lambda: cloud.select(cloud.object_ids != cup)
+    result = _right(env, ex, cloud, cup)
+    assert result.reason == "off_target" and result.grasp["kind"] == "body", result.to_dict()
 
 
 @pytest.mark.sim
-def test_the_executor_turns_an_upside_down_cup_over_instead_of_the_step():
+def test_the_executor_turns_an_upside_down_cup_over_instead_of_the_step(bussing):
     """A cup standing on its rim: gripped across its body with the hand horizontal, turned half a turn about
     the approach and put down where it stood (reason "righted"). Judged by the simulator's pose of the cup."""
-    scene = json.loads(open("assets/scenes/table_bussing/two_bowls/len2/000.json").read())
-    env = make_env("SpotTableBussing", control_mode="pd_joint_pos")
-    try:
-        env.reset(seed=0, options={"scene": json.dumps(scene)})
-        base = env.unwrapped
-        cup = next(o["id"] for o in scene["objects"] if o["class"] == "cup")
-        q = se3.matrix_to_quat(se3.rot_z(0.4) @ np.diag([1.0, -1.0, -1.0]))
-        base.objects[cup].set_pose(sapien.Pose([0.12, -0.2, CUP.height / 2 + 0.003], q))
-        ex = StepExecutor(env)
-        with cheap_steps(env):
-            for _ in range(30):
-                env.step(ex.hold_action())
-            cloud = render_cloud(env)
-            assert ex.lying("cup", cloud.object_points(cup)) is None
-            assert ex.upside_down("cup", cloud.object_points(cup)) is not None
-            result, _, _ = drive(env, ex.step_actions(cloud, cup, np.eye(4)))
-            for _ in range(20):
-                env.step(ex.hold_action())
-        assert result.reason == "righted" and not result.ok, result.to_dict()
-        assert result.grasp["kind"] == "body" and "yaw_deg" in result.grasp
-        final = se3.pose_to_matrix(base.object_poses()[0, cup].numpy())
-        assert np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 5.0
-        assert abs(final[2, 3] - CUP.height / 2) < 0.005  # standing on the table
-        assert ex.upside_down("cup", render_cloud(env).object_points(cup)) is None
-    finally:
-        env.close()
+    env, _, cup = bussing
+    ex, cloud = _fallen_cup(bussing, (-0.05, 0.22), ON_ITS_RIM, CUP.height / 2 + 0.003)
+    assert ex.lying("cup", cloud.object_points(cup)) is None
+    assert ex.upside_down("cup", cloud.object_points(cup)) is not None
+    result = _right(env, ex, cloud, cup)
+    assert result.reason == "righted" and not result.ok, result.to_dict()
+    assert result.grasp["kind"] == "body" and "yaw_deg" in result.grasp
+    assert _standing(env, cup)
+    assert ex.upside_down("cup", render_cloud(env).object_points(cup)) is None
