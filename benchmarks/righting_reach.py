@@ -124,6 +124,7 @@ def run_one(env, variant: str, pose: str, spot: int, k: int) -> dict:
         for _ in range(40):
             env.step(executor.hold_action())
     cloud = observe(env)
+    seen_lying = executor.lying("cup", cloud.object_points(cup)) is not None
 
     def cup_pose() -> np.ndarray:
         return se3.pose_to_matrix(base.objects[cup].pose.raw_pose[0].cpu().numpy())
@@ -147,8 +148,9 @@ def run_one(env, variant: str, pose: str, spot: int, k: int) -> dict:
         "lip_yaw_deg": round(float(np.degrees(np.arctan2(start[1, 2], start[0, 2]))), 1),
         "start_tilt_deg": round(float(np.degrees(np.arccos(np.clip(start[2, 2], -1.0, 1.0)))), 1),
         "pose": pose,
-        "seen_lying": executor.lying("cup", cloud.object_points(cup)) is not None,
-        "seen_upside_down": executor.upside_down("cup", cloud.object_points(cup)) is not None,
+        "seen_lying": seen_lying,
+        "seen_upside_down": not seen_lying
+        and executor.upside_down("cup", cloud.object_points(cup)) is not None,
         "reason": result.reason,
         "righted": bool(tilt <= UPRIGHT_DEG and standing),
         "end_tilt_deg": round(tilt, 1),

@@ -169,8 +169,8 @@ class ExecutorConfig:
     """A dish lying on its side (`righting.estimate_lying`) or standing on its rim
     (`righting.estimate_upside_down`), which no rim pinch can take, is grasped across its body and set
     upright where it lay instead of executing the step (reason "righted", "not_righted" when it has not
-    come upright, "off_target" when the cameras no longer see it); the closed loop then plans again. On for table bussing: a dropped
-    cup otherwise stays on its side for the rest of the episode."""
+    come upright, "off_target" when the cameras no longer see it); the closed loop then plans again. On
+    for table bussing: a dropped cup otherwise stays on its side for the rest of the episode."""
     righting: RightingConfig = field(default_factory=RightingConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
     cloud: CloudConfig = field(default_factory=CloudConfig)
@@ -451,11 +451,9 @@ class StepExecutor:
         return estimate_lying(points, self.config.righting)
 
     def upside_down(self, object_class: str, points: np.ndarray) -> UpsideDownEstimate | None:
-        """The estimate of a dish standing on its rim, when `ExecutorConfig.right_lying` is on and it is not
-        lying; else None."""
+        """The estimate of a dish standing on its rim, when `ExecutorConfig.right_lying` is on; else None.
+        Callers ask `lying` first: a lying cup's points can pass for one on its rim."""
         if not self.config.right_lying or object_class not in DISH_CLASSES:
-            return None
-        if self.lying(object_class, points) is not None:
             return None
         return estimate_upside_down(points, self.config.righting)
 
@@ -510,7 +508,7 @@ class StepExecutor:
         if len(pts) < cfg.grasp.min_points:
             return finish(False, "no_points")
         lying = self.lying(cls, pts)
-        upside = self.upside_down(cls, pts)
+        upside = self.upside_down(cls, pts) if lying is None else None
         try:
             if lying is not None:
                 candidates = [t for g in body_grasps(pts, lying, cfg.righting) for t in (g, g.flipped())]
@@ -561,12 +559,8 @@ class StepExecutor:
             "object_centre": chosen.object_centre,
             "place_tcp": se3.matrix_to_pose(T @ chosen.tcp),
         }
-        for key in (
-            "roll_deg",
-            "yaw_deg",
-        ):  # which body grasp: the turn about a lying dish's axis, the approach
-            if chosen.kind == "body" and key in chosen.info:  # to an upside-down one
-                result.grasp[key] = chosen.info[key]
+        if chosen.kind == "body":  # which one: turned about a lying dish's axis, or the approach's yaw
+            result.grasp.update({k: chosen.info[k] for k in ("roll_deg", "yaw_deg") if k in chosen.info})
 
         failure = None
         for seg in segments:
