@@ -18,8 +18,8 @@ class UnknownPriorError(ValueError):
 
 PRIORS: dict[str, str] = {
     "support_snap": "a learned placement landing on an object or surface is centred on it and rested on its "
-    "top (blocks), or centred on the top dish of the tower below and dropped onto the visible points under it, "
-    "never below that dish's bottom (dishes)",
+    "top (blocks), or centred on the top dish of the tower below and dropped, as a solid of revolution about "
+    "that dish's axis, onto the visible points under it, never below that dish's bottom (dishes)",
     "yaw_snap": "a 4-fold symmetric object (a cube) placed on another is turned to match the yaw of the one "
     "below",
     "shelf_compaction": "a block placement over the shelf board is turned to the board axes and pushed back "

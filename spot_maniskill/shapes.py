@@ -155,6 +155,34 @@ def object_boxes(cloud, ids: list[int]) -> np.ndarray:
     return corner_bounds(object_corners(cloud, ids))
 
 
+def revolved_rest_shift(
+    moved: np.ndarray, support: np.ndarray, axis_xy: np.ndarray, gap: float = 0.002
+) -> float | None:
+    """Vertical shift (m) that rests a revolved object (a dish: its ``moved`` points, upright, on the
+    vertical axis through ``axis_xy``) on the ``support`` points beneath it. The object is taken as the
+    solid its points sweep about the axis, filled inwards: at radius r its lowest material is the lowest
+    point at radius >= r. Every support point at radius r and height z then bounds the shift from
+    below by z minus that height, plus ``gap``. Unlike `drop_to_contact`, which compares points a few mm
+    apart horizontally, a steep wall is not stopped by a rim beside it: a 6 mm neighbourhood on a cup's
+    5:1 flare rests a cup on a cup 3 cm too high (this: 8 mm on the development scenes, since each mm of
+    axis error is 5 mm of height there). None when no support point lies within the object's
+    radius."""
+    moved, support = np.asarray(moved, dtype=np.float64), np.asarray(support, dtype=np.float64)
+    if len(moved) == 0 or len(support) == 0:
+        return None
+    axis_xy = np.asarray(axis_xy, dtype=np.float64)
+    r_moved = np.linalg.norm(moved[:, :2] - axis_xy, axis=1)
+    order = np.argsort(r_moved)
+    r_sorted = r_moved[order]
+    lowest_beyond = np.minimum.accumulate(moved[order, 2][::-1])[::-1]  # min z over points at radius >= r_i
+    r_support = np.linalg.norm(support[:, :2] - axis_xy, axis=1)
+    under = r_support <= r_sorted[-1]
+    if not under.any():
+        return None
+    idx = np.searchsorted(r_sorted, r_support[under])
+    return float(np.max(support[under, 2] - lowest_beyond[idx])) + gap
+
+
 def drop_to_contact(
     moved: np.ndarray, support: np.ndarray, radius: float = 0.006, gap: float = 0.002
 ) -> float | None:

@@ -4,6 +4,7 @@ head's context stages (wide EdgeConv, per-object pooling) with configs saved wit
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
@@ -11,7 +12,8 @@ from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig, _segm
 from spot_maniskill.learning.placement import PlacementBatch
 from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
 from spot_maniskill.planners.synthetic import table_points
-from spot_maniskill.shapes import drop_to_contact
+from spot_maniskill.shapes import drop_to_contact, revolved_rest_shift
+from spot_maniskill.tasks.table_bussing.tableware import BOWL, CUP, PLATE, rest_offset, visual_mesh
 
 
 def bowl_points(x: float, y: float, radius: float = 0.07, n: int = 60) -> np.ndarray:
@@ -46,6 +48,31 @@ def test_drop_to_contact_nests_a_cup_in_a_bowl_and_rests_a_box_on_the_table():
     box = cup_points(0.2, 0.2, z0=0.1)
     assert 0.1 + drop_to_contact(box, table, gap=0.002) == pytest.approx(0.002, abs=1e-6)
     assert drop_to_contact(box, bowl) is None  # nothing under its footprint
+
+
+def seen_dish(spec, xy, foot_z: float, seed: int) -> np.ndarray:
+    """Surface points of an upright dish's half facing +x (what one side of the cameras sees)."""
+    pts, _ = trimesh.sample.sample_surface(visual_mesh(spec), 3000, seed=seed)
+    pts = np.asarray(pts) + [xy[0], xy[1], foot_z + spec.height / 2]
+    return pts[pts[:, 0] > xy[0] - 0.2 * spec.outer_radius]
+
+
+@pytest.mark.parametrize(
+    "upper, lower", [(CUP, CUP), (CUP, BOWL), (BOWL, BOWL), (PLATE, BOWL), (PLATE, PLATE)]
+)
+def test_revolved_rest_shift_rests_a_dish_where_the_tableware_geometry_does(upper, lower):
+    """A cup's flare is steep (5:1): the drop on neighbouring points stops it on the lower cup's rim, 3 cm
+    above the nest; the swept solid meets the rim where the flare is as wide as the lip."""
+    axis = np.array([0.1, -0.05])
+    support = seen_dish(lower, axis, 0.0, seed=1)
+    moved = seen_dish(upper, axis, 0.3, seed=2)  # held 30 cm up, on the lower dish's axis
+    truth = rest_offset(upper, lower)
+    dz = revolved_rest_shift(moved, support, axis, gap=0.0)
+    # truth is for the collision hulls, whose wedge chords reach 0.7 mm inside the sampled smooth surface
+    assert dz is not None and -0.004 < (0.3 + dz) - truth < 0.004
+    if (upper, lower) == (CUP, CUP):
+        assert 0.3 + drop_to_contact(moved, support, gap=0.0) - truth > 0.02
+    assert revolved_rest_shift(moved, support + [0.5, 0.0, 0.0], axis) is None  # nothing under it
 
 
 def bussing_cloud() -> SegmentedCloud:

@@ -14,7 +14,7 @@ import numpy as np
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import SegmentedCloud
-from spot_maniskill.shapes import drop_to_contact, symmetric_yaw
+from spot_maniskill.shapes import drop_to_contact, revolved_rest_shift, symmetric_yaw
 
 
 @runtime_checkable
@@ -95,8 +95,9 @@ def snap_to_support(
     its bottom near that object's top, centre it there in xy and rest it on that top; else, if its bottom
     is near the support points (table, shelf) under it, rest it on them. Dishes (``order`` 0) nest, so
     they are centred in xy on the top dish of the tower they land over (`_tower_top`) and then dropped onto
-    the visible points under them (`drop_to_contact`: into the dish, or onto the table), but never below
-    that dish's bottom: where its points were hidden when it was seen (a cup stood in it), the drop would
+    the visible points under them, as a solid of revolution about that dish's axis (`revolved_rest_shift`:
+    into the dish; `drop_to_contact` onto the table when no dish is under them), but never below that
+    dish's bottom: where its points were hidden when it was seen (a cup stood in it), the drop would
     fall through into the dishes below. ``corners``: oriented-box corners per id."""
     if order == 0:
         centre = se3.apply(T, corners[oid])[:, :2].mean(axis=0)
@@ -104,8 +105,11 @@ def snap_to_support(
         if host is not None:
             T = se3.make_transform(np.eye(3), [*(host[0] - centre), 0.0]) @ T
         pts = se3.apply(T, cloud.object_points(oid).astype(np.float64))
-        dz = drop_to_contact(pts, cloud.points[cloud.object_ids != oid])
-        if host is not None:
+        support = cloud.points[cloud.object_ids != oid]
+        if host is None:
+            dz = drop_to_contact(pts, support)
+        else:
+            dz = revolved_rest_shift(pts, support, host[0])
             floor = float(host[1][:, 2].min()) - float(pts[:, 2].min())
             dz = floor if dz is None else max(dz, floor)
         return se3.make_transform(np.eye(3), [0.0, 0.0, dz]) @ T if dz is not None else T
