@@ -64,11 +64,15 @@ from spot_maniskill.geometry import chamfer_distance
 from spot_maniskill.observation import CloudConfig
 from spot_maniskill.robot import OBSERVE_QPOS, PANDA_BASE
 from spot_maniskill.serialization import jsonable
+from spot_maniskill.shapes import oriented_box, revolved_rest_shift
+from spot_maniskill.symmetry import symmetry_order
 
 Actions = Generator[np.ndarray, None, Any]
 
 OPEN, CLOSED = 1.0, -1.0
 """Normalised gripper commands of ``pd_joint_pos`` (finger targets 0.04 m and -0.01 m)."""
+HIDDEN_MARGIN = 0.003
+"""Held-dish points this far (m) below its lowest point seen before the grasp were hidden then."""
 
 
 def width_command(width: float) -> float:
@@ -165,6 +169,13 @@ class ExecutorConfig:
     ends a grasp or a place held up a few mm by the object when the prediction was low, and a path from
     the planned end first drives the fingers down by that much (into a dish just released). "lift" and
     "retreat" in table bussing."""
+    reobserve_held: bool = False
+    """After the lift, look at the held dish again: what its host hid when it was seen (the lower part of a
+    cup standing in a cup or a bowl) hangs below the fingers now. Where those points would meet the
+    support at the target (the rest of `shapes.revolved_rest_shift` about the placed dish's axis, with
+    and without them), the transit, the place and the retreat are raised by the difference: the plan's
+    target rests only the part that was seen, so a cup taken off a cup went 3 cm too low and turned
+    20-50 deg in the fingers. Revolved classes only (symmetry order 0). On for table bussing."""
     right_lying: bool = False
     """A dish lying on its side (`righting.estimate_lying`) or standing on its rim
     (`righting.estimate_upside_down`), which no rim pinch can take, is grasped across its body and set
@@ -205,6 +216,8 @@ class StepResult:
     gripper_width: float | None = None
     placement_error: float | None = None
     """Distance (m) of the re-observed object's bbox centre from its predicted one."""
+    hidden_rise: float | None = None
+    """How far (m) the place was raised for the held dish's part seen only after the lift."""
     chamfer: float | None = None
     """Chamfer distance (m) between the re-observed and predicted object points: the average of the two
     directed mean nearest-neighbour distances."""
@@ -267,6 +280,16 @@ class _Segment:
     """Follow the planned path this many times slower (`ExecutorConfig.lift_slowdown`)."""
     result: dict | None = None
     start: np.ndarray | None = None
+
+
+def raise_segments(segments: list[_Segment], names: tuple[str, ...], dz: float) -> None:
+    """Raise the TCP targets of the named pose segments by ``dz`` and drop their dry-run paths (they are
+    planned again from the measured joints)."""
+    for seg in segments:
+        if seg.name in names and seg.kind == "pose":
+            seg.target = seg.target.copy()
+            seg.target[2, 3] += dz
+            seg.result, seg.start = None, None
 
 
 class StepExecutor:
@@ -593,6 +616,13 @@ class StepExecutor:
                     failure = "not_grasped" if seg.name == "approach" else "dropped"
                     self.failed_grasps.setdefault(int(object_id), []).append(chosen.tcp[:3, 3].copy())
                     break
+            if seg.name == "lift" and cfg.reobserve_held and lying is None and upside is None:
+                rise = self.hidden_rise(cloud, object_id, chosen, T)
+                if rise > 0.0:
+                    result.hidden_rise = rise
+                    T = se3.make_transform(np.eye(3), [0.0, 0.0, rise]) @ T
+                    placed = placed + [0.0, 0.0, rise]
+                    raise_segments(segments, ("transit", "place", "retreat"), rise)
         if failure is not None:
             # put down whatever is held where it is and get the arm out of the cameras' view
             for a in self.recover(others.points):
@@ -624,6 +654,29 @@ class StepExecutor:
                 return finish(False, "off_target")
         result.phase = "done"
         return finish(True, "ok")
+
+    def hidden_rise(self, cloud: SegmentedCloud, object_id: int, grasp: Grasp, T: np.ndarray) -> float:
+        """How far (m) the place of <object_id, T> must go up for the part of the held dish seen only now,
+        below its lowest point in ``cloud`` (`ExecutorConfig.reobserve_held`); 0 for non-revolved classes
+        and when nothing new hangs below."""
+        if symmetry_order(cloud.classes.get(object_id, "")) != 0:
+            return 0.0
+        held = self.observe().object_points(object_id).astype(np.float64)
+        pts = cloud.object_points(object_id).astype(np.float64)
+        if len(held) < self.config.grasp.min_points:
+            return 0.0
+        held = se3.apply(grasp.tcp @ se3.invert(self.tcp()), held)  # where they were at the grasp
+        below = held[held[:, 2] < pts[:, 2].min() - HIDDEN_MARGIN]
+        if len(below) == 0:
+            return 0.0
+        placed = se3.apply(T, pts)
+        axis = oriented_box(placed, revolved=True).centre[:2]
+        support = cloud.points[cloud.object_ids != object_id]
+        seen = revolved_rest_shift(placed, support, axis)
+        whole = revolved_rest_shift(np.concatenate([placed, se3.apply(T, below)]), support, axis)
+        if seen is None or whole is None:
+            return 0.0
+        return max(0.0, whole - seen)
 
     def preshape_opening(self, g: Grasp) -> float | None:
         """Finger opening (m) a rim pinch (`ExecutorConfig.rim_opening`) or a body grasp

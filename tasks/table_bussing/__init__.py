@@ -39,6 +39,7 @@ TASK = TaskDefinition(
         "transit_slowdown": 2,
         "measured_start": ("lift", "retreat"),
         "right_lying": True,
+        "reobserve_held": True,
     },
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
     # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment

@@ -1,0 +1,69 @@
+"""A dish whose lower part its host hid: the executor looks at it again once lifted and raises the place
+(`ExecutorConfig.reobserve_held`), judged by the simulator's poses."""
+
+import numpy as np
+import pytest
+
+from spot_maniskill import se3
+from spot_maniskill.envs import make_env
+from spot_maniskill.execution import StepExecutor, cheap_steps, render_cloud
+from spot_maniskill.execution.drive import drive
+from spot_maniskill.learning.refinement import snap_to_support
+from spot_maniskill.scene import Scene
+from spot_maniskill.shapes import object_corners
+from spot_maniskill.tasks.table_bussing.tableware import CUP, PLATE, TABLEWARE, rest_offset
+
+# (id, class, centre): a two-plate stack (the host), cup 6 standing in cup 5, two nested bowls, a plate
+OBJECTS = [
+    (0, "plate", (0.0, -0.05, 0.015)),
+    (1, "plate", (0.0, -0.05, 0.039)),
+    (2, "plate", (0.2, -0.3, 0.015)),
+    (3, "bowl", (0.05, 0.28, 0.0325)),
+    (4, "bowl", (0.05, 0.28, 0.06646)),
+    (5, "cup", (-0.22, 0.2, 0.0425)),
+    (6, "cup", (-0.22, 0.2, 0.0905)),
+]
+
+
+@pytest.mark.sim
+def test_a_cup_taken_off_a_cup_is_placed_at_its_whole_height():
+    """Seen in the lower cup, the upper cup's bottom 3.7 cm are hidden, so the snapped target rests the part
+    that was seen and lies 3 cm too low: pressed into the plate, the cup turned 20-50 deg in the fingers and
+    landed 1.5-2.5 cm off the plate's axis. Lifted, its bottom is seen and the place raised by about that."""
+    scene = {
+        "format": "spot-maniskill-scene/1",
+        "env_id": "SpotTableBussing-v1",
+        "objects": [
+            {"id": i, "class": c, "size": list(TABLEWARE[c].size), "pose": [*p, 1.0, 0.0, 0.0, 0.0]}
+            for i, c, p in OBJECTS
+        ],
+        "goal": {"type": "stack_on_reference", "reference": 0},
+        "meta": {"variant": "seven_dishes"},
+    }
+    env = make_env("SpotTableBussing", control_mode="pd_joint_pos", variant="seven_dishes")
+    try:
+        env.reset(seed=0, options={"scene": Scene.from_dict(scene, source="test")})
+        ex = StepExecutor(env)
+        assert ex.config.reobserve_held  # table bussing's executor
+        with cheap_steps(env):
+            for _ in range(30):
+                env.step(ex.hold_action())
+        poses = env.unwrapped.object_poses()[0].numpy()
+        plate, cup = se3.pose_to_matrix(poses[1]), se3.pose_to_matrix(poses[6])
+        rest_z = plate[2, 3] - PLATE.height / 2 + rest_offset(CUP, PLATE) + CUP.height / 2
+        cloud = render_cloud(env)
+        corners = dict(zip(cloud.movable_ids, object_corners(cloud, cloud.movable_ids)))
+        lift = se3.make_transform(np.eye(3), [*(plate[:2, 3] - cup[:2, 3]), rest_z + 0.06 - cup[2, 3]])
+        T = snap_to_support(lift, cloud, 6, corners, 0)
+        assert (T @ cup)[2, 3] - rest_z < -0.02  # the target rests only the part that was seen
+        with cheap_steps(env):
+            result, _, _ = drive(env, ex.step_actions(cloud, 6, T))
+            for _ in range(20):
+                env.step(ex.hold_action())
+        assert result.ok, result.to_dict()
+        assert 0.02 < result.hidden_rise < 0.05
+        final = se3.pose_to_matrix(env.unwrapped.object_poses()[0, 6].numpy())
+        assert np.linalg.norm(final[:2, 3] - plate[:2, 3]) < 0.01
+        assert np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 3.0
+    finally:
+        env.close()
