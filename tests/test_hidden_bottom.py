@@ -62,6 +62,9 @@ def test_a_cup_taken_off_a_cup_is_placed_at_its_whole_height():
                 env.step(ex.hold_action())
         assert result.ok, result.to_dict()
         assert 0.02 < result.hidden_rise < 0.05
+        # verified against the whole dish: the prediction of its seen part alone was 2.2-2.5 cm off the
+        # re-observed cup's box centre while the cup sat 4-6 mm from the plate's axis
+        assert result.placement_error < 0.012
         final = se3.pose_to_matrix(env.unwrapped.object_poses()[0, 6].numpy())
         assert np.linalg.norm(final[:2, 3] - plate[:2, 3]) < 0.01
         assert np.degrees(np.arccos(np.clip(final[2, 2], -1, 1))) < 3.0

@@ -217,7 +217,8 @@ class StepResult:
     placement_error: float | None = None
     """Distance (m) of the re-observed object's bbox centre from its predicted one."""
     hidden_rise: float | None = None
-    """How far (m) the place was raised for the held dish's part seen only after the lift."""
+    """How far (m) the place was raised for the part of the held dish seen only after the lift (None: no
+    such part)."""
     chamfer: float | None = None
     """Chamfer distance (m) between the re-observed and predicted object points: the average of the two
     directed mean nearest-neighbour distances."""
@@ -617,11 +618,11 @@ class StepExecutor:
                     self.failed_grasps.setdefault(int(object_id), []).append(chosen.tcp[:3, 3].copy())
                     break
             if seg.name == "lift" and cfg.reobserve_held and lying is None and upside is None:
-                rise = self.hidden_rise(cloud, object_id, chosen, T)
-                if rise > 0.0:
+                rise, hidden = self.hidden_part(cloud, object_id, chosen, T)
+                if len(hidden):  # predicted with the rest of the dish from now on
                     result.hidden_rise = rise
                     T = se3.make_transform(np.eye(3), [0.0, 0.0, rise]) @ T
-                    placed = placed + [0.0, 0.0, rise]
+                    placed = se3.apply(T, np.concatenate([pts, hidden]))
                     raise_segments(segments, ("transit", "place", "retreat"), rise)
         if failure is not None:
             # put down whatever is held where it is and get the arm out of the cameras' view
@@ -655,28 +656,30 @@ class StepExecutor:
         result.phase = "done"
         return finish(True, "ok")
 
-    def hidden_rise(self, cloud: SegmentedCloud, object_id: int, grasp: Grasp, T: np.ndarray) -> float:
-        """How far (m) the place of <object_id, T> must go up for the part of the held dish seen only now,
-        below its lowest point in ``cloud`` (`ExecutorConfig.reobserve_held`); 0 for non-revolved classes
-        and when nothing new hangs below."""
+    def hidden_part(
+        self, cloud: SegmentedCloud, object_id: int, grasp: Grasp, T: np.ndarray
+    ) -> tuple[float, np.ndarray]:
+        """The held dish's points seen only now, below its lowest point in ``cloud`` (where they were at the
+        grasp), and how far (m, >= 0) the place of <object_id, T> must go up for them
+        (`ExecutorConfig.reobserve_held`); no points for non-revolved classes."""
+        none = (0.0, np.zeros((0, 3)))
         if symmetry_order(cloud.classes.get(object_id, "")) != 0:
-            return 0.0
+            return none
         held = self.observe().object_points(object_id).astype(np.float64)
         pts = cloud.object_points(object_id).astype(np.float64)
         if len(held) < self.config.grasp.min_points:
-            return 0.0
-        held = se3.apply(grasp.tcp @ se3.invert(self.tcp()), held)  # where they were at the grasp
-        below = held[held[:, 2] < pts[:, 2].min() - HIDDEN_MARGIN]
-        if len(below) == 0:
-            return 0.0
+            return none
+        held = se3.apply(grasp.tcp @ se3.invert(self.tcp()), held)
+        hidden = held[held[:, 2] < pts[:, 2].min() - HIDDEN_MARGIN]
+        if len(hidden) == 0:
+            return none
         placed = se3.apply(T, pts)
         axis = oriented_box(placed, revolved=True).centre[:2]
         support = cloud.points[cloud.object_ids != object_id]
         seen = revolved_rest_shift(placed, support, axis)
-        whole = revolved_rest_shift(np.concatenate([placed, se3.apply(T, below)]), support, axis)
-        if seen is None or whole is None:
-            return 0.0
-        return max(0.0, whole - seen)
+        whole = revolved_rest_shift(np.concatenate([placed, se3.apply(T, hidden)]), support, axis)
+        rise = 0.0 if seen is None or whole is None else max(0.0, whole - seen)
+        return rise, hidden
 
     def preshape_opening(self, g: Grasp) -> float | None:
         """Finger opening (m) a rim pinch (`ExecutorConfig.rim_opening`) or a body grasp
