@@ -1,17 +1,72 @@
 """A dish whose lower part its host hid: the executor looks at it again once lifted and raises the place
-(`ExecutorConfig.reobserve_held`), judged by the simulator's poses."""
+(`ExecutorConfig.reobserve_held`): the rule on synthetic clouds, and a sim run judged by the simulator's
+poses."""
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from spot_maniskill import se3
+from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 from spot_maniskill.envs import make_env
 from spot_maniskill.execution import StepExecutor, cheap_steps, render_cloud
 from spot_maniskill.execution.drive import drive
+from spot_maniskill.execution.executor import ExecutorConfig
+from spot_maniskill.execution.grasps import Grasp
 from spot_maniskill.learning.refinement import snap_to_support
+from spot_maniskill.planners.synthetic import table_points
 from spot_maniskill.scene import Scene
 from spot_maniskill.shapes import object_corners
 from spot_maniskill.tasks.table_bussing.tableware import CUP, PLATE, TABLEWARE, rest_offset
+
+
+def _surface(spec, foot: np.ndarray, seed: int) -> np.ndarray:
+    """Surface points of an upright dish whose foot centre is at ``foot``."""
+    import trimesh
+
+    from spot_maniskill.tasks.table_bussing.tableware import visual_mesh
+
+    pts, _ = trimesh.sample.sample_surface(visual_mesh(spec), 2000, seed=seed)
+    return np.asarray(pts) + foot + [0.0, 0.0, spec.height / 2]
+
+
+def test_the_part_seen_only_once_lifted_raises_the_place_unless_the_dish_turned_in_the_fingers():
+    """A cup standing in a cup, seen above the lower one's rim only (3.7 cm of it hidden), targeted onto a
+    plate: lifted 10 cm with the hand, its whole body is seen and the place goes up by about the hidden
+    length. Turned 15 deg in the fingers, its newly seen part would not have fitted in the lower cup, so it
+    is not trusted and nothing is raised."""
+    lower = _surface(CUP, np.zeros(3), seed=3)
+    lower = lower[np.linalg.norm(lower[:, :2], axis=1) > CUP.inner_lip_radius - 0.001]  # walls and rim
+    foot = np.array([0.0, 0.0, rest_offset(CUP, CUP)])
+    whole = _surface(CUP, foot, seed=4)
+    seen = whole[whole[:, 2] > CUP.height + 0.002]
+    plate = _surface(PLATE, np.array([0.3, 0.0, 0.0]), seed=5)
+    table = table_points(0.0, half=0.4, spacing=0.01)
+    cloud = SegmentedCloud(
+        np.concatenate([seen, lower, plate, table]),
+        np.repeat([6, 5, 1, TABLE_ID], [len(seen), len(lower), len(plate), len(table)]),
+        {6: "cup", 5: "cup", 1: "plate", TABLE_ID: "table"},
+    )
+    # the plan rests the seen part on the plate's floor
+    T = se3.make_transform(np.eye(3), [0.3, 0.0, PLATE.floor_thickness + 0.002 - seen[:, 2].min()])
+    grasp_tcp = se3.make_transform(np.eye(3), [CUP.rim_grasp_radius, 0.0, foot[2] + CUP.height - 0.01])
+    grasp = Grasp(grasp_tcp, "rim", 0.004, foot, np.ones(3), float(seen[:, 2].max()), float(seen[:, 2].min()))
+    lifted = se3.make_transform(np.eye(3), [0.0, 0.0, 0.1]) @ grasp_tcp
+
+    def executor(held: np.ndarray):
+        observed = SegmentedCloud(held, np.full(len(held), 6), {6: "cup"})
+        return SimpleNamespace(observe=lambda: observed, tcp=lambda: lifted, config=ExecutorConfig())
+
+    rise, hidden = StepExecutor.hidden_part(executor(whole + [0, 0, 0.1]), cloud, 6, grasp, T)
+    assert len(hidden) > 100 and hidden[:, 2].min() < foot[2] + 0.003
+    assert 0.03 < rise < 0.045  # the plate's floor now meets the foot, 3.7 cm under the seen part
+
+    turn = se3.make_transform(se3.rot_x(np.radians(15.0)))
+    swung = se3.apply(lifted @ turn @ se3.invert(lifted), whole + [0, 0, 0.1])  # turned about the TCP
+    rise, hidden = StepExecutor.hidden_part(executor(swung), cloud, 6, grasp, T)
+    assert rise == 0.0 and len(hidden) == 0
+
 
 # (id, class, centre): a two-plate stack (the host), cup 6 standing in cup 5, two nested bowls, a plate
 OBJECTS = [

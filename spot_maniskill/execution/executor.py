@@ -73,6 +73,10 @@ OPEN, CLOSED = 1.0, -1.0
 """Normalised gripper commands of ``pd_joint_pos`` (finger targets 0.04 m and -0.01 m)."""
 HIDDEN_MARGIN = 0.003
 """Held-dish points this far (m) below its lowest point seen before the grasp were hidden then."""
+HIDDEN_FIT = 0.005
+"""The part of a held dish seen only after the lift must have fitted where the dish stood: carried back with
+the hand, the dish may reach at most this far (m) into the points seen under it then, or it turned in the
+fingers (a plate swung about its pinch) and the part is not trusted."""
 
 
 def width_command(width: float) -> float:
@@ -673,9 +677,13 @@ class StepExecutor:
         hidden = held[held[:, 2] < pts[:, 2].min() - HIDDEN_MARGIN]
         if len(hidden) == 0:
             return none
+        support = cloud.points[cloud.object_ids != object_id]
+        stood = oriented_box(pts, revolved=True).centre[:2]
+        overlap = revolved_rest_shift(np.concatenate([pts, hidden]), support, stood, gap=0.0)
+        if overlap is not None and overlap > HIDDEN_FIT:  # it turned in the fingers
+            return none
         placed = se3.apply(T, pts)
         axis = oriented_box(placed, revolved=True).centre[:2]
-        support = cloud.points[cloud.object_ids != object_id]
         seen = revolved_rest_shift(placed, support, axis)
         whole = revolved_rest_shift(np.concatenate([placed, se3.apply(T, hidden)]), support, axis)
         rise = 0.0 if seen is None or whole is None else max(0.0, whole - seen)
