@@ -31,11 +31,10 @@ def _surface(spec, foot: np.ndarray, seed: int) -> np.ndarray:
     return np.asarray(pts) + foot + [0.0, 0.0, spec.height / 2]
 
 
-def test_the_part_seen_only_once_lifted_raises_the_place_unless_the_dish_turned_in_the_fingers():
+def test_the_part_of_a_held_dish_seen_only_once_lifted_raises_the_place():
     """A cup standing in a cup, seen above the lower one's rim only (3.7 cm of it hidden), targeted onto a
     plate: lifted 10 cm with the hand, its whole body is seen and the place goes up by about the hidden
-    length. Turned 15 deg in the fingers, its newly seen part would not have fitted in the lower cup, so it
-    is not trusted and nothing is raised."""
+    length; turned 15 deg in the fingers, it goes up further, as the cup hangs lower."""
     lower = _surface(CUP, np.zeros(3), seed=3)
     lower = lower[np.linalg.norm(lower[:, :2], axis=1) > CUP.inner_lip_radius - 0.001]  # walls and rim
     foot = np.array([0.0, 0.0, rest_offset(CUP, CUP)])
@@ -58,14 +57,16 @@ def test_the_part_seen_only_once_lifted_raises_the_place_unless_the_dish_turned_
         observed = SegmentedCloud(held, np.full(len(held), 6), {6: "cup"})
         return SimpleNamespace(observe=lambda: observed, tcp=lambda: lifted, config=ExecutorConfig())
 
-    rise, hidden = StepExecutor.hidden_part(executor(whole + [0, 0, 0.1]), cloud, 6, grasp, T)
+    rise_whole, hidden = StepExecutor.hidden_part(executor(whole + [0, 0, 0.1]), cloud, 6, grasp, T)
     assert len(hidden) > 100 and hidden[:, 2].min() < foot[2] + 0.003
-    assert 0.03 < rise < 0.045  # the plate's floor now meets the foot, 3.7 cm under the seen part
+    assert 0.03 < rise_whole < 0.045  # the plate's floor now meets the foot, 3.7 cm under the seen part
 
-    turn = se3.make_transform(se3.rot_x(np.radians(15.0)))
-    swung = se3.apply(lifted @ turn @ se3.invert(lifted), whole + [0, 0, 0.1])  # turned about the TCP
-    rise, hidden = StepExecutor.hidden_part(executor(swung), cloud, 6, grasp, T)
+    # seen whole before (nothing hidden), nothing is raised; turned 15 deg in the fingers, it hangs lower
+    rise, hidden = StepExecutor.hidden_part(executor(seen + [0, 0, 0.1]), cloud, 6, grasp, T)
     assert rise == 0.0 and len(hidden) == 0
+    turn = se3.make_transform(se3.rot_y(np.radians(-15.0)))  # about the rim's tangent: the far side drops
+    swung = se3.apply(lifted @ turn @ se3.invert(lifted), whole + [0, 0, 0.1])  # turned about the TCP
+    assert StepExecutor.hidden_part(executor(swung), cloud, 6, grasp, T)[0] > rise_whole + 0.005
 
 
 # (id, class, centre): a two-plate stack (the host), cup 6 standing in cup 5, two nested bowls, a plate

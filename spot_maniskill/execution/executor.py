@@ -73,10 +73,6 @@ OPEN, CLOSED = 1.0, -1.0
 """Normalised gripper commands of ``pd_joint_pos`` (finger targets 0.04 m and -0.01 m)."""
 HIDDEN_MARGIN = 0.003
 """Held-dish points this far (m) below its lowest point seen before the grasp were hidden then."""
-HIDDEN_FIT = 0.005
-"""The part of a held dish seen only after the lift must have fitted where the dish stood: carried back with
-the hand, the dish may reach at most this far (m) into the points seen under it then, or it turned in the
-fingers (a plate swung about its pinch) and the part is not trusted."""
 
 
 def width_command(width: float) -> float:
@@ -663,9 +659,11 @@ class StepExecutor:
     def hidden_part(
         self, cloud: SegmentedCloud, object_id: int, grasp: Grasp, T: np.ndarray
     ) -> tuple[float, np.ndarray]:
-        """The held dish's points seen only now, below its lowest point in ``cloud`` (where they were at the
-        grasp), and how far (m, >= 0) the place of <object_id, T> must go up for them
-        (`ExecutorConfig.reobserve_held`); no points for non-revolved classes."""
+        """The held dish's points seen now below its lowest point in ``cloud``, carried back with the hand to
+        where they were at the grasp (hidden then by the dish it stood in, or hanging lower now because it
+        turned in the fingers: either way they would meet the support first), and how far (m, >= 0) the
+        place of <object_id, T> must go up for them (`ExecutorConfig.reobserve_held`); no points for
+        non-revolved classes."""
         none = (0.0, np.zeros((0, 3)))
         if symmetry_order(cloud.classes.get(object_id, "")) != 0:
             return none
@@ -678,10 +676,6 @@ class StepExecutor:
         if len(hidden) == 0:
             return none
         support = cloud.points[cloud.object_ids != object_id]
-        stood = oriented_box(pts, revolved=True).centre[:2]
-        overlap = revolved_rest_shift(np.concatenate([pts, hidden]), support, stood, gap=0.0)
-        if overlap is not None and overlap > HIDDEN_FIT:  # it turned in the fingers
-            return none
         placed = se3.apply(T, pts)
         axis = oriented_box(placed, revolved=True).centre[:2]
         seen = revolved_rest_shift(placed, support, axis)
