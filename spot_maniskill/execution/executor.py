@@ -175,7 +175,9 @@ class ExecutorConfig:
     support at the target (the rest of `shapes.revolved_rest_shift` about the placed dish's axis, with
     and without them), the transit, the place and the retreat are raised by the difference: the plan's
     target rests only the part that was seen, so a cup taken off a cup went 3 cm too low and turned
-    20-50 deg in the fingers. Revolved classes only (symmetry order 0). On for table bussing."""
+    20-50 deg in the fingers. A dish that turned in the fingers and hangs lower is raised for the same way.
+    The step is then verified against the whole dish. Revolved classes only (symmetry order 0). On for
+    table bussing."""
     right_lying: bool = False
     """A dish lying on its side (`righting.estimate_lying`) or standing on its rim
     (`righting.estimate_upside_down`), which no rim pinch can take, is grasped across its body and set
