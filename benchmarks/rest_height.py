@@ -29,18 +29,20 @@ import numpy as np
 RULES = ("revolved", "neighbourhood")
 
 
-def run_one(env_cache: dict, path: Path) -> dict:
-    """The snapped target heights' errors (mm) for every (moved top dish, other tower's top dish) pair."""
+def run_one(env_cache: dict, key: str) -> dict:
+    """The snapped target heights' errors (mm) for every (moved top dish, other tower's top dish) pair of
+    the scene ``key`` (`benchmark.scene_key`)."""
     from spot_maniskill import se3
     from spot_maniskill.envs import worker_env
     from spot_maniskill.learning.refinement import _tower_top
     from spot_maniskill.observation import observe
     from spot_maniskill.scene import Scene
     from spot_maniskill.shapes import drop_to_contact, object_corners, revolved_rest_shift
+    from spot_maniskill.suites import suite_path
     from spot_maniskill.tasks.table_bussing.rules import ACCEPTS
     from spot_maniskill.tasks.table_bussing.tableware import TABLEWARE, rest_offset
 
-    scene = Scene.load(path)
+    scene = Scene.load(suite_path(key))
     variant = scene.meta["variant"]
     if env_cache.get("variant") != variant:
         if "env" in env_cache:
@@ -83,7 +85,7 @@ def run_one(env_cache: dict, path: Path) -> dict:
                 dz = floor if dz is None else max(dz, floor)
                 row[f"{rule}_mm"] = round(1000 * ((T @ Pm)[2, 3] + dz - rest_z), 2)
             pairs.append(row)
-    return {"scene": str(path), "pairs": pairs}
+    return {"scene": key, "pairs": pairs}
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -123,11 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="folder for rows.jsonl, results.json, results.md")
     args = p.parse_args(argv)
 
-    from spot_maniskill.benchmark import grid_output, run_serially, write_grid_results
+    from spot_maniskill.benchmark import grid_output, run_serially, scene_key, write_grid_results
     from spot_maniskill.suites import suite_files
 
     try:
-        files = suite_files(args.suite)
+        keys = [scene_key(f) for f in suite_files(args.suite)]
     except FileNotFoundError as e:
         p.error(f"--suite: {e}")
     grid_output(p, args.out, [], lambda v: {})
@@ -135,13 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows = run_serially(
         args.out / "rows.jsonl",
-        [(str(f),) for f in files],
+        [(k,) for k in keys],
         lambda r: (r["scene"],),
-        lambda f: run_one(env_cache, Path(f)),
+        lambda k: run_one(env_cache, k),
         "rest heights",
     )
-    wanted = {str(f) for f in files}
-    rows = [r for r in rows if r["scene"] in wanted]
+    rows = [r for r in rows if r["scene"] in set(keys)]
     table = summarize(rows)
     header = (
         f"## Support snap: target height against the rest height ({len(rows)} scenes)\n\n"
