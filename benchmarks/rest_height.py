@@ -6,9 +6,9 @@ and the target height is compared with the dish's rest height there (the tablewa
     .venv/bin/python benchmarks/rest_height.py --suite table_bussing/holdout/seven_dishes/random \\
         --out benchmarks/results/rest_height_seven_dishes
 
-Two rest rules on the same centred placement (`refinement.snap_to_support`'s xy centring on the tower's
-top dish and its floor guard): ``revolved`` (`shapes.revolved_rest_shift`, what the snap uses) and
-``neighbourhood`` (`shapes.drop_to_contact`, the drop onto points a few mm apart horizontally). A positive
+Two rest rules on the same centred placement: ``revolved``, the shipped snap
+(`refinement.snap_to_support`, which rests dishes with `shapes.revolved_rest_shift`), and ``neighbourhood``
+(`shapes.drop_to_contact`, the drop onto points a few mm apart horizontally, with the snap's floor guard). A positive
 error is a target above the rest (the dish is released higher and falls), a negative one below it (the arm
 presses the dish into the one under it); both include the rules' 2 mm gap. A dish moved off a tower stood
 in or on another one when seen, so its bottom may be hidden: rows say whether the moved dish stood alone
@@ -34,10 +34,10 @@ def run_one(env_cache: dict, key: str) -> dict:
     the scene ``key`` (`benchmark.scene_key`)."""
     from spot_maniskill import se3
     from spot_maniskill.envs import worker_env
-    from spot_maniskill.learning.refinement import _tower_top
+    from spot_maniskill.learning.refinement import _tower_top, snap_to_support
     from spot_maniskill.observation import observe
     from spot_maniskill.scene import Scene
-    from spot_maniskill.shapes import drop_to_contact, object_corners, revolved_rest_shift
+    from spot_maniskill.shapes import drop_to_contact, object_corners
     from spot_maniskill.suites import suite_path
     from spot_maniskill.tasks.table_bussing.rules import ACCEPTS
     from spot_maniskill.tasks.table_bussing.tableware import TABLEWARE, rest_offset
@@ -69,22 +69,22 @@ def run_one(env_cache: dict, key: str) -> dict:
             host = _tower_top(se3.apply(T, corners[m])[:, :2].mean(0), corners, m)
             if host is None:
                 continue
+            snapped = snap_to_support(T, cloud, m, corners, 0)  # the revolved rest
+            # the neighbourhood drop on the same centred placement, with the snap's floor guard
             pts = se3.apply(T, cloud.object_points(m).astype(np.float64))
-            support = cloud.points[cloud.object_ids != m]
+            dz = drop_to_contact(pts, cloud.points[cloud.object_ids != m])
             floor = float(host[1][:, 2].min()) - float(pts[:, 2].min())
-            row = {
-                "moved": cls[m],
-                "host": cls[h],
-                "free": len(moved_tower) == 1,
-                "host_level": len(host_tower),
-            }
-            for rule, dz in (
-                ("revolved", revolved_rest_shift(pts, support, host[0])),
-                ("neighbourhood", drop_to_contact(pts, support)),
-            ):
-                dz = floor if dz is None else max(dz, floor)
-                row[f"{rule}_mm"] = round(1000 * ((T @ Pm)[2, 3] + dz - rest_z), 2)
-            pairs.append(row)
+            dz = floor if dz is None else max(dz, floor)
+            pairs.append(
+                {
+                    "moved": cls[m],
+                    "host": cls[h],
+                    "free": len(moved_tower) == 1,
+                    "host_level": len(host_tower),
+                    "revolved_mm": round(1000 * ((snapped @ Pm)[2, 3] - rest_z), 2),
+                    "neighbourhood_mm": round(1000 * ((T @ Pm)[2, 3] + dz - rest_z), 2),
+                }
+            )
     return {"scene": key, "pairs": pairs}
 
 

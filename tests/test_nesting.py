@@ -4,16 +4,15 @@ head's context stages (wide EdgeConv, per-object pooling) with configs saved wit
 import numpy as np
 import pytest
 import torch
-import trimesh
 
 from spot_maniskill import se3
 from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig, _segment_max
 from spot_maniskill.learning.placement import PlacementBatch
 from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
-from spot_maniskill.planners.synthetic import table_points
+from spot_maniskill.planners.synthetic import table_points, tableware_surface
 from spot_maniskill.shapes import drop_to_contact, revolved_rest_shift
-from spot_maniskill.tasks.table_bussing.tableware import BOWL, CUP, PLATE, rest_offset, visual_mesh
+from spot_maniskill.tasks.table_bussing.tableware import BOWL, CUP, PLATE, rest_offset
 
 
 def bowl_points(x: float, y: float, radius: float = 0.07, n: int = 60) -> np.ndarray:
@@ -52,8 +51,7 @@ def test_drop_to_contact_nests_a_cup_in_a_bowl_and_rests_a_box_on_the_table():
 
 def seen_dish(spec, xy, foot_z: float, seed: int) -> np.ndarray:
     """Surface points of an upright dish's half facing +x (what one side of the cameras sees)."""
-    pts, _ = trimesh.sample.sample_surface(visual_mesh(spec), 3000, seed=seed)
-    pts = np.asarray(pts) + [xy[0], xy[1], foot_z + spec.height / 2]
+    pts = tableware_surface(spec, [xy[0], xy[1], foot_z], n=3000, seed=seed)
     return pts[pts[:, 0] > xy[0] - 0.2 * spec.outer_radius]
 
 
