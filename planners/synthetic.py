@@ -134,17 +134,6 @@ def packing_scene(
     return make_cloud(ordered, extra=[(SHELF_ID, shelf_points(shelf_z))])
 
 
-def tableware_surface(spec, foot, n: int = 2000, seed: int = 0) -> np.ndarray:
-    """Points sampled on the whole surface (inside, outside and foot) of an upright dish of a
-    `TablewareSpec` (its smooth visual mesh) whose foot centre is at ``foot``, (N, 3)."""
-    import trimesh
-
-    from spot_maniskill.tasks.table_bussing.tableware import visual_mesh
-
-    pts, _ = trimesh.sample.sample_surface(visual_mesh(spec), n, seed=seed)
-    return np.asarray(pts) + np.asarray(foot, dtype=np.float64) + [0.0, 0.0, spec.height / 2]
-
-
 def tableware(kind: str, x: float, y: float, z0: float = 0.0) -> np.ndarray:
     size = {"plate": (0.2, 0.2, 0.02), "bowl": (0.14, 0.14, 0.06), "cup": (0.07, 0.07, 0.09)}[kind]
     return box_points((x, y, z0 + size[2] / 2), size=size, per_edge=10)

@@ -15,22 +15,22 @@ from spot_maniskill.execution.drive import drive
 from spot_maniskill.execution.executor import ExecutorConfig
 from spot_maniskill.execution.grasps import Grasp
 from spot_maniskill.learning.refinement import snap_to_support
-from spot_maniskill.planners.synthetic import table_points, tableware_surface
+from spot_maniskill.planners.synthetic import table_points
 from spot_maniskill.scene import Scene
 from spot_maniskill.shapes import object_corners
-from spot_maniskill.tasks.table_bussing.tableware import CUP, PLATE, TABLEWARE, rest_offset
+from spot_maniskill.tasks.table_bussing.tableware import CUP, PLATE, TABLEWARE, rest_offset, surface_points
 
 
 def test_the_part_of_a_held_dish_seen_only_once_lifted_raises_the_place():
     """A cup standing in a cup, seen above the lower one's rim only (3.7 cm of it hidden), targeted onto a
     plate: lifted 10 cm with the hand, its whole body is seen and the place goes up by about the hidden
     length; turned 15 deg in the fingers, it goes up further, as the cup hangs lower."""
-    lower = tableware_surface(CUP, np.zeros(3), seed=3)
+    lower = surface_points(CUP, np.zeros(3), seed=3)
     lower = lower[np.linalg.norm(lower[:, :2], axis=1) > CUP.inner_lip_radius - 0.001]  # walls and rim
     foot = np.array([0.0, 0.0, rest_offset(CUP, CUP)])
-    whole = tableware_surface(CUP, foot, seed=4)
+    whole = surface_points(CUP, foot, seed=4)
     seen = whole[whole[:, 2] > CUP.height + 0.002]
-    plate = tableware_surface(PLATE, np.array([0.3, 0.0, 0.0]), seed=5)
+    plate = surface_points(PLATE, np.array([0.3, 0.0, 0.0]), seed=5)
     table = table_points(0.0, half=0.4, spacing=0.01)
     cloud = SegmentedCloud(
         np.concatenate([seen, lower, plate, table]),

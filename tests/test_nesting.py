@@ -10,9 +10,9 @@ from spot_maniskill.cloud import TABLE_ID, SegmentedCloud
 from spot_maniskill.learning.dense_head import DenseHead, DenseHeadConfig, _segment_max
 from spot_maniskill.learning.placement import PlacementBatch
 from spot_maniskill.planners.oracles import GeometricPlacementOracle, OracleConfig
-from spot_maniskill.planners.synthetic import table_points, tableware_surface
+from spot_maniskill.planners.synthetic import table_points
 from spot_maniskill.shapes import drop_to_contact, revolved_rest_shift
-from spot_maniskill.tasks.table_bussing.tableware import BOWL, CUP, PLATE, rest_offset
+from spot_maniskill.tasks.table_bussing.tableware import BOWL, CUP, PLATE, rest_offset, surface_points
 
 
 def bowl_points(x: float, y: float, radius: float = 0.07, n: int = 60) -> np.ndarray:
@@ -51,7 +51,7 @@ def test_drop_to_contact_nests_a_cup_in_a_bowl_and_rests_a_box_on_the_table():
 
 def seen_dish(spec, xy, foot_z: float, seed: int) -> np.ndarray:
     """Surface points of an upright dish's half facing +x (what one side of the cameras sees)."""
-    pts = tableware_surface(spec, [xy[0], xy[1], foot_z], n=3000, seed=seed)
+    pts = surface_points(spec, [xy[0], xy[1], foot_z], n=3000, seed=seed)
     return pts[pts[:, 0] > xy[0] - 0.2 * spec.outer_radius]
 
 

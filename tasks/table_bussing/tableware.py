@@ -209,6 +209,13 @@ def visual_mesh(spec: TablewareSpec) -> trimesh.Trimesh:
     return mesh
 
 
+def surface_points(spec: TablewareSpec, foot, n: int = 2000, seed: int = 0) -> np.ndarray:
+    """Points sampled on the whole surface (inside, outside and foot) of the smooth visual mesh of an upright
+    dish whose foot centre is at ``foot``, (N, 3)."""
+    pts, _ = trimesh.sample.sample_surface(visual_mesh(spec), n, seed=seed)
+    return np.asarray(pts) + np.asarray(foot, dtype=np.float64) + [0.0, 0.0, spec.height / 2]
+
+
 def mass(spec: TablewareSpec) -> float:
     """Mass (kg) of the revolved solid at the spec's density."""
     return float(visual_mesh(spec).volume * spec.density)
