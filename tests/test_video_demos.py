@@ -71,6 +71,9 @@ def test_movement_periods_need_sustained_speed_and_a_confirmed_rest():
     speed[25:29] = 0.3  # still moving at the end: no rest after it, not returned
     assert movements(speed, 10.0, cfg) == [Movement(before=9, after=20)]
     assert movements(speed[::2], 5.0, cfg) == [Movement(before=4, after=10)]  # the same clip at 5 fps
+    # creeping between the thresholds before it: already moving, so the movement starts before the creep
+    speed[7:10] = 0.02
+    assert movements(speed, 10.0, cfg) == [Movement(before=6, after=20)]
 
 
 def test_extraction_recovers_a_known_transform_from_a_synthetic_clip(synthetic):
@@ -158,7 +161,7 @@ def test_a_pause_with_the_object_lifted_a_little_in_the_gripper_does_not_end_its
     cfg = ExtractConfig()
     ep = load_episode(synthetic)
     low = 14 + 3  # the fourth moving frame: lifted about 2 cm
-    assert cfg.held_gap < support_gap(ep, 0, low) < cfg.max_support_gap
+    assert 0.01 < support_gap(ep, 0, low) < cfg.max_support_gap
     split = [Movement(before=5, after=low), Movement(before=low, after=ep.n_frames - 1)]
     assert not gripper_touches(ep, 0, low, cfg) and not held(ep, 0, (low, low), cfg)
     assert supported_movements(ep, 0, split, cfg) == split
@@ -173,9 +176,13 @@ def test_a_pause_with_the_object_lifted_a_little_in_the_gripper_does_not_end_its
     # a gripper that lets go and leaves during the rest (a place) does not hold it through the rest
     later = [Movement(before=5, after=low), Movement(before=low + 3, after=ep.n_frames - 1)]
     assert not held(ep, 0, (low, low + 3), cfg) and supported_movements(ep, 0, later, cfg) == later
-    # at rest on the table the gripper against it does not make it held (a grasp closing, a release)
-    _paint_gripper(ep, 0, depth_offset_mm=5)
-    assert gripper_touches(ep, 0, 0, cfg) and not held(ep, 0, (0, 0), cfg)
+    # on the table, a grasp closed on it and waiting before the lift holds it through the rest
+    on_table = [Movement(before=0, after=2), Movement(before=4, after=ep.n_frames - 1)]
+    assert supported_movements(ep, 0, on_table, cfg) == on_table
+    for f in range(2, 5):
+        _paint_gripper(ep, f, depth_offset_mm=5)
+    assert support_gap(ep, 0, 2) < 0.005 and held(ep, 0, (2, 4), cfg)
+    assert supported_movements(ep, 0, on_table, cfg) == [Movement(before=0, after=ep.n_frames - 1)]
 
 
 def test_deviation_samples_compare_the_commanded_move_with_what_the_cameras_saw(synthetic):

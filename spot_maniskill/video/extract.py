@@ -5,8 +5,9 @@
 2. Lucas-Kanade tracks per object and camera (`tracking`).
 3. Each object's speed per frame: the median 3D displacement of its tracks between consecutive frames
    (lifted with depth and calibration); stationary and moving periods with hysteresis (`periods`). A
-   rest with the object held (hanging in the air, ``max_support_gap``; or lifted a little, ``held_gap``,
-   with the gripper's pixels against it: the arm paused while carrying it) does not end its movement. A movement is not a move when the object's pixels seen at both its ends keep their depth
+   rest with the object held (hanging in the air, ``max_support_gap``; or with the gripper's pixels against
+   it through the rest: the arm paused while carrying it, or closed on it and waited before the lift) does
+   not end its movement. A movement is not a move when the object's pixels seen at both its ends keep their depth
    (``static_depth_fraction``: the arm or a block set on top hid part of a resting object, which shifts
    its visible centroid and tracks), or when its estimated transform (step 4) shifts the object by less
    than ``min_displacement`` and turns it by less than ``min_rotation_deg`` (an object whose top is
@@ -62,10 +63,6 @@ class ExtractConfig:
     """m: an object whose lowest visible point is this far above everything under it (the table top, other
     objects' points in its footprint) is held, not at rest: the arm paused while carrying it, and its
     movement goes on into the next one."""
-    held_gap: float = 0.01
-    """m: an object this far above what is under it with the gripper against it (`gripper_touches`) is
-    held as well: a cup lifted out of a bowl hangs only 2-3 cm above the bowl's rim when the arm pauses
-    between its lift and its transit."""
     gripper_links: tuple[str, ...] = ("finger", "hand")
     """Robot links (a substring of their names in the labels) that count as the demonstrator's gripper."""
     touch_pixels: int = 5
@@ -74,8 +71,10 @@ class ExtractConfig:
     touch_radius_px: int = 3
     touch_depth: float = 0.03
     touch_fraction: float = 0.8
-    """Fraction of a rest's frames in which the gripper must touch an object lifted above ``held_gap``
-    for it to be held through the rest."""
+    """Fraction of a rest's frames in which the gripper must touch an object (`gripper_touches`) for it to
+    be held through the rest at any height: a cup lifted out of a bowl hangs only 2-3 cm above the bowl's
+    rim when the arm pauses between its lift and its transit, and a grasp that nudged a cup as it closed
+    holds it on the table for 2 s before the lift. After a place the gripper lets go and leaves."""
     static_depth_tolerance_mm: float = 2.0
     min_static_pixels: int = 10
     """Fewer pixels in the mask at both ends than this: no verdict from depth."""
@@ -470,15 +469,12 @@ def gripper_touches(ep: Episode, oid: int, frame: int, config: ExtractConfig) ->
 
 def held(ep: Episode, oid: int, rest: tuple[int, int], config: ExtractConfig) -> bool:
     """Whether the object is in the demonstrator's gripper rather than at rest over the frames ``rest``
-    (first, last): hanging in the air at the first (`support_gap` above ``max_support_gap``), or lifted
-    above ``held_gap`` with the gripper against it through the rest (``touch_fraction`` of its frames; after
-    a place the gripper lets go and leaves)."""
+    (first, last): hanging in the air at the first (`support_gap` above ``max_support_gap``), or with the
+    gripper against it through the rest (``touch_fraction`` of its frames; after a place the gripper lets
+    go and leaves, and before a retried grasp it goes back to its observation pose)."""
     first, last = rest
-    gap = support_gap(ep, oid, first)
-    if gap > config.max_support_gap:
+    if support_gap(ep, oid, first) > config.max_support_gap:
         return True
-    if gap <= config.held_gap:
-        return False
     frames = range(first, max(first, last) + 1)
     allowed_misses = int((1.0 - config.touch_fraction) * len(frames))
     misses = 0

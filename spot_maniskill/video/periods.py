@@ -25,8 +25,9 @@ class PeriodConfig:
 
 @dataclass(frozen=True)
 class Movement:
-    """Frames ``before`` (the last stationary one before it) and ``after`` (the frame at which the next rest
-    is confirmed, ``stop_s`` into it)."""
+    """Frames ``before`` (the last one before it slower than ``stop_speed``: the object creeping between the
+    two thresholds, lifted slowly or tipped by a neighbour, is already moving) and ``after`` (the frame at
+    which the next rest is confirmed, ``stop_s`` into it)."""
 
     before: int
     after: int
@@ -50,7 +51,9 @@ def movements(speed: np.ndarray, fps: float, config: PeriodConfig = PeriodConfig
                 if run >= start_frames:
                     moving, run = True, 0
             else:
-                run, last_still = 0, t
+                run = 0
+                if s < config.stop_speed:
+                    last_still = t
         else:
             if s < config.stop_speed:
                 run += 1
