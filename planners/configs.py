@@ -39,6 +39,10 @@ class PlannerConfig:
     k: int = 10
     """Suggestions per object (`build_planner` uses the task's: 10 stacking, 5 packing, 4 bussing)."""
     max_expansions: int = 200
+    budget_objects: int | None = None
+    """The movable-object count ``max_expansions`` is sized for: a problem with n > this many objects gets
+    ``max_expansions * n / budget_objects`` expansions (its plans are longer and each expansion has more
+    children). None: the budget is ``max_expansions`` whatever the count."""
     unreachable_goal_expansions: int = 50
     """Each goal dropped by the robot's reachability check (`Planner.reachability`) extends the node budget
     by this many expansions: the dropped goal spent its path's, and the way around it is often longer."""
@@ -80,6 +84,12 @@ class PlannerConfig:
 
     def with_(self, **changes: Any) -> PlannerConfig:
         return replace(self, **changes)
+
+    def expansion_budget(self, n_objects: int) -> int:
+        """The node budget of a problem with ``n_objects`` movable objects (`budget_objects`)."""
+        if self.budget_objects is None or n_objects <= self.budget_objects:
+            return self.max_expansions
+        return math.ceil(self.max_expansions * n_objects / self.budget_objects)
 
     def depth_limit(self, n_objects: int) -> int:
         """`max_depth` for a problem of ``n_objects`` movable objects."""

@@ -116,7 +116,8 @@ class Search:
         cfg = self.config
         if (
             self.stats.expanded
-            >= cfg.max_expansions + cfg.unreachable_goal_expansions * self.stats.unreachable_goals
+            >= cfg.expansion_budget(self.problem.M)
+            + cfg.unreachable_goal_expansions * self.stats.unreachable_goals
         ):
             return "budget"
         if cfg.max_seconds is not None and time.perf_counter() - self.t_start > cfg.max_seconds:

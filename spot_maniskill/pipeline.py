@@ -123,6 +123,7 @@ def build_planner(
         )
     overrides.setdefault("k", task.placements_per_object)
     overrides.setdefault("max_expansions", task.max_expansions)
+    overrides.setdefault("budget_objects", task.budget_objects)
     overrides.setdefault("collision", CollisionConfig(**task.collision_fields(off)))
     return make_planner(
         planner,

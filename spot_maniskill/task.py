@@ -50,6 +50,9 @@ class TaskDefinition:
     max_expansions: int = 200
     """The search's node budget (`PlannerConfig.max_expansions`): a search that finds nothing within it
     reports "no plan"."""
+    budget_objects: int | None = None
+    """The object count ``max_expansions`` is sized for; more objects get a proportionally larger budget
+    (`PlannerConfig.budget_objects`; None: fixed)."""
     collision: Mapping[str, Any] = field(default_factory=dict)
     """`CollisionConfig` fields of the task's voxel grid (its workspace size)."""
     uses_deviation: bool = True

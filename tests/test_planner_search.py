@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from planner_synthetic import (
@@ -77,6 +79,19 @@ def test_no_plan_is_a_normal_result_with_statistics():
     assert "no plan" in plan.describe()
     shallow = planner(placement=FixedSpotsSuggester(stack=False), max_depth=1).plan(cloud)
     assert not shallow.found and shallow.stats.reason == "open_list_empty"
+
+
+def test_the_node_budget_grows_with_the_object_count_beyond_the_one_it_is_sized_for():
+    cloud = scene_of_length(2)
+    n = len(cloud.movable_ids)
+    grown = planner(placement=FixedSpotsSuggester(stack=False), max_expansions=25, budget_objects=n - 1).plan(
+        cloud
+    )
+    assert grown.stats.reason == "budget" and grown.stats.expanded == math.ceil(25 * n / (n - 1)) > 25
+    fixed = planner(placement=FixedSpotsSuggester(stack=False), max_expansions=25, budget_objects=n).plan(
+        cloud
+    )
+    assert fixed.stats.expanded == 25
 
 
 def test_last_moved_object_is_not_moved_again_and_depth_limit():

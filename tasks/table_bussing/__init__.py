@@ -25,6 +25,9 @@ TASK = TaskDefinition(
     # Fresh scenes that plan need at most ~120 expansions (both 200-scene suites); at ~0.12 s an expansion
     # on one core, a search that finds nothing reports "no plan" in ~20 s instead of ~30.
     max_expansions=150,
+    # Sized on four dishes; seven get 263 (their plans are about twice as long, with more children per
+    # expansion: 50 development scenes of seven needed up to 142).
+    budget_objects=4,
     collision={"size_xy": 0.8},
     # Rim pinches pre-shape the fingers to 0.9 x the rim radius (a cup 3 cm, a bowl 6.5 cm, a plate fully
     # open) and close from there over 8 control steps instead of closing 8 cm in one. Pinches whose outer
