@@ -142,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         lambda k: run_one(env_cache, k),
         "rest heights",
     )
-    rows = [r for r in rows if r["scene"] in set(keys)]
+    wanted = set(keys)
+    rows = [r for r in rows if r["scene"] in wanted]
     table = summarize(rows)
     header = (
         f"## Support snap: target height against the rest height ({len(rows)} scenes)\n\n"
