@@ -410,13 +410,48 @@ def test_rim_pinches_preshape_the_fingers_and_close_on_a_ramp(packing):
     for radius, opening in ((0.034, 0.9 * 0.034), (0.107, 0.08)):  # a cup; a plate: capped at fully open
         segs = segments(ex, "rim", radius)
         assert segs["pregrasp"].gripper_after == pytest.approx(width_command(opening))
-        assert segs["approach"].close_from == pytest.approx(opening)
+        assert segs["approach"].ramp_from == pytest.approx(opening)
     for executor, kind in (
         (ex, "top_down"),
         (StepExecutor(packing, dataclasses.replace(cfg, rim_opening=None)), "rim"),
     ):
         segs = segments(executor, kind, 0.034)
-        assert segs["pregrasp"].gripper_after is None and segs["approach"].close_from is None
+        assert segs["pregrasp"].gripper_after is None and segs["approach"].ramp_from is None
+
+
+@pytest.mark.sim
+def test_releases_ramp_the_fingers_open_from_the_closed_opening_with_soft_release_steps(packing):
+    """With ``soft_release_steps`` (table bussing's default) the place's release opens the fingers on a
+    ramp starting where the close held them (0 for a pinch, the squeezed width for a body grasp);
+    without it the release is one step, as for blocks."""
+    import dataclasses
+
+    from spot_maniskill.execution.executor import OPEN, ExecutorConfig, width_command
+    from spot_maniskill.execution.grasps import Grasp
+
+    assert executor_config_for_bussing().soft_release_steps == 16
+    cfg = ExecutorConfig(soft_release_steps=16)
+    ex = StepExecutor(packing, cfg)
+    commands = [a[-1] for a in ex.set_gripper(OPEN, ramp_from=0.0, ramp_steps=16)]
+    assert len(commands) == 16 + cfg.gripper_steps
+    ramp = np.array(commands[:16])
+    assert np.all(np.diff(ramp) > 0) and ramp[0] > width_command(0.0) and ramp[-1] == pytest.approx(OPEN)
+    tcp = np.eye(4)
+    tcp[:3, 3] = [0.1, 0.0, 0.05]
+    pts = np.zeros((20, 3))
+
+    def place(executor, kind, width):
+        g = Grasp(tcp, kind, width, np.zeros(3), np.full(3, 0.05), 0.06, 0.0, {})
+        segs = {s.name: s for s in executor._segments(g, np.eye(4), pts, pts, np.zeros((0, 3)))}
+        return segs["place"]
+
+    assert place(ex, "rim", 0.004).ramp_from == 0.0 and place(ex, "rim", 0.004).ramp_steps == 16
+    body = place(ex, "body", 0.07)
+    assert body.ramp_from == pytest.approx(0.07 - cfg.righting.squeeze) and body.ramp_steps == 16
+    one_step = place(
+        StepExecutor(packing, dataclasses.replace(cfg, soft_release_steps=None)), "top_down", 0.05
+    )
+    assert one_step.ramp_from is None
 
 
 def executor_config_for_bussing():

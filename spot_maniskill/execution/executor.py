@@ -119,6 +119,12 @@ class ExecutorConfig:
     it 6 cm sideways). Relative to the radius because the rim estimate of a large, partly seen plate is
     less exact: a fixed 3 cm lets plate pinches miss the lip. None: fully open, one-step close."""
     soft_close_steps: int = 8
+    soft_release_steps: int | None = None
+    """The release ramps the finger command from the grasp's closed opening to the release opening over
+    this many control steps. Opened in one step, a rim pinch's fingers leave the squeezed 4 mm lip at
+    once and the cup pops out sideways: from the state saved just before one release of a cup onto the
+    plate topping a five-dish tower, 3 of 4 one-step releases left it lying or leaning, 0 of 7 releases
+    ramped over 12-16 steps (4 steps: 1 of 1). None: one step."""
     finger_clearance: float | None = None
     """Grasps whose fingers, at their pre-grasp opening, would descend within this (m) of another
     object's points (`grasps.fingers_blocked`) are tried after those that clear them, order otherwise
@@ -276,8 +282,11 @@ class _Segment:
     methods: tuple[str, ...] = ("screw",)
     attach: bool = False
     gripper_after: float | None = None
-    close_from: float | None = None
-    """Ramp the close from this opening (`ExecutorConfig.rim_opening`)."""
+    ramp_from: float | None = None
+    """Ramp the gripper command after the segment from this opening (m) instead of setting it at once
+    (`ExecutorConfig.rim_opening`, `ExecutorConfig.soft_release_steps`)."""
+    ramp_steps: int | None = None
+    """Control steps of that ramp; None: ``ExecutorConfig.soft_close_steps``."""
     check_obstacles: bool = True
     slowdown: int = 1
     """Follow the planned path this many times slower (`ExecutorConfig.lift_slowdown`)."""
@@ -394,13 +403,18 @@ class StepExecutor:
             yield np.hstack([path[-1], self.gripper])
 
     def set_gripper(
-        self, command: float, steps: int | None = None, ramp_from: float | None = None
+        self,
+        command: float,
+        steps: int | None = None,
+        ramp_from: float | None = None,
+        ramp_steps: int | None = None,
     ) -> Actions:
         """Command the gripper with the arm held; ``ramp_from`` (m): ramp the command from that opening to
-        ``command`` over ``soft_close_steps`` first."""
+        ``command`` over ``ramp_steps`` (default ``soft_close_steps``) first."""
         hold = self.qpos()[:7]
         if ramp_from is not None:
-            start, n = width_command(ramp_from), self.config.soft_close_steps
+            start = width_command(ramp_from)
+            n = self.config.soft_close_steps if ramp_steps is None else ramp_steps
             for i in range(1, n + 1):
                 self.gripper = start + (float(command) - start) * i / n
                 yield np.hstack([hold, self.gripper])
@@ -413,8 +427,14 @@ class StepExecutor:
         ``RightingConfig.squeeze`` below the body's width: closing the fingers fully on a dish's body drives
         them through its thin wall (its collision pieces are 4 mm shells)."""
         if g.kind == "body":
-            return width_command(max(g.width - self.config.righting.squeeze, 0.0))
+            return width_command(self.closed_opening(g))
         return CLOSED
+
+    def closed_opening(self, g: Grasp) -> float:
+        """Finger opening (m) that `close_command` of ``g`` targets: 0 but for a body grasp."""
+        if g.kind == "body":
+            return max(g.width - self.config.righting.squeeze, 0.0)
+        return 0.0
 
     def release_command(self, grasp_width: float | None = None) -> float:
         w = self.config.release_opening
@@ -609,7 +629,9 @@ class StepExecutor:
                 n_steps += 1
                 yield a
             if seg.gripper_after is not None:
-                for a in self.set_gripper(seg.gripper_after, ramp_from=seg.close_from):
+                for a in self.set_gripper(
+                    seg.gripper_after, ramp_from=seg.ramp_from, ramp_steps=seg.ramp_steps
+                ):
                     n_steps += 1
                     yield a
             if seg.name in ("approach", "lift", "transit"):
@@ -746,7 +768,7 @@ class StepExecutor:
                 g.tcp,
                 gripper_after=self.close_command(g),
                 check_obstacles=checked,
-                close_from=opening,
+                ramp_from=opening,
             ),
             _Segment("lift", _raise(g.tcp, lift_z - g.tcp[2, 3]), slowdown=cfg.lift_slowdown),
             _Segment(
@@ -761,6 +783,8 @@ class StepExecutor:
                 _raise(place, cfg.release_height),
                 gripper_after=self.release_command(g.width),
                 check_obstacles=checked,
+                ramp_from=None if cfg.soft_release_steps is None else self.closed_opening(g),
+                ramp_steps=cfg.soft_release_steps,
             ),
             _Segment("retreat", self._retreat(place), check_obstacles=checked),
         ]

@@ -35,6 +35,8 @@ TASK = TaskDefinition(
     # last. The lift and the retreat start from the measured joints: a dish placed on a support higher
     # than predicted holds the arm up, and the retreat's planned path would first push the open fingers
     # down by that much. A dish lying on its side (a dropped cup) is set upright before anything else.
+    # Releases open the fingers over 16 control steps: opened at once, a squeezed cup lip pops out of the
+    # pinch and the cup falls off the top of a tower.
     executor={
         "rim_opening": 0.9,
         "finger_clearance": 0.005,
@@ -43,6 +45,7 @@ TASK = TaskDefinition(
         "measured_start": ("lift", "retreat"),
         "right_lying": True,
         "reobserve_held": True,
+        "soft_release_steps": 16,
     },
     # Both a segment seed per support and a radius: a plate onto the cup topping a half-hidden stack, or
     # the reference plate back onto the table, carry 5-20 % of the mass but without a seed per segment
