@@ -431,7 +431,8 @@ class StepExecutor:
         return CLOSED
 
     def closed_opening(self, g: Grasp) -> float:
-        """Finger opening (m) that `close_command` of ``g`` targets: 0 but for a body grasp."""
+        """Finger opening (m) where `close_command` of ``g`` holds the fingers: a body grasp's squeezed
+        width, else 0 (the pinch's command drives past closed, the lip stops the fingers)."""
         if g.kind == "body":
             return max(g.width - self.config.righting.squeeze, 0.0)
         return 0.0
