@@ -773,6 +773,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             "seeds": seeds,
             "execute": args.execute,
             "max_replans": args.max_replans,
+            "reachability": settings["reachability"],
             "env_kwargs": env_kwargs,
             "machine": machine,
             "workers": args.workers,
@@ -787,6 +788,7 @@ def _run_benchmark(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         header = (
             f"## {env_id}: {', '.join(args.suite)}\n\nmodels={args.models}, placement={args.placement}, object suggester="
             f"{args.object_suggester}, deviation={args.deviation}, priors off: {', '.join(off) or 'none'}; "
+            + f"reachability check {'on' if settings['reachability'] else 'off'}; "
             + (f"env kwargs {json.dumps(env_kwargs)}; " if env_kwargs else "")
             + f"seeds {seeds}; {machine}; {args.workers} workers ({args.backend}); wall {wall / 60:.1f} min"
             + (f" (this invocation; {skipped} rows from earlier runs into this folder)" if skipped else "")
