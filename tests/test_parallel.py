@@ -106,7 +106,7 @@ def test_a_lost_node_s_item_is_retried_on_the_node_left(tmp_path):
     nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
     try:
         connect_ray(cluster.address)
-        started = tmp_path / "started"
+        started, removed = tmp_path / "started", tmp_path / "removed"
         started.mkdir()
 
         def slow(x):
@@ -114,16 +114,21 @@ def test_a_lost_node_s_item_is_retried_on_the_node_left(tmp_path):
             note = tmp_path / f"note{x}"
             note.write_text(ray.get_runtime_context().get_node_id())
             note.rename(started / str(x))
-            time.sleep(1.5)
+            deadline = time.monotonic() + 600  # an item started before the removal waits for it, on any load
+            while not removed.exists() and time.monotonic() < deadline:
+                time.sleep(0.05)
             return x
 
         def remove_a_busy_node():
-            deadline = time.monotonic() + 60
-            while not any(started.iterdir()) and time.monotonic() < deadline:
-                time.sleep(0.1)
-            busy = {p.read_text() for p in started.iterdir()}
-            victim = next(n for n in nodes if n.node_id in busy)
-            cluster.remove_node(victim)  # its actor dies with the item it was running
+            try:
+                deadline = time.monotonic() + 600  # the cluster's first items can take a minute on busy cores
+                while not any(started.iterdir()) and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                busy = {p.read_text() for p in started.iterdir()}
+                victim = next(n for n in nodes if n.node_id in busy)
+                cluster.remove_node(victim)  # its actor dies with the item it was running
+            finally:
+                removed.touch()
 
         killer = threading.Thread(target=remove_a_busy_node)
         killer.start()
