@@ -69,9 +69,8 @@ def test_rows_stream_to_jsonl_and_a_rerun_resumes(fake, tmp_path, capsys):
     assert rows[0]["settings"]["placement"] == "learned" and rows[0]["scene"] == SCENE
     info = json.loads((out / "results.json").read_text())["info"]
     assert (info["n_rows"], info["n_jobs"], info["completed"]) == (2, 2, True)
-    assert (
-        info["reachability"] is rows[0]["settings"]["reachability"] is False
-    )  # planning only: never checked
+    # planning only: the reachability check never runs
+    assert info["reachability"] is False and rows[0]["settings"]["reachability"] is False
     assert "2 of 2 jobs have rows" in (out / "results.md").read_text()
     assert "reachability check off" in (out / "results.md").read_text()
     assert (out / "success_by_length.png").exists()
